@@ -1,0 +1,29 @@
+from glob import glob
+
+from setuptools import find_packages
+from setuptools import setup
+
+package_name = 'belt_bag'
+
+setup(
+    name=package_name,
+    version='0.1.0',
+    packages=find_packages(exclude=['test']),
+    data_files=[
+        ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
+        ('share/' + package_name, ['package.xml']),
+        ('share/' + package_name + '/launch', glob('launch/*.launch.py')),
+    ],
+    install_requires=['setuptools'],
+    zip_safe=True,
+    maintainer='beltdrive maintainers',
+    maintainer_email='maintainers@beltdrive.invalid',
+    description='MCAP recorder and replayer for beltdrive (ROS 2 bags without rosbag2), and offline re-evaluation.',
+    license='Apache-2.0',
+    entry_points={
+        'console_scripts': [
+            'belt_record = belt_bag.record_node:main',
+            'belt_replay = belt_bag.replay_node:main',
+        ],
+    },
+)

@@ -1,0 +1,1 @@
+"""Launch files, configs and the demo orchestrator of beltdrive."""

@@ -1,0 +1,21 @@
+<?xml version="1.0"?>
+<?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
+<package format="3">
+  <name>belt_bringup</name>
+  <version>0.1.0</version>
+  <description>Launch files, configs and the demo orchestrator of beltdrive.</description>
+  <maintainer email="maintainers@beltdrive.invalid">beltdrive maintainers</maintainer>
+  <license>Apache-2.0</license>
+
+  <exec_depend>belt_plant_node</exec_depend>
+  <exec_depend>belt_mpc_node</exec_depend>
+  <exec_depend>belt_smc_node</exec_depend>
+  <exec_depend>belt_bag</exec_depend>
+  <exec_depend>launch_ros</exec_depend>
+
+  <test_depend>python3-pytest</test_depend>
+
+  <export>
+    <build_type>ament_python</build_type>
+  </export>
+</package>

@@ -1,0 +1,1 @@
+"""beltdrive core: model, controllers, simulator and metrics. No rclpy import anywhere here."""

@@ -1,0 +1,22 @@
+<?xml version="1.0"?>
+<?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
+<package format="3">
+  <name>belt_core</name>
+  <version>0.1.0</version>
+  <description>
+    Pure-Python core of beltdrive: the belt torsion model, integrators, linearisation,
+    MPC (OSQP) and SMC controllers, closed-loop simulator and metrics. Imports no rclpy.
+  </description>
+  <maintainer email="maintainers@beltdrive.invalid">beltdrive maintainers</maintainer>
+  <license>Apache-2.0</license>
+
+  <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-scipy</exec_depend>
+  <!-- osqp and mcap have no rosdep keys on Jazzy; they come from pip (requirements.lock). -->
+
+  <test_depend>python3-pytest</test_depend>
+
+  <export>
+    <build_type>ament_python</build_type>
+  </export>
+</package>

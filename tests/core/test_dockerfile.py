@@ -1,0 +1,84 @@
+"""The Dockerfile stays true: what it copies exists, and its pins are the lock's.
+
+No container engine runs on the CI machines, so the image cannot be built here; these checks
+keep the file consistent with the repository it builds.
+"""
+
+import configparser
+import json
+import os
+import re
+import shlex
+
+import harness
+
+DOCKERFILE = os.path.join(harness.REPO, 'Dockerfile')
+
+
+def instructions():
+    """(keyword, argument) pairs of the Dockerfile, continuation lines joined."""
+    text = open(DOCKERFILE).read().replace('\\\n', ' ')
+    out = []
+    for line in text.splitlines():
+        line = line.strip()
+        if line and not line.startswith('#'):
+            key, _, arg = line.partition(' ')
+            out.append((key.upper(), arg.strip()))
+    return out
+
+
+def lock_pins():
+    """{normalised name: version} of requirements.lock."""
+    pins = {}
+    for line in open(os.path.join(harness.REPO, 'requirements.lock')):
+        line = line.strip()
+        if line and not line.startswith('#'):
+            name, _, version = line.partition('==')
+            pins[name.lower().replace('_', '-')] = version
+    return pins
+
+
+def test_base_image_is_official_ros_jazzy():
+    froms = [arg for key, arg in instructions() if key == 'FROM']
+    assert len(froms) == 1
+    assert re.fullmatch(r'ros:jazzy(-[a-z-]+)?', froms[0]), froms[0]
+
+
+def test_every_copy_source_exists():
+    copies = [arg for key, arg in instructions() if key == 'COPY']
+    assert copies, 'the Dockerfile copies nothing'
+    for arg in copies:
+        *sources, _dest = shlex.split(arg)
+        for src in sources:
+            assert os.path.exists(os.path.join(harness.REPO, src)), f'COPY source {src} missing'
+
+
+def test_pip_installs_are_constrained_by_the_lock():
+    runs = ' '.join(arg for key, arg in instructions() if key == 'RUN')
+    pip_calls = re.findall(r'pip3? install[^&;]*', runs)
+    assert pip_calls, 'no pip install in the Dockerfile'
+    for call in pip_calls:
+        assert '-c /ws/requirements.lock' in call, f'pip call not constrained by the lock: {call}'
+    pins = lock_pins()
+    wanted = [ln.strip() for ln in open(os.path.join(harness.REPO, 'requirements.docker.in'))
+              if ln.strip() and not ln.startswith('#')]
+    assert wanted
+    for name in wanted:
+        assert re.fullmatch(r'[A-Za-z0-9_.-]+', name), f'{name}: versions belong in the lock'
+        assert name.lower().replace('_', '-') in pins, f'{name} is not pinned in the lock'
+
+
+def test_default_command_is_a_real_ros2_run():
+    cmd = [arg for key, arg in instructions() if key == 'CMD'][-1]
+    argv = json.loads(cmd)  # exec (JSON-array) form
+    assert argv[:2] == ['ros2', 'run']
+    package, executable = argv[2], argv[3]
+    cfg = configparser.ConfigParser()
+    cfg.read(os.path.join(harness.REPO, 'src', package, 'setup.cfg'))
+    assert cfg['install']['install_scripts'] == f'$base/lib/{package}'
+    setup_py = open(os.path.join(harness.REPO, 'src', package, 'setup.py')).read()
+    assert f"'{executable} = " in setup_py, f'{executable} is not a console script of {package}'
+    if '--params-file' in argv:
+        path = argv[argv.index('--params-file') + 1]
+        assert path.startswith('/ws/')
+        assert os.path.isfile(os.path.join(harness.REPO, path[len('/ws/'):])), path

@@ -1,0 +1,129 @@
+"""The colcon workspace builds, and every executable resolves and starts the way `ros2 run` does.
+
+`ros2 run PKG EXE` looks up PKG's prefix through the ament index marker
+share/ament_index/resource_index/packages/PKG, then runs <prefix>/lib/PKG/EXE. We build
+ros2_ws with the real colcon into a temp dir, `source install/setup.bash` exactly as a user would,
+resolve each executable with ament_index_python in that environment and start it.
+"""
+
+import os
+import subprocess
+import sys
+
+import pytest
+
+import harness
+
+pytestmark = [pytest.mark.ros, pytest.mark.e2e]
+
+WORKSPACE = os.path.join(harness.REPO, 'ros2_ws')
+PACKAGES = ('belt_core', 'belt_ros', 'belt_plant_node', 'belt_mpc_node', 'belt_smc_node',
+            'belt_bag', 'belt_bringup')
+# (package, executable, extra argv): nodes get --ros-args, CLIs --help.
+NODE_EXECUTABLES = (
+    ('belt_plant_node', 'belt_plant'),
+    ('belt_mpc_node', 'belt_mpc'),
+    ('belt_smc_node', 'belt_smc'),
+)
+CLI_EXECUTABLES = (
+    ('belt_core', 'belt_sim'),
+    ('belt_bag', 'belt_record'),
+    ('belt_bag', 'belt_replay'),
+    ('belt_bringup', 'belt_demo'),
+)
+
+
+@pytest.fixture(scope='module')
+def colcon_install(tmp_path_factory):
+    """Build ros2_ws with colcon into a temp dir; return the install base."""
+    base = tmp_path_factory.mktemp('colcon')
+    cmd = [os.path.join(harness.VENV_BIN, 'colcon'), '--log-base', str(base / 'log'), 'build',
+           '--build-base', str(base / 'build'), '--install-base', str(base / 'install'),
+           '--event-handlers', 'console_direct-']
+    proc = subprocess.run(cmd, cwd=WORKSPACE, capture_output=True, text=True, timeout=300,
+                          env=harness.ros_environ(0, base / 'roslog'))
+    assert proc.returncode == 0, (
+        f'colcon build failed:\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}')
+    return base / 'install'
+
+
+def sourced_env(install, domain_id, log_dir):
+    """The environment after `source <install>/setup.bash`, as a dict."""
+    env = harness.ros_environ(domain_id, log_dir)
+    out = subprocess.run(['bash', '-c', 'source "$1/setup.bash" && env -0', 'bash', str(install)],
+                         env=env, capture_output=True, timeout=60, check=True).stdout
+    pairs = [item.split('=', 1) for item in out.decode().split('\0') if '=' in item]
+    return dict(pairs)
+
+
+def resolve(env, package, executable):
+    """Resolve PKG/EXE exactly like `ros2 run`: ament index prefix, then lib/PKG/EXE."""
+    code = ('import sys, ament_index_python as a; '
+            'print(a.get_package_prefix(sys.argv[1]))')
+    prefix = subprocess.run([sys.executable, '-c', code, package], env=env, capture_output=True,
+                            text=True, timeout=60, check=True).stdout.strip()
+    return os.path.join(prefix, 'lib', package, executable)
+
+
+def test_workspace_lists_every_package():
+    proc = subprocess.run([os.path.join(harness.VENV_BIN, 'colcon'), 'list', '--names-only'],
+                          cwd=WORKSPACE, capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    assert sorted(proc.stdout.split()) == sorted(PACKAGES)
+
+
+def test_every_package_has_an_ament_marker(colcon_install, tmp_path):
+    env = sourced_env(colcon_install, 0, tmp_path)
+    for package in PACKAGES:
+        marker = os.path.join(colcon_install, package, 'share', 'ament_index',
+                              'resource_index', 'packages', package)
+        assert os.path.isfile(marker), f'no ament index marker for {package}'
+        assert os.path.isfile(os.path.join(colcon_install, package, 'share', package,
+                                           'package.xml'))
+    assert str(colcon_install) in env['AMENT_PREFIX_PATH']
+
+
+@pytest.mark.parametrize('package,executable', CLI_EXECUTABLES)
+def test_cli_resolves_and_runs(colcon_install, tmp_path, package, executable):
+    env = sourced_env(colcon_install, 0, tmp_path)
+    path = resolve(env, package, executable)
+    assert os.access(path, os.X_OK), f'{path} is not an executable file'
+    assert path.startswith(str(colcon_install)), f'{path} resolved outside the colcon install'
+    proc = subprocess.run([path, '--help'], env=env, capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, f'{path} --help failed:\n{proc.stderr[-2000:]}'
+    assert 'usage' in proc.stdout.lower()
+
+
+@pytest.mark.parametrize('package,executable', NODE_EXECUTABLES)
+def test_node_resolves_and_starts(colcon_install, tmp_path, domain_id, package, executable):
+    env = sourced_env(colcon_install, domain_id, tmp_path / 'roslog')
+    path = resolve(env, package, executable)
+    assert os.access(path, os.X_OK), f'{path} is not an executable file'
+    assert path.startswith(str(colcon_install))
+    group = harness.ProcGroup(env, tmp_path / 'proc')
+    proc = group.start([path, '--ros-args', '-p', 'use_sim_time:=false'])
+    try:
+        import rclpy
+        from rclpy.context import Context
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.node import Node
+        ctx = Context()
+        rclpy.init(context=ctx, domain_id=domain_id)
+        try:
+            probe = Node('colcon_probe', context=ctx)
+            executor = SingleThreadedExecutor(context=ctx)
+            executor.add_node(probe)
+            node_name = {'belt_plant': 'belt_plant', 'belt_mpc': 'belt_mpc',
+                         'belt_smc': 'belt_smc'}[executable]
+            harness.spin_until(
+                executor,
+                lambda: not proc.alive() or node_name in probe.get_node_names(),
+                timeout=30.0, what=f'node {node_name} in the graph')
+            assert proc.alive(), f'{executable} exited early:\n{proc.output()[1][-2000:]}'
+            executor.shutdown()
+            probe.destroy_node()
+        finally:
+            rclpy.try_shutdown(context=ctx)
+    finally:
+        rc = proc.stop()
+    assert rc == 0, f'{executable} exited with {rc} after SIGINT:\n{proc.output()[1][-2000:]}'
