@@ -18,12 +18,16 @@ setup(
     zip_safe=True,
     maintainer='beltdrive maintainers',
     maintainer_email='maintainers@beltdrive.invalid',
-    description='MCAP recorder and replayer for beltdrive (ROS 2 bags without rosbag2), and offline re-evaluation.',
+    description=(
+        'MCAP recorder and replayer for beltdrive (ROS 2 bags without rosbag2), and '
+        'offline re-evaluation.'
+    ),
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
             'belt_record = belt_bag.record_node:main',
             'belt_replay = belt_bag.replay_node:main',
+            'belt_bag_eval = belt_bag.evaluate:main',
         ],
     },
 )

@@ -12,7 +12,10 @@
 
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
-  <!-- osqp and mcap have no rosdep keys on Jazzy; they come from pip (requirements.lock). -->
+  <exec_depend>python3-yaml</exec_depend>
+  <exec_depend>python3-matplotlib</exec_depend>
+  <!-- osqp, mcap, mcap_ros2 and zstandard have no rosdep keys on Jazzy; they come from pip
+       (requirements.lock, requirements.docker.in). -->
 
   <test_depend>python3-pytest</test_depend>
 

@@ -1,1 +1,1 @@
-"""MCAP recorder and replayer for beltdrive (ROS 2 bags without rosbag2), and offline re-evaluation."""
+"""MCAP recorder and replayer for beltdrive (ROS 2 bags, no rosbag2), offline re-evaluation."""

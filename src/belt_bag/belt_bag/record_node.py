@@ -1,0 +1,302 @@
+"""belt_record: record topics of the graph into a rosbag2-compatible MCAP bag (no rosbag2 needed).
+
+Generic serialized subscriptions (``raw=True``, the type class found by name), QoS matched to
+the publishers' offered QoS, periodic graph polling for topics that appear later. The DDS
+callback only queues the bytes; a writer thread owns the :class:`belt_core.bagio.BagWriter`
+(compression and file I/O off the executor). SIGINT/SIGTERM: the queue is drained, the file
+finished (summary, indexes, metadata) and counts per topic are logged. SIGKILL: everything up to
+the last written chunk survives (at most ``chunk_duration`` s or ``chunk_size`` bytes lost).
+
+    belt_record --ros-args -p output:=bags/run1 -p topics:="['/belt/joint_state']"
+"""
+
+import collections
+import importlib
+import re
+import sys
+import threading
+import time
+
+from belt_core import bagio
+from belt_core import topics as names
+from rcl_interfaces.msg import ParameterDescriptor
+import rclpy
+from rclpy.event_handler import SubscriptionEventCallbacks
+from rclpy.executors import ExternalShutdownException
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy
+from rclpy.qos import HistoryPolicy
+from rclpy.qos import QoSProfile
+from rclpy.qos import ReliabilityPolicy
+
+_INF_NS = (1 << 63) - 1
+
+PARAMS = {
+    # name: (default, description)
+    'output': ('', 'bag directory (rosbag2 layout) or a .mcap file path; '
+                   "'' = bags/belt_<date>_<time>"),
+    'topics': ([''], "topics to record (absolute or relative names); [''] = every topic"),
+    'regex': ('', 'record only topics matching this regular expression (re.search)'),
+    'exclude_regex': ('', 'do not record topics matching this regular expression'),
+    'include_hidden': (False, 'also record hidden topics (a name token starting with _)'),
+    'discovery_period': (0.5, 's between graph polls for new topics'),
+    'chunk_size': (1 << 20, 'bytes of uncompressed data per MCAP chunk'),
+    'chunk_duration': (1.0, 's: a chunk is written at the latest this long after it opened '
+                            '(bound on loss if killed)'),
+    'compression': ('zstd', 'chunk compression: zstd, lz4 or none'),
+    'split_size': (0, 'bytes per file before a new file starts (0 = no split)'),
+    'split_duration': (0.0, 's per file before a new file starts (0 = no split)'),
+    'queue_depth': (1000, 'KEEP_LAST depth of each subscription'),
+    'max_backlog': (200000, 'messages queued for the writer before new ones are dropped'),
+}
+
+
+def _duration(d):
+    ns = d.nanoseconds
+    if ns <= 0 or ns >= _INF_NS or ns >= 0x7FFFFFFF * 10**9:
+        return dict(bagio.qos_profile()['deadline'])
+    return {'sec': ns // 10**9, 'nsec': ns % 10**9}
+
+
+def _enum_name(value):
+    return value.name.lower() if hasattr(value, 'name') else str(value)
+
+
+def offered_qos(endpoint_qos):
+    """rclpy QoSProfile of a discovered publisher -> rosbag2 v9 profile dict."""
+    q = endpoint_qos
+    return bagio.qos_profile(
+        history=_enum_name(HistoryPolicy(q.history)), depth=q.depth,
+        reliability=_enum_name(ReliabilityPolicy(q.reliability)),
+        durability=_enum_name(DurabilityPolicy(q.durability)),
+        deadline=_duration(q.deadline), lifespan=_duration(q.lifespan),
+        liveliness=_enum_name(q.liveliness),
+        liveliness_lease_duration=_duration(q.liveliness_lease_duration),
+        avoid_ros_namespace_conventions=bool(q.avoid_ros_namespace_conventions))
+
+
+def request_qos(offered, depth):
+    """A subscription QoS compatible with every offered profile (rosbag2's adaptation)."""
+    reliable = bool(offered) and all(p['reliability'] == 'reliable' for p in offered)
+    latched = bool(offered) and all(p['durability'] == 'transient_local' for p in offered)
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST, depth=depth,
+        reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+        durability=(DurabilityPolicy.TRANSIENT_LOCAL if latched
+                    else DurabilityPolicy.VOLATILE))
+
+
+def message_class(msgtype):
+    """Python class of 'pkg/msg/Type' (or pkg/srv, pkg/action) through importlib."""
+    pkg, sub, name = bagio.normalize_type(msgtype).split('/')
+    module = importlib.import_module(f'{pkg}.{sub}')
+    return getattr(module, name)
+
+
+def is_hidden(topic):
+    return any(tok.startswith('_') for tok in topic.split('/') if tok)
+
+
+class _Stats:
+    __slots__ = ('received', 'dropped', 'lost', 'gaps', 'last_seq', 'single_pub')
+
+    def __init__(self):
+        self.received = 0
+        self.dropped = 0  # backlog full (ours)
+        self.lost = 0  # DDS message_lost events
+        self.gaps = 0  # publication sequence gaps (single-publisher topics)
+        self.last_seq = None
+        self.single_pub = False
+
+
+class Recorder(Node):
+    """Subscribes to the selected topics and hands serialized messages to a writer thread."""
+
+    def __init__(self, **kwargs):
+        super().__init__(names.RECORD_NODE, **kwargs)
+        for name, (default, desc) in PARAMS.items():
+            self.declare_parameter(name, default, ParameterDescriptor(
+                description=desc, read_only=True))
+        p = {name: self.get_parameter(name).value for name in PARAMS}
+        self.cfg = p
+        self._wanted = {self._resolve(t) for t in p['topics'] if t}
+        try:
+            self._regex = re.compile(p['regex']) if p['regex'] else None
+            self._exclude = re.compile(p['exclude_regex']) if p['exclude_regex'] else None
+        except re.error as exc:
+            raise bagio.BagError(f'bad regex: {exc}') from None
+        output = p['output'] or time.strftime('bags/belt_%Y%m%d_%H%M%S')
+        self.writer = bagio.BagWriter(
+            output, chunk_size=p['chunk_size'], chunk_duration=p['chunk_duration'],
+            compression=p['compression'], split_size=p['split_size'],
+            split_duration=p['split_duration'])
+        self.stats = {}
+        self._subs = {}
+        self._skipped = set()
+        self._queue = collections.deque()
+        self._stop = threading.Event()
+        self._error = None
+        self._thread = threading.Thread(target=self._write_loop, name='bag_writer', daemon=True)
+        self._thread.start()
+        self.get_logger().info(f'recording to {self.writer.path} (chunks of '
+                               f'{p["chunk_size"]} B or {p["chunk_duration"]} s, '
+                               f'{p["compression"]})')
+        self._discover()
+        self.create_timer(p['discovery_period'], self._discover)
+
+    def _resolve(self, topic):
+        try:
+            return self.resolve_topic_name(topic)
+        except Exception:  # noqa: B902 - older rclpy without resolve_topic_name
+            return topic if topic.startswith('/') else '/' + topic
+
+    def _selected(self, topic):
+        if self._wanted and topic not in self._wanted:
+            return False
+        if not self._wanted and not self.cfg['include_hidden'] and is_hidden(topic):
+            return False
+        if self._regex and not self._regex.search(topic):
+            return False
+        if self._exclude and self._exclude.search(topic):
+            return False
+        return True
+
+    def _discover(self):
+        for topic, types in self.get_topic_names_and_types():
+            if topic in self._subs or topic in self._skipped or not self._selected(topic):
+                continue
+            pubs = self.get_publishers_info_by_topic(topic)
+            if not pubs:
+                continue  # subscribers only: wait until someone publishes
+            if len(types) != 1:
+                self.get_logger().warn(f'not recording {topic}: several types {types}')
+                self._skipped.add(topic)
+                continue
+            msgtype = types[0]
+            try:
+                cls = message_class(msgtype)
+            except (ImportError, AttributeError, bagio.BagError) as exc:
+                self.get_logger().warn(f'not recording {topic}: type {msgtype} not importable '
+                                       f'({exc})')
+                self._skipped.add(topic)
+                continue
+            offered = [offered_qos(e.qos_profile) for e in pubs]
+            qos = request_qos(offered, self.cfg['queue_depth'])
+            stats = self.stats[topic] = _Stats()
+            stats.single_pub = len(pubs) == 1
+            self._queue.append(('topic', topic, msgtype, offered))
+            self._subs[topic] = self.create_subscription(
+                cls, topic, self._make_callback(topic, stats), qos, raw=True,
+                event_callbacks=SubscriptionEventCallbacks(
+                    message_lost=self._make_lost(stats), use_default_callbacks=False))
+            self.get_logger().info(
+                f'recording {topic} [{msgtype}] {qos.reliability.name.lower()}/'
+                f'{qos.durability.name.lower()} ({len(pubs)} publisher(s))')
+        for topic, stats in self.stats.items():  # gap counting only with one publisher
+            if stats.single_pub and self.count_publishers(topic) > 1:
+                stats.single_pub = False
+
+    def _make_callback(self, topic, stats):
+        queue = self._queue
+        clock = self.get_clock()
+        limit = self.cfg['max_backlog']
+
+        def callback(data, info):
+            now = clock.now().nanoseconds
+            stats.received += 1
+            seq = info.get('publication_sequence_number') if stats.single_pub else None
+            if seq:
+                if stats.last_seq is not None and seq > stats.last_seq + 1:
+                    stats.gaps += seq - stats.last_seq - 1
+                stats.last_seq = seq
+            if len(queue) >= limit:
+                stats.dropped += 1
+                return
+            queue.append((topic, data, now))
+        return callback
+
+    @staticmethod
+    def _make_lost(stats):
+        def on_lost(info):
+            stats.lost += info.total_count_change
+        return on_lost
+
+    def _write_loop(self):
+        queue = self._queue
+        writer = self.writer
+        try:
+            while True:
+                try:
+                    item = queue.popleft()
+                except IndexError:
+                    if self._stop.is_set():
+                        return
+                    writer.tick()
+                    time.sleep(0.002)
+                    continue
+                if item[0] == 'topic':
+                    writer.add_topic(item[1], item[2], item[3])
+                else:
+                    writer.write(item[0], item[1], item[2])
+        except Exception as exc:  # noqa: B902 - reported by finish(), never silently lost
+            self._error = exc
+
+    @property
+    def backlog(self):
+        return len(self._queue)
+
+    def finish(self):
+        """Drain the queue, finish the bag, return the lines of the summary."""
+        self._stop.set()
+        self._thread.join()
+        if self._error is None:
+            self.writer.close()
+        lines = [f'bag {self.writer.path}: {sum(t.count for t in self.writer.topics.values())}'
+                 f' messages in {len(self.writer.files)} file(s)']
+        if self._error is not None:
+            lines.append(f'writer failed: {self._error}')
+        total_drop = 0
+        for topic in sorted(self.stats):
+            s = self.stats[topic]
+            t = self.writer.topics.get(topic)
+            drops = s.dropped + s.lost + s.gaps
+            total_drop += drops
+            lines.append(f'  {topic}: {t.count if t else 0} recorded, {drops} dropped '
+                         f'(backlog {s.dropped}, lost {s.lost}, sequence gaps {s.gaps})')
+        lines.append(f'dropped total: {total_drop}')
+        return lines
+
+
+def main(args=None):
+    rclpy.init(args=args)
+    node = None
+    code = 0
+    try:
+        node = Recorder()
+    except bagio.BagError as exc:
+        sys.stderr.write(f'belt_record: error: {exc}\n')
+        rclpy.try_shutdown()
+        return 2
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    try:
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        # The summary is the result of the run; printed, because the context (and /rosout)
+        # is already down when a signal stopped the spin.
+        lines = node.finish()
+        sys.stdout.write('\n'.join(lines) + '\n')
+        sys.stdout.flush()
+        if node._error is not None:
+            code = 1
+        executor.shutdown(timeout_sec=1.0)
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+if __name__ == '__main__':
+    sys.exit(main())
