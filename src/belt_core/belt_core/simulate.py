@@ -1,0 +1,172 @@
+"""Headless closed loop: one plant, one controller, decoupled rates, arrays out.
+
+The plant is ``belt_core.plant.PlantSim``, the same class the ROS plant node steps, so a plant
+node in lockstep mode reproduces ``simulate`` sample by sample if it follows the loop of
+``simulate``'s docstring.
+"""
+
+from dataclasses import dataclass
+from dataclasses import field
+import math
+from typing import Optional
+
+import numpy as np
+
+from belt_core.controller import Reference
+from belt_core.controller import SAFE_TORQUE
+from belt_core.model import ALPHA
+from belt_core.plant import PlantSim
+from belt_core.scenario import ticks_per
+
+
+@dataclass
+class SimResult:
+    """Arrays of one run. Plant samples k = 0..K-1, control steps j = 0..J-1."""
+
+    t: np.ndarray  # s, (K,) plant sample times t_k = k * plant_dt
+    x: np.ndarray  # (K, 2) true state [alpha, alpha_dot] at t_k
+    u: np.ndarray  # N*m, (K,) torque applied on [t_k, t_k+1); u[K-1] = the one still held
+    t_ctrl: np.ndarray  # s, (J,) control instants
+    x_meas: np.ndarray  # (J, 2) measured state the controller saw (true state + noise)
+    u_cmd: np.ndarray  # N*m, (J,) command returned by the controller
+    du: np.ndarray  # N*m, (J,) the controller's reported du (u_cmd - u_prev)
+    status: np.ndarray  # (J,) str, ControlResult.status
+    source: np.ndarray  # (J,) str, ControlResult.source
+    solve_time: np.ndarray  # s, (J,) wall time of compute() (not a timing claim)
+    iterations: np.ndarray  # (J,) int, solver iterations (0 for explicit laws)
+    slack: np.ndarray  # (J,) largest soft-constraint violation of the plan
+    scenario: object = None  # the Scenario
+    controller: dict = field(default_factory=dict)  # kind, preset, ts, params
+    ctrl_ts: Optional[float] = None  # s, controller sample time (None: open loop)
+
+    def as_arrays(self):
+        """Dict of the numeric/str arrays (what ``numpy.savez`` writes)."""
+        names = ('t', 'x', 'u', 't_ctrl', 'x_meas', 'u_cmd', 'du', 'status', 'source',
+                 'solve_time', 'iterations', 'slack')
+        return {n: getattr(self, n) for n in names}
+
+
+def describe_controller(controller, ctrl_ts=None):
+    """Plain dict naming the controller: kind, preset, ts and its params (if any)."""
+    if controller is None:
+        return {'kind': 'open_loop', 'preset': '', 'ts': None, 'params': {}}
+    params = getattr(controller, 'params', None)
+    if params is not None and hasattr(params, 'as_dict'):
+        pdict = params.as_dict()
+    elif params is not None and hasattr(params, '__dataclass_fields__'):
+        pdict = {k: getattr(params, k) for k in params.__dataclass_fields__}
+    else:
+        pdict = {}
+    pdict = {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in pdict.items()}
+    return {
+        'kind': getattr(controller, 'name', type(controller).__name__),
+        'preset': getattr(controller, 'preset', ''),
+        'ts': ctrl_ts,
+        'params': pdict,
+    }
+
+
+def controller_ts(controller, ctrl_ts=None):
+    """The control sample time: the controller's ``params.ts``, or ``ctrl_ts`` if it has none."""
+    params = getattr(controller, 'params', None)
+    own = getattr(params, 'ts', None) if params is not None else None
+    if own is not None and ctrl_ts is not None and not math.isclose(own, ctrl_ts, rel_tol=1e-12):
+        raise ValueError(f'ctrl_ts={ctrl_ts!r} is invalid: the controller was designed for '
+                         f'ts = {own!r} s (build it with that ts instead)')
+    ts = own if own is not None else ctrl_ts
+    if ts is None:
+        raise ValueError('ctrl_ts is required: the controller has no params.ts')
+    return float(ts)
+
+
+def simulate(scenario, controller=None, ctrl_ts=None):
+    """Run ``scenario`` in closed loop with ``controller`` (None: open loop, u = 0).
+
+    Rates: the plant ticks every ``scenario.plant_dt`` (RK4, ``scenario.substeps`` steps per
+    tick, disturbance evaluated inside the tick); the controller runs every ``Ts`` =
+    ``controller.params.ts`` (or ``ctrl_ts`` for a controller without params), which must be an
+    integer multiple ``m`` of plant_dt (else ``ValueError`` naming ``ctrl_ts``). The loop is,
+    exactly (a lockstep ROS plant node must do the same):
+
+        plant = PlantSim(plant params, x0, plant_dt, substeps, disturbance, noise,
+                         rng=numpy.random.default_rng(seed))   # plant.u = 0 (u_{-1} = 0)
+        controller.reset(plant.u)
+        u_hold = 0
+        for k in 0 .. K-2:                        # K = duration/plant_dt + 1 samples
+            if k % m == 0:                        # control instant t_k = k*plant_dt
+                y = plant.measure()               # true x_k + noise (one rng draw of 2 normals
+                                                  #  per control instant, only if noise != 0)
+                ref = scenario.reference          # with load_torque = disturbance.load_torque(t_k)
+                                                  #  if scenario.feed_forward_load
+                res = controller.compute(t_k, y, plant.u, ref)   # u_prev = torque applied
+                u_hold = res.u                    #  during the last tick (actuator's effort)
+            plant.step(u_hold)                    # actuator saturates/sanitises, RK4 over tick
+            # recorded: u[k] = plant.u (applied on [t_k, t_k+1)), x[k+1] = plant.x
+
+    So the command computed from the measurement at t_k acts from t_k on (no computation
+    delay) and is held for m plant ticks. Open loop: no control steps, u = 0 throughout. The
+    final sample's u[K-1] repeats the last applied torque (the hold continues).
+    """
+    sc = scenario
+    n_ticks = sc.n_ticks
+    if controller is not None:
+        ts = controller_ts(controller, ctrl_ts)
+        m = ticks_per(ts, sc.plant_dt, 'ctrl_ts')
+    else:
+        ts = None
+        m = 0
+    rng = np.random.default_rng(sc.seed)
+    plant = PlantSim(sc.plant, np.array(sc.x0), sc.plant_dt, sc.substeps, sc.disturbance,
+                     sc.noise, rng=rng)
+    n_ctrl = 0 if controller is None else (n_ticks - 1) // m + 1
+    t = np.arange(n_ticks + 1) * sc.plant_dt
+    x = np.empty((n_ticks + 1, 2))
+    u = np.empty(n_ticks + 1)
+    x[0] = plant.x
+    t_ctrl = np.empty(n_ctrl)
+    x_meas = np.empty((n_ctrl, 2))
+    u_cmd = np.empty(n_ctrl)
+    du = np.empty(n_ctrl)
+    status = []
+    source = []
+    solve_time = np.empty(n_ctrl)
+    iterations = np.zeros(n_ctrl, dtype=np.int64)
+    slack = np.empty(n_ctrl)
+    ref = sc.reference
+    if controller is not None:
+        controller.reset(plant.u)
+    u_hold = SAFE_TORQUE
+    j = 0
+    for k in range(n_ticks):
+        if controller is not None and k % m == 0:
+            tk = plant.t
+            y = plant.measure()
+            if sc.feed_forward_load:
+                ref = Reference(alpha=sc.reference.alpha,
+                                load_torque=sc.disturbance.load_torque(tk))
+            res = controller.compute(tk, y, plant.u, ref)
+            u_hold = res.u
+            t_ctrl[j] = tk
+            x_meas[j] = y
+            u_cmd[j] = res.u
+            du[j] = res.du
+            status.append(res.status)
+            source.append(res.source)
+            solve_time[j] = res.solve_time
+            iterations[j] = res.iterations
+            slack[j] = res.slack
+            j += 1
+        plant.step(u_hold)
+        u[k] = plant.u
+        x[k + 1] = plant.x
+    u[n_ticks] = plant.u
+    return SimResult(
+        t=t, x=x, u=u, t_ctrl=t_ctrl, x_meas=x_meas, u_cmd=u_cmd, du=du,
+        status=np.array(status, dtype=str), source=np.array(source, dtype=str),
+        solve_time=solve_time, iterations=iterations, slack=slack, scenario=sc,
+        controller=describe_controller(controller, ts), ctrl_ts=ts)
+
+
+def final_error(result, alpha_ref=0.0):
+    """|alpha(T) - alpha_ref| of a result, rad (a quick check for tests and reports)."""
+    return abs(float(result.x[-1, ALPHA]) - alpha_ref)
