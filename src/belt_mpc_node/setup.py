@@ -18,7 +18,10 @@ setup(
     zip_safe=True,
     maintainer='beltdrive maintainers',
     maintainer_email='maintainers@beltdrive.invalid',
-    description='MPC controller node (belt_mpc): successive-linearisation MPC on OSQP, as a lifecycle node.',
+    description=(
+        'MPC controller node (belt_mpc): successive-linearisation MPC on OSQP, as a '
+        'lifecycle node.'
+    ),
     license='Apache-2.0',
     entry_points={
         'console_scripts': [

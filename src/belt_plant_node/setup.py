@@ -18,7 +18,10 @@ setup(
     zip_safe=True,
     maintainer='beltdrive maintainers',
     maintainer_email='maintainers@beltdrive.invalid',
-    description='Belt-drive plant simulator node (belt_plant): integrates the torsion model in real time and publishes the joint state.',
+    description=(
+        'Belt-drive plant simulator node (belt_plant): integrates the torsion model in '
+        'real time and publishes the joint state.'
+    ),
     license='Apache-2.0',
     entry_points={
         'console_scripts': [

@@ -18,7 +18,10 @@ setup(
     zip_safe=True,
     maintainer='beltdrive maintainers',
     maintainer_email='maintainers@beltdrive.invalid',
-    description='rclpy helpers shared by the beltdrive nodes: QoS profiles, parameter bridging, diagnostics, the lifecycle controller-node base.',
+    description=(
+        'rclpy helpers shared by the beltdrive nodes: QoS profiles, parameter bridging, '
+        'diagnostics, the lifecycle controller-node base.'
+    ),
     license='Apache-2.0',
     entry_points={
         'console_scripts': [

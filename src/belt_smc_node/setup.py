@@ -18,7 +18,10 @@ setup(
     zip_safe=True,
     maintainer='beltdrive maintainers',
     maintainer_email='maintainers@beltdrive.invalid',
-    description='Sliding-mode controller node (belt_smc), the baseline of the paper, as a lifecycle node.',
+    description=(
+        'Sliding-mode controller node (belt_smc), the baseline of the paper, as a '
+        'lifecycle node.'
+    ),
     license='Apache-2.0',
     entry_points={
         'console_scripts': [

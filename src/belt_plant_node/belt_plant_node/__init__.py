@@ -1,1 +1,4 @@
-"""Belt-drive plant simulator node (belt_plant): integrates the torsion model in real time and publishes the joint state."""
+"""Belt-drive plant simulator node (belt_plant).
+
+Integrates the torsion model in real time (or lockstep) and publishes the joint state.
+"""

@@ -1,1 +1,4 @@
-"""rclpy helpers shared by the beltdrive nodes: QoS profiles, parameter bridging, diagnostics, the lifecycle controller-node base."""
+"""rclpy helpers shared by the beltdrive nodes.
+
+QoS profiles, parameter bridging, diagnostics, the lifecycle controller-node base.
+"""

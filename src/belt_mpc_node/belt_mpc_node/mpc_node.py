@@ -1,0 +1,51 @@
+"""belt_mpc: the MPC (belt_core.mpc.MpcController on OSQP) as a lifecycle node.
+
+All behaviour lives in ``belt_ros.controller_node.ControllerNode``; this module only names the
+controller, its default rate (100 Hz: model.md Ts = 10 ms) and describes its parameters.
+"""
+
+from belt_core import topics
+from belt_ros.controller_node import ControllerNode
+from belt_ros.controller_node import run
+
+# field -> (description with unit, low, high); defaults come from belt_core.mpc presets.
+MPC_TUNING = {
+    'horizon': ('Prediction horizon N, samples (rebuilds the QP).', 1, 1000),
+    'q_alpha': ('Stage weight on alpha - alpha_ref, 1/rad^2.', 0.0, None),
+    'q_alpha_dot': ('Stage weight on alpha_dot, s^2/rad^2.', 0.0, None),
+    'terminal': ('Terminal cost: weights (f_alpha, f_alpha_dot) or riccati (DARE).',),
+    'f_alpha': ('Terminal weight on alpha (terminal=weights), 1/rad^2.', 0.0, None),
+    'f_alpha_dot': ('Terminal weight on alpha_dot (terminal=weights), s^2/rad^2.', 0.0, None),
+    'r_du': ('Weight on each delta-u, 1/(N*m)^2.', 0.0, None),
+    'alpha_max': ('Soft bound |alpha| <= alpha_max, rad.', 0.0, None),
+    'alpha_dot_max': ('Soft bound |alpha_dot| <= alpha_dot_max, rad/s.', 0.0, None),
+    'du_max': ('Hard bound on |delta-u| per sample, N*m.', 0.0, None),
+    'soft_penalty': ('Penalty rho on the soft-constraint slacks.', 0.0, None),
+    'discretization': ('Discretisation of the prediction model: zoh or euler.',),
+    'linearization': ('Linearise about the current state (paper) or along the shifted plan '
+                      '(trajectory).',),
+    'eps_abs': ('OSQP absolute tolerance.', 0.0, None),
+    'eps_rel': ('OSQP relative tolerance.', 0.0, None),
+    'max_iter': ('OSQP iteration limit.', 1, 1000000000),
+    'time_limit': ('OSQP time limit per solve, s (0.0: none; <= ts).', 0.0, None),
+    'polishing': ('OSQP solution polishing.',),
+    'warm_start': ('OSQP warm start from the previous solution.',),
+}
+
+
+class MpcNode(ControllerNode):
+    """belt_mpc."""
+
+    kind = 'mpc'
+    node_name = topics.MPC_NODE
+    default_rate_hz = 100.0
+    default_preset = 'paper'
+    tuning_table = MPC_TUNING
+
+
+def main(args=None):
+    run(MpcNode, args)
+
+
+if __name__ == '__main__':
+    main()

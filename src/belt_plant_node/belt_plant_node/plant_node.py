@@ -1,0 +1,459 @@
+"""belt_plant: the belt joint simulated in real time (or in lockstep), as a ROS 2 node.
+
+Thin shell around ``belt_core.plant.PlantSim`` (the class ``belt_core.simulate`` uses):
+
+- every tick (``rate_hz``, default 1 kHz) it steps the plant by dt = 1/rate_hz with the torque
+  of the active controller held over the tick, then publishes ``sensor_msgs/JointState`` on
+  ``belt/joint_state``: position = alpha (rad), velocity = alpha_dot (rad/s), effort = the
+  torque actually applied over the tick that ended at the stamp (N*m), stamped at the sample
+  instant;
+- it listens to ``belt/<c>/torque_cmd`` of every controller c (``WrenchStamped``, torque.z)
+  and applies the one named by ``active_controller`` (``mpc`` | ``smc`` | ``none``); a change
+  takes effect at the next tick;
+- watchdog: an active command whose stamp is older than ``command_timeout`` (or none at all)
+  is replaced by SAFE_TORQUE; /diagnostics says so; fresh commands restore control by
+  themselves.
+
+Time base: without sim time the stamps are ``origin + k*dt`` on the node clock (origin = the
+node clock at start) and the plant catches up missed timer ticks so it stays locked to wall
+time. With ``publish_clock`` the plant is the time source: stamps are the simulation time
+k*dt and /clock carries it.
+
+Lockstep (``lockstep: true``, implies publish_clock): no wall timer paces the plant. It runs
+tick after tick as fast as it can and, at each control instant (every rate_hz/control_rate_hz
+ticks), publishes the state and waits until the active controller's command stamped with that
+state's stamp arrives; that command is then held for the control period. This is exactly the
+loop of ``belt_core.simulate.simulate``, so a lockstep run reproduces it. Controllers in
+lockstep compute on the arrival of a state whose stamp is one of their control instants
+instead of on their timer. While waiting, the plant republishes the state every 0.1 s (wall)
+so a controller that starts late still gets it; sim time does not advance meanwhile.
+"""
+
+from dataclasses import dataclass
+import math
+import time
+
+from belt_core import topics
+from belt_core.controller import SAFE_TORQUE
+from belt_core.disturbance import Disturbance
+from belt_core.disturbance import MeasurementNoise
+from belt_core.model import ALPHA
+from belt_core.model import ALPHA_DOT
+from belt_core.params import check_finite
+from belt_core.params import check_positive
+from belt_core.params import ParameterError
+from belt_core.params import PlantParams
+from belt_core.plant import PlantSim
+from belt_core.scenario import PAPER_X0
+from belt_core.scenario import ticks_per
+from belt_ros import diagnostics
+from belt_ros import qos
+from belt_ros.controller_node import EXECUTORS
+from belt_ros.controller_node import make_executor
+from belt_ros.params import build_plant_params
+from belt_ros.params import check_choices
+from belt_ros.params import field_values
+from belt_ros.params import model_specs
+from belt_ros.params import model_summary
+from belt_ros.params import ParameterBridge
+from belt_ros.params import ParamSpec
+from belt_ros.params import spec_from_field
+from builtin_interfaces.msg import Time
+from geometry_msgs.msg import WrenchStamped
+import numpy as np
+import rclpy
+from rclpy._rclpy_pybind11 import RCLError
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_srvs.srv import Trigger
+
+ACTIVE_CHOICES = tuple(topics.CONTROLLERS) + (topics.OPEN_LOOP,)
+MAX_CATCH_UP = 50  # ticks stepped in one timer callback before the plant resyncs to wall time
+LOCKSTEP_BUDGET = 500  # ticks advanced per callback in lockstep before yielding the executor
+LOCKSTEP_REPUBLISH = 0.1  # s (wall), republish period of the awaited state in lockstep
+
+
+@dataclass(frozen=True)
+class PlantConfig:
+    """Everything the plant node runs with (built and validated from its parameters)."""
+
+    plant: PlantParams
+    plant_set: str
+    rate_hz: float  # Hz
+    substeps: int
+    active_controller: str
+    command_timeout: float  # s
+    disturbance: Disturbance
+    noise: MeasurementNoise
+    noise_seed: int
+    x0: tuple  # (rad, rad/s)
+    publish_clock: bool
+    lockstep: bool
+    control_rate_hz: float  # Hz, control instants in lockstep
+    lockstep_duration: float  # s of sim time after which lockstep stops (0: never)
+    diagnostics_period: float  # s
+
+    @property
+    def dt(self):
+        return 1.0 / self.rate_hz
+
+    @property
+    def control_ticks(self):
+        return ticks_per(1.0 / self.control_rate_hz, self.dt, 'control_rate_hz',
+                         'the plant period 1/rate_hz')
+
+
+def plant_specs():
+    """The plant node's parameters (defaults from the core dataclasses)."""
+    dist = Disturbance()
+    noise = MeasurementNoise()
+    return model_specs() + [
+        ParamSpec('rate_hz', 1000.0, 'Plant tick rate, Hz (dt = 1/rate_hz).', 1.0, 20000.0,
+                  read_only=True),
+        ParamSpec('substeps', 10, 'RK4 sub-steps per plant tick.', 1, 1000, read_only=True),
+        ParamSpec('active_controller', 'mpc', 'Controller whose command is applied (none: '
+                  'open loop, safe torque); takes effect at the next tick.',
+                  choices=ACTIVE_CHOICES),
+        ParamSpec('command_timeout', 0.05, 'Watchdog: an active command older than this '
+                  '(by stamp) is replaced by the safe torque, s.', 1e-4, 10.0),
+        spec_from_field(dist, 'load_step_torque', 'Load-torque step on the driven pulley, '
+                        'N*m.'),
+        spec_from_field(dist, 'load_step_time', 'Time of the load step (plant time), s.',
+                        0.0, None),
+        spec_from_field(dist, 'drive_sine_amplitude', 'Drive-torque ripple amplitude, N*m.'),
+        spec_from_field(dist, 'drive_sine_frequency', 'Drive-torque ripple frequency, Hz.',
+                        0.0, None),
+        spec_from_field(dist, 'drive_sine_phase', 'Drive-torque ripple phase, rad.'),
+        spec_from_field(noise, 'alpha_std', 'Measurement noise std of alpha, rad.', 0.0, None),
+        spec_from_field(noise, 'alpha_dot_std', 'Measurement noise std of alpha_dot, rad/s.',
+                        0.0, None),
+        ParamSpec('noise_seed', 0, 'Seed of the noise Generator.', 0, 2 ** 31 - 1,
+                  read_only=True),
+        ParamSpec('initial_alpha', float(PAPER_X0[0]), 'Initial (and reset) alpha, rad.'),
+        ParamSpec('initial_alpha_dot', float(PAPER_X0[1]), 'Initial (and reset) alpha_dot, '
+                  'rad/s.'),
+        ParamSpec('publish_clock', False, 'Publish /clock with the simulation time (other '
+                  'nodes then run with use_sim_time).', read_only=True),
+        ParamSpec('lockstep', False, 'Deterministic lockstep: advance to the next control '
+                  'instant only when the active command for the current one has arrived '
+                  '(implies publish_clock).', read_only=True),
+        ParamSpec('control_rate_hz', 100.0, 'Control rate the plant waits for in lockstep, '
+                  'Hz (rate_hz must be an integer multiple).', 0.01, 20000.0, read_only=True),
+        ParamSpec('lockstep_duration', 0.0, 'Lockstep stops advancing at this sim time, s '
+                  '(0.0: never).', 0.0, None, read_only=True),
+        ParamSpec('diagnostics_period', 1.0, 'Period of /diagnostics, s.', 0.05, 60.0,
+                  read_only=True),
+        ParamSpec('executor', 'single_threaded', 'rclpy executor of main().', read_only=True,
+                  choices=EXECUTORS),
+    ]
+
+
+def build_config(values):
+    """PlantConfig from a parameter dict (raises ParameterError naming the field)."""
+    specs = plant_specs()
+    check_choices(values, [s for s in specs if s.choices])
+    plant = build_plant_params(values)
+    check_positive('rate_hz', values['rate_hz'])
+    check_positive('command_timeout', values['command_timeout'])
+    x0 = (check_finite('initial_alpha', values['initial_alpha']),
+          check_finite('initial_alpha_dot', values['initial_alpha_dot']))
+    cfg = PlantConfig(
+        plant=plant,
+        plant_set=values['plant_set'],
+        rate_hz=float(values['rate_hz']),
+        substeps=int(values['substeps']),
+        active_controller=values['active_controller'],
+        command_timeout=float(values['command_timeout']),
+        disturbance=Disturbance(**field_values(values, Disturbance, specs)),
+        noise=MeasurementNoise(**field_values(values, MeasurementNoise, specs)),
+        noise_seed=int(values['noise_seed']),
+        x0=x0,
+        publish_clock=bool(values['publish_clock']) or bool(values['lockstep']),
+        lockstep=bool(values['lockstep']),
+        control_rate_hz=float(values['control_rate_hz']),
+        lockstep_duration=float(values['lockstep_duration']),
+        diagnostics_period=float(values['diagnostics_period']),
+    )
+    if abs(cfg.dt * 1e9 - round(cfg.dt * 1e9)) > 1e-3:
+        raise ParameterError('rate_hz', cfg.rate_hz, 'such that 1/rate_hz is a whole number '
+                             'of nanoseconds')
+    if cfg.lockstep:
+        _ = cfg.control_ticks  # raises unless rate_hz is a multiple of control_rate_hz
+    return cfg
+
+
+@dataclass
+class _Command:
+    stamp_ns: int  # stamp of the state the command was computed from
+    u: float  # N*m
+    received: float  # monotonic s
+
+
+class PlantNode(Node):
+    """The plant simulator node."""
+
+    def __init__(self, **kwargs):
+        super().__init__(topics.PLANT_NODE, **kwargs)
+        self.bridge = ParameterBridge(self, plant_specs(), build_config)
+        self.cfg = self.bridge.config
+        cfg = self.cfg
+        self.dt_ns = int(round(cfg.dt * 1e9))
+        self.sim = PlantSim(cfg.plant, np.array(cfg.x0), cfg.dt, cfg.substeps,
+                            cfg.disturbance, cfg.noise,
+                            rng=np.random.default_rng(cfg.noise_seed))
+        self.ticks = 0  # plant ticks since start (never reset: time is monotonic)
+        self.origin_ns = 0 if cfg.publish_clock else self.get_clock().now().nanoseconds
+        self.commands = {c: None for c in topics.CONTROLLERS}
+        self.received = {c: 0 for c in topics.CONTROLLERS}
+        self.active = cfg.active_controller
+        self.source = 'safe'  # what the last tick applied: a controller name or 'safe'
+        self.watchdog_tripped = False
+        self.watchdog_trips = 0
+        self.swaps = 0
+        self.resets = 0
+        self.u_hold = SAFE_TORQUE  # lockstep: command held over the control period
+
+        self.state_pub = self.create_publisher(JointState, topics.JOINT_STATE,
+                                               qos.copy_of(qos.STATE_QOS),
+                                               qos_overriding_options=qos.publisher_options())
+        self.clock_pub = (self.create_publisher(Clock, topics.CLOCK, qos.CLOCK_QOS)
+                          if cfg.publish_clock else None)
+        self.diag_pub = self.create_publisher(diagnostics.DiagnosticArray, topics.DIAGNOSTICS,
+                                              qos.DIAGNOSTICS_QOS)
+        self.cmd_subs = [
+            self.create_subscription(WrenchStamped, topics.torque_cmd(c),
+                                     lambda msg, c=c: self._on_command(c, msg),
+                                     qos.COMMAND_QOS)
+            for c in topics.CONTROLLERS]
+        self.reset_srv = self.create_service(Trigger, topics.RESET_SERVICE, self._on_reset)
+        self.stats = diagnostics.LoopStats(cfg.dt)
+        self.diag_timer = self.create_timer(cfg.diagnostics_period, self._publish_diagnostics)
+
+        self.get_logger().info(
+            f'belt_plant: {model_summary(cfg.plant, cfg.plant_set)}; rate {cfg.rate_hz:g} Hz, '
+            f'{cfg.substeps} RK4 substeps, active_controller={self.active}, '
+            f'command_timeout={cfg.command_timeout:g} s, x0={list(cfg.x0)}, '
+            f'publish_clock={cfg.publish_clock}, lockstep={cfg.lockstep}'
+            + (f' (control every {cfg.control_ticks} ticks)' if cfg.lockstep else ''))
+
+        self._publish_state()
+        if cfg.lockstep:
+            self._waiting_since = None
+            self._last_republish = 0.0
+            self.timer = self.create_timer(0.001, self._lockstep_poll)
+        else:
+            self._start_mono = time.monotonic()
+            self._ticks_at_start = self.ticks
+            if not cfg.publish_clock:  # stamps = wall-clock sample instants from now on
+                self.origin_ns = self.get_clock().now().nanoseconds - self.ticks * self.dt_ns
+            self.timer = self.create_timer(cfg.dt, self._on_timer)
+
+    # -- time -----------------------------------------------------------------------------
+
+    def stamp_ns(self):
+        """Stamp of the current sample (the state after ``self.ticks`` ticks), ns."""
+        return self.origin_ns + self.ticks * self.dt_ns
+
+    @staticmethod
+    def _to_msg_time(ns):
+        return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+    # -- inputs ---------------------------------------------------------------------------
+
+    def _on_command(self, controller, msg):
+        stamp_ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        self.commands[controller] = _Command(stamp_ns, float(msg.wrench.torque.z),
+                                             time.monotonic())
+        self.received[controller] += 1
+        if self.cfg.lockstep and controller == self.active:
+            self._lockstep_advance()
+
+    def _on_reset(self, request, response):
+        x0 = self.cfg.x0
+        self.sim.reset(np.array(x0), t0=self.sim.t)
+        self.u_hold = SAFE_TORQUE
+        self.resets += 1
+        self._publish_state()
+        response.success = True
+        response.message = f'reset to alpha={x0[0]:g} rad, alpha_dot={x0[1]:g} rad/s'
+        self.get_logger().info(response.message)
+        return response
+
+    def _apply_pending(self):
+        cfg = self.bridge.take()
+        if cfg is None:
+            return
+        if cfg.active_controller != self.active:
+            self.get_logger().info(f'active_controller {self.active} -> '
+                                   f'{cfg.active_controller}')
+            self.active = cfg.active_controller
+            self.swaps += 1
+        self.sim.disturbance = cfg.disturbance
+        self.sim.noise = cfg.noise
+        self.cfg = cfg
+
+    def _select(self, stamp_ns):
+        """(torque, source) for the tick starting at sample ``stamp_ns``: watchdog applied."""
+        if self.active == topics.OPEN_LOOP:
+            return SAFE_TORQUE, 'none'
+        cmd = self.commands[self.active]
+        timeout_ns = self.cfg.command_timeout * 1e9
+        if cmd is None or stamp_ns - cmd.stamp_ns > timeout_ns or not math.isfinite(cmd.u):
+            if not self.watchdog_tripped:
+                self.watchdog_tripped = True
+                self.watchdog_trips += 1
+                why = ('no command yet' if cmd is None else
+                       'non-finite command' if not math.isfinite(cmd.u) else
+                       f'command {(stamp_ns - cmd.stamp_ns) * 1e-9:.3f} s old')
+                self.get_logger().warn(
+                    f'watchdog: {why} from {self.active} (timeout '
+                    f'{self.cfg.command_timeout:g} s): applying safe torque {SAFE_TORQUE:g} N*m')
+            return SAFE_TORQUE, 'safe'
+        if self.watchdog_tripped:
+            self.watchdog_tripped = False
+            self.get_logger().info(f'watchdog: commands from {self.active} are fresh again')
+        return cmd.u, self.active
+
+    # -- real time ------------------------------------------------------------------------
+
+    def _on_timer(self):
+        start = self.stats.tick_start()
+        self._apply_pending()
+        due = self._ticks_at_start + int((time.monotonic() - self._start_mono) / self.cfg.dt)
+        n = due - self.ticks
+        if n < -1:  # the timer ran early: the plant is ahead of wall time already
+            self.stats.tick_end(start)
+            return
+        if n > MAX_CATCH_UP:
+            self.get_logger().warn(f'plant fell {n} ticks behind wall time; resyncing',
+                                   throttle_duration_sec=1.0)
+            n = 1
+            self._start_mono = time.monotonic()
+            self._ticks_at_start = self.ticks + 1
+            if not self.cfg.publish_clock:
+                self.origin_ns = (self.get_clock().now().nanoseconds
+                                  - (self.ticks + 1) * self.dt_ns)
+        for _ in range(max(1, n)):
+            u, self.source = self._select(self.stamp_ns())
+            self.sim.step(u)
+            self.ticks += 1
+        if self.clock_pub is not None:
+            self.clock_pub.publish(Clock(clock=self._to_msg_time(self.stamp_ns())))
+        self._publish_state()
+        self.stats.tick_end(start)
+
+    # -- lockstep -------------------------------------------------------------------------
+
+    def _lockstep_poll(self):
+        self._apply_pending()
+        if self._waiting_since is not None or self._lockstep_done():
+            now = time.monotonic()
+            if now - self._last_republish > LOCKSTEP_REPUBLISH:
+                self._last_republish = now
+                self._publish_state()
+            return
+        self._lockstep_advance()
+
+    def _lockstep_done(self):
+        d = self.cfg.lockstep_duration
+        return d > 0.0 and self.ticks * self.dt_ns >= round(d * 1e9)
+
+    def _lockstep_advance(self):
+        """Step until a control instant whose command is missing (or the budget is used)."""
+        m = self.cfg.control_ticks
+        for _ in range(LOCKSTEP_BUDGET):
+            if self._lockstep_done():  # hold the final state; _lockstep_poll republishes it
+                self._waiting_since = None
+                return
+            if self.active != topics.OPEN_LOOP and self.ticks % m == 0:
+                cmd = self.commands[self.active]
+                if cmd is None or cmd.stamp_ns != self.stamp_ns():
+                    if self._waiting_since is None:
+                        self._waiting_since = time.monotonic()
+                        self._last_republish = self._waiting_since
+                    return
+                self.u_hold = cmd.u
+                self.source = self.active
+            elif self.active == topics.OPEN_LOOP:
+                self.u_hold = SAFE_TORQUE
+                self.source = 'none'
+            self._waiting_since = None
+            start = self.stats.tick_start()
+            self.sim.step(self.u_hold)
+            self.ticks += 1
+            self.clock_pub.publish(Clock(clock=self._to_msg_time(self.stamp_ns())))
+            self._publish_state()
+            self.stats.tick_end(start)
+
+    # -- outputs --------------------------------------------------------------------------
+
+    def _publish_state(self):
+        y = self.sim.measure()
+        msg = JointState()
+        msg.header.stamp = self._to_msg_time(self.stamp_ns())
+        msg.name = [topics.JOINT_NAME]
+        msg.position = [float(y[ALPHA])]
+        msg.velocity = [float(y[ALPHA_DOT])]
+        msg.effort = [float(self.sim.u)]
+        self.state_pub.publish(msg)
+
+    def _publish_diagnostics(self):
+        loop = self.stats.report()
+        cfg = self.cfg
+        level = diagnostics.OK
+        message = f'running, applying {self.source}'
+        if cfg.lockstep and self._waiting_since is not None:
+            level = diagnostics.WARN
+            message = (f'lockstep: waiting {time.monotonic() - self._waiting_since:.1f} s for '
+                       f'the {self.active} command at t={self.sim.t:.3f} s')
+        elif self.watchdog_tripped:
+            level = diagnostics.ERROR
+            message = (f'watchdog: no fresh command from {self.active}, applying safe '
+                       f'torque {SAFE_TORQUE:g} N*m')
+        cmd = {f'commands_{c}': n for c, n in self.received.items()}
+        values = dict(loop)
+        values.update({
+            'active_controller': self.active,
+            'applied_source': self.source,
+            'applied_torque_nm': float(self.sim.u),
+            'watchdog_tripped': self.watchdog_tripped,
+            'watchdog_trips_total': self.watchdog_trips,
+            'command_timeout_s': cfg.command_timeout,
+            'swaps_total': self.swaps,
+            'resets_total': self.resets,
+            'sim_time_s': self.sim.t,
+            'alpha_rad': float(self.sim.x[ALPHA]),
+            'alpha_dot_rad_s': float(self.sim.x[ALPHA_DOT]),
+            'damping': f'{cfg.plant.damping} (d={cfg.plant.d:+.0f})',
+            'model': model_summary(cfg.plant, cfg.plant_set),
+            'lockstep': cfg.lockstep,
+        })
+        values.update(cmd)
+        st = diagnostics.status(f'{topics.PLANT_NODE}: loop', level, message, values,
+                                hardware_id=topics.JOINT_NAME)
+        self.diag_pub.publish(diagnostics.array(self.get_clock().now().to_msg(), [st]))
+
+
+def main(args=None):
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = PlantNode()
+        executor = make_executor(node.get_parameter('executor').value)
+        executor.add_node(node)
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except RCLError:
+        if rclpy.ok():  # a publish racing the SIGINT shutdown is not an error
+            raise
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == '__main__':
+    main()

@@ -1,0 +1,490 @@
+"""The lifecycle controller node shared by belt_mpc and belt_smc (a thin shell).
+
+A subclass names its controller ``kind`` ('mpc' | 'smc'), its node name, its default rate and
+a descriptor table for the tuning fields of its params dataclass; everything else is here.
+
+Lifecycle (rclpy.lifecycle, demos lifecycle_py/talker.py):
+- configure: build the controller with ``belt_core.controllers.make_controller`` from the
+  validated config, create the command/status publishers and the state subscription. A bad
+  config (parameters rejected at startup, or a controller that cannot be built) logs the
+  reason and returns FAILURE.
+- activate: lifecycle publishers on, then the fixed-rate timer (``rate_hz``; ts = 1/rate_hz).
+- deactivate: timer off, one SAFE_TORQUE command, publishers off.
+- cleanup / shutdown: destroy what configure made.
+``autostart`` (default true) configures and activates in ``main()`` so ``ros2 run`` works.
+
+Each tick: the latest state (JointState: alpha, alpha_dot, effort = the applied torque);
+``compute(t, x, u_prev=effort, ref)``; publish WrenchStamped (torque.z = u, stamp = the
+state's stamp) and a JSON status. Because u_prev is always the torque the plant really
+applies, whichever controller is active, both controllers run hot and a swap is bumpless.
+Missing, stale (older than ``state_timeout`` on the node clock) or non-finite state: the
+safe torque and an error status; a non-finite torque is never published.
+
+Tuning parameters (preset, weights, gains, horizon, ...) change live, validated as a whole by
+``ParameterBridge``; an accepted set is applied at the start of the next tick by rebuilding the
+controller (reset to the applied torque, so the rebuild is bumpless too). Setting ``preset``
+rewrites every tuning parameter to that preset's values (unless given in the same request).
+
+Lockstep (``lockstep: true``, used with a lockstep plant and use_sim_time): no timer; the
+node computes when a state arrives whose stamp is one of its control instants (a multiple of
+1/rate_hz), once per stamp (a republished state gets the same command again).
+"""
+
+from dataclasses import dataclass
+from dataclasses import fields
+import json
+import math
+import time
+
+from belt_core import controllers
+from belt_core import topics
+from belt_core.controller import invalid_state_result
+from belt_core.controller import Reference
+from belt_core.controller import SAFE_TORQUE
+from belt_core.controller import STATUS_FALLBACK_SAFE
+from belt_core.controller import STATUS_FALLBACK_SHIFTED
+from belt_core.params import check_finite
+from belt_core.params import check_positive
+from belt_core.params import PAPER_PLANT
+from belt_core.params import PlantParams
+from belt_ros import diagnostics
+from belt_ros import qos
+from belt_ros.params import build_plant_params
+from belt_ros.params import check_choices
+from belt_ros.params import field_values
+from belt_ros.params import model_specs
+from belt_ros.params import model_summary
+from belt_ros.params import ParameterBridge
+from belt_ros.params import ParamSpec
+from belt_ros.params import spec_from_field
+from builtin_interfaces.msg import Time
+from geometry_msgs.msg import WrenchStamped
+import numpy as np
+import rclpy
+from rclpy._rclpy_pybind11 import RCLError
+from rclpy.executors import ExternalShutdownException
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.lifecycle import LifecycleNode
+from rclpy.lifecycle import LifecycleState
+from rclpy.lifecycle import TransitionCallbackReturn
+from sensor_msgs.msg import JointState
+from std_msgs.msg import String
+
+EXECUTORS = ('single_threaded', 'events')
+STATUS_NO_STATE = 'no_state'  # node-level statuses (the core's are in belt_core.controller)
+STATUS_STALE_STATE = 'stale_state'
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """Everything a controller node runs with (built and validated from its parameters)."""
+
+    plant: PlantParams
+    plant_set: str
+    rate_hz: float  # Hz
+    state_timeout: float  # s
+    lockstep: bool
+    reference: Reference
+    preset: str
+    params: object  # MpcParams | SmcParams, with ts = 1/rate_hz
+    diagnostics_period: float  # s
+
+    @property
+    def ts(self):
+        return 1.0 / self.rate_hz
+
+
+@dataclass
+class _State:
+    stamp_ns: int
+    x: np.ndarray  # [alpha, alpha_dot]
+    effort: float  # N*m, applied torque
+    received: float  # monotonic s
+
+
+def ros_value(value, spec):
+    """A dataclass value as a ROS parameter value (None -> spec.none_value, tuple -> list)."""
+    if value is None:
+        return spec.none_value
+    if isinstance(value, tuple):
+        return list(value)
+    if isinstance(value, int) and not isinstance(value, bool) and isinstance(spec.default,
+                                                                             float):
+        return float(value)
+    return value
+
+
+class ControllerNode(LifecycleNode):
+    """Lifecycle shell around one belt_core controller. Subclasses set the class attributes."""
+
+    kind = ''  # 'mpc' | 'smc'
+    node_name = ''
+    default_rate_hz = 100.0
+    default_preset = 'paper'
+    # field -> (description with unit, low, high[, none_value]); fields not listed (but ts)
+    # are declared with a generic description.
+    tuning_table = {}
+
+    def __init__(self, **kwargs):
+        super().__init__(self.node_name, **kwargs)
+        self.controller = None
+        self.state = None
+        self.timer = None
+        self.cmd_pub = None
+        self.status_pub = None
+        self.state_sub = None
+        self._last_stamp = None
+        self._last_cmd = None
+        self._active = False
+        self.counts = diagnostics.StatusCounts()
+        self.solve_times = diagnostics.SampleWindow()
+        self.safe_commands = 0
+        self.rebuilds = 0
+        self._tuning_specs = self._make_tuning_specs()
+        self.bridge = ParameterBridge(self, self._specs(), self._build_config,
+                                      strict_declare=False, expand=self._expand_preset)
+        self.autostart = self.get_parameter('autostart').value
+        self.executor_kind = self.get_parameter('executor').value
+        self.stats = diagnostics.LoopStats(1.0 / self.get_parameter('rate_hz').value)
+        self.diag_pub = self.create_publisher(diagnostics.DiagnosticArray, topics.DIAGNOSTICS,
+                                              qos.DIAGNOSTICS_QOS)
+        self.diag_timer = self.create_timer(self.get_parameter('diagnostics_period').value,
+                                            self._publish_diagnostics)
+        if self.bridge.problem:
+            self.get_logger().error(f'invalid parameters: {self.bridge.problem} '
+                                    '(configure will fail until fixed)')
+
+    # -- parameters -----------------------------------------------------------------------
+
+    def _startup_values(self):
+        """Model values and preset as configured at startup (defaults + overrides)."""
+        overrides = getattr(self, '_parameter_overrides', {}) or {}
+        values = {s.name: s.default for s in model_specs()}
+        for name in values:
+            if name in overrides:
+                values[name] = overrides[name].value
+        preset = self.default_preset
+        if 'preset' in overrides:
+            preset = overrides['preset'].value
+        return values, preset
+
+    def _make_tuning_specs(self):
+        values, preset = self._startup_values()
+        try:
+            plant = build_plant_params(values)
+        except ValueError:
+            plant = PAPER_PLANT
+        try:
+            base = controllers.make_params(self.kind, preset, plant)
+        except (ValueError, TypeError):
+            base = controllers.make_params(self.kind, self.default_preset, plant)
+        specs = []
+        for f in fields(base):
+            if f.name == 'ts':
+                continue  # ts = 1/rate_hz
+            row = self.tuning_table.get(f.name, (f'{self.kind} parameter {f.name}.',))
+            desc = row[0]
+            low = row[1] if len(row) > 1 else None
+            high = row[2] if len(row) > 2 else None
+            none_value = row[3] if len(row) > 3 else None
+            specs.append(spec_from_field(base, f.name, desc, low, high,
+                                         none_value=none_value))
+        return specs
+
+    def _specs(self):
+        return model_specs() + [
+            ParamSpec('rate_hz', float(self.default_rate_hz), 'Control rate, Hz (the '
+                      'controller sample time ts = 1/rate_hz).', 0.1, 10000.0,
+                      read_only=True),
+            ParamSpec('autostart', True, 'Configure and activate at start (ros2 run).',
+                      read_only=True),
+            ParamSpec('executor', 'single_threaded', 'rclpy executor of main().',
+                      read_only=True, choices=EXECUTORS),
+            ParamSpec('lockstep', False, 'Compute on the arrival of a state at a control '
+                      'instant instead of on the timer (with a lockstep plant).',
+                      read_only=True),
+            ParamSpec('state_timeout', 0.05, 'A state older than this (node clock minus '
+                      'stamp) is stale: safe torque, s.', 1e-4, 10.0),
+            ParamSpec('reference_alpha', 0.0, 'Torsion setpoint alpha_ref, rad.'),
+            ParamSpec('diagnostics_period', 1.0, 'Period of /diagnostics, s.', 0.05, 60.0,
+                      read_only=True),
+            ParamSpec('preset', self.default_preset, 'Tuning preset; setting it rewrites every '
+                      'tuning parameter to the preset values.',
+                      choices=tuple(controllers.presets(self.kind))),
+        ] + self._tuning_specs
+
+    def _build_config(self, values):
+        check_choices(values, [s for s in self._specs() if s.choices])
+        plant = build_plant_params(values)
+        rate = check_positive('rate_hz', values['rate_hz'])
+        check_positive('state_timeout', values['state_timeout'])
+        ref = Reference(alpha=check_finite('reference_alpha', values['reference_alpha']))
+        base = controllers.make_params(self.kind, values['preset'], plant)
+        kwargs = field_values(values, type(base), self._tuning_specs)
+        kwargs['ts'] = 1.0 / rate
+        params = base.replace(**kwargs)
+        return ControllerConfig(plant=plant, plant_set=values['plant_set'], rate_hz=rate,
+                                state_timeout=float(values['state_timeout']),
+                                lockstep=bool(values['lockstep']), reference=ref,
+                                preset=values['preset'], params=params,
+                                diagnostics_period=float(values['diagnostics_period']))
+
+    def _expand_preset(self, params, values):
+        preset = [p for p in params if p.name == 'preset']
+        if not preset:
+            return []
+        try:
+            plant = build_plant_params(values)
+            base = controllers.make_params(self.kind, preset[-1].value, plant)
+        except (ValueError, TypeError):
+            return []  # the on-set callback rejects the preset with the reason
+        return [(s.name, ros_value(getattr(base, s.name), s)) for s in self._tuning_specs]
+
+    # -- lifecycle ------------------------------------------------------------------------
+
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        if self.bridge.problem:
+            self.get_logger().error(f'configure failed: {self.bridge.problem}')
+            return TransitionCallbackReturn.FAILURE
+        cfg = self.bridge.config
+        self.bridge.take()
+        try:
+            self.controller = self._make_controller(cfg)
+        except Exception as exc:  # any build failure is a FAILURE, not a crash
+            self.get_logger().error(f'configure failed: cannot build the {self.kind} '
+                                    f'controller: {exc}')
+            return TransitionCallbackReturn.FAILURE
+        self.cfg = cfg
+        self.period_ns = int(round(cfg.ts * 1e9))
+        self.stats = diagnostics.LoopStats(cfg.ts)
+        self.cmd_pub = self.create_lifecycle_publisher(
+            WrenchStamped, topics.torque_cmd(self.kind), qos.copy_of(qos.COMMAND_QOS),
+            qos_overriding_options=qos.publisher_options())
+        self.status_pub = self.create_lifecycle_publisher(
+            String, topics.controller_status(self.kind), qos.STATUS_QOS)
+        self.state_sub = self.create_subscription(JointState, topics.JOINT_STATE,
+                                                  self._on_state, qos.STATE_QOS)
+        self.get_logger().info(
+            f'configured {self.kind} preset={cfg.preset} at {cfg.rate_hz:g} Hz '
+            f'(ts={cfg.ts:g} s), lockstep={cfg.lockstep}; '
+            f'{model_summary(cfg.plant, cfg.plant_set)}; params={cfg.params.as_dict()}')
+        return TransitionCallbackReturn.SUCCESS
+
+    def _make_controller(self, cfg):
+        ctrl = controllers.make_controller(self.kind, cfg.preset, cfg.plant,
+                                           **cfg.params.as_dict())
+        u0 = self.state.effort if self.state is not None else SAFE_TORQUE
+        ctrl.reset(u0 if math.isfinite(u0) else SAFE_TORQUE)
+        return ctrl
+
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        super().on_activate(state)
+        self._active = True
+        if not self.cfg.lockstep:
+            self.timer = self.create_timer(self.cfg.ts, self._on_timer)
+        self.get_logger().info(f'{self.kind} active')
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._stop_timer()
+        self._active = False
+        stamp = self.state.stamp_ns if self.state is not None else \
+            self.get_clock().now().nanoseconds
+        self._publish_command(stamp, SAFE_TORQUE)
+        self.get_logger().info(f'{self.kind} inactive: sent safe torque {SAFE_TORQUE:g} N*m')
+        return super().on_deactivate(state)
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._destroy()
+        self.get_logger().info(f'{self.kind} cleaned up')
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._destroy()
+        return TransitionCallbackReturn.SUCCESS
+
+    def _stop_timer(self):
+        if self.timer is not None:
+            self.timer.cancel()
+            self.destroy_timer(self.timer)
+            self.timer = None
+
+    def _destroy(self):
+        self._stop_timer()
+        self._active = False
+        if self.state_sub is not None:
+            self.destroy_subscription(self.state_sub)
+            self.state_sub = None
+        for pub in (self.cmd_pub, self.status_pub):
+            if pub is not None:
+                self.destroy_lifecycle_publisher(pub)
+        self.cmd_pub = None
+        self.status_pub = None
+        self.controller = None
+
+    # -- the loop -------------------------------------------------------------------------
+
+    def _on_state(self, msg):
+        try:
+            i = list(msg.name).index(topics.JOINT_NAME) if msg.name else 0
+            x = np.array([msg.position[i], msg.velocity[i]], dtype=float)
+            effort = float(msg.effort[i])
+        except (ValueError, IndexError):
+            x = np.array([math.nan, math.nan])
+            effort = math.nan
+        stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        self.state = _State(stamp, x, effort, time.monotonic())
+        if self._active and self.cfg.lockstep and stamp % self.period_ns == 0:
+            if stamp == self._last_stamp and self._last_cmd is not None:
+                self._publish_command(stamp, self._last_cmd)  # republished state: same answer
+            else:
+                self._tick()
+
+    def _on_timer(self):
+        self._tick()
+
+    def _apply_pending(self):
+        cfg = self.bridge.take()
+        if cfg is None:
+            return
+        try:
+            ctrl = self._make_controller(cfg)
+        except Exception as exc:
+            self.get_logger().error(f'rebuild failed, keeping the old controller: {exc}')
+            return
+        self.controller = ctrl
+        self.cfg = cfg
+        self.rebuilds += 1
+        self.get_logger().info(f'{self.kind} rebuilt: preset={cfg.preset} '
+                               f'params={cfg.params.as_dict()}')
+
+    def _tick(self):
+        start = self.stats.tick_start()
+        self._apply_pending()
+        st = self.state
+        now_ns = self.get_clock().now().nanoseconds
+        if st is None:
+            stamp, res, status = now_ns, None, STATUS_NO_STATE
+            why = 'no state received yet'
+        elif not self.cfg.lockstep and (now_ns - st.stamp_ns) * 1e-9 > self.cfg.state_timeout:
+            stamp, res, status = st.stamp_ns, None, STATUS_STALE_STATE
+            why = (f'state is {(now_ns - st.stamp_ns) * 1e-9:.3f} s old (timeout '
+                   f'{self.cfg.state_timeout:g} s)')
+        else:
+            u_prev = st.effort if math.isfinite(st.effort) else SAFE_TORQUE
+            stamp = st.stamp_ns
+            if not math.isfinite(st.effort):
+                res = invalid_state_result(SAFE_TORQUE, f'effort is not finite: {st.effort}')
+            else:
+                res = self.controller.compute(stamp * 1e-9, st.x, u_prev, self.cfg.reference)
+            status = res.status
+            why = res.message
+        u = res.u if res is not None and math.isfinite(res.u) else SAFE_TORQUE
+        if res is None or u != res.u or not res.ok:
+            if res is None or u == SAFE_TORQUE:
+                self.safe_commands += 1
+            if why:
+                self.get_logger().warn(f'{self.kind}: {status}: {why}',
+                                       throttle_duration_sec=1.0)
+        self._publish_command(stamp, u)
+        self._last_stamp = stamp
+        self._last_cmd = u
+        self.counts.add(status)
+        if res is not None:
+            self.solve_times.add(res.solve_time)
+        self._publish_status(stamp, u, status, res, why, now_ns)
+        self.stats.tick_end(start)
+
+    def _publish_command(self, stamp_ns, u):
+        if self.cmd_pub is None:
+            return
+        msg = WrenchStamped()
+        msg.header.stamp = Time(sec=stamp_ns // 1_000_000_000, nanosec=stamp_ns % 1_000_000_000)
+        msg.header.frame_id = topics.JOINT_NAME
+        msg.wrench.torque.z = float(u)
+        self.cmd_pub.publish(msg)
+
+    def _publish_status(self, stamp_ns, u, status, res, why, now_ns):
+        doc = {
+            'stamp_ns': stamp_ns,
+            'status': status,
+            'source': res.source if res is not None else 'safe_torque',
+            'u': u,
+            'du': res.du if res is not None else None,
+            'solve_time_s': res.solve_time if res is not None else 0.0,
+            'iterations': res.iterations if res is not None else 0,
+            'cost': res.cost if res is not None and math.isfinite(res.cost) else None,
+            'slack': res.slack if res is not None else 0.0,
+            'state_age_s': (now_ns - stamp_ns) * 1e-9,
+            'message': why,
+        }
+        self.status_pub.publish(String(data=json.dumps(doc)))
+
+    def _publish_diagnostics(self):
+        loop = self.stats.report()
+        label = self._state_machine.current_state[1] if hasattr(self, '_state_machine') \
+            else 'unknown'
+        p50, p99, pmax = self.solve_times.take()
+        window = self.counts.take()
+        total = dict(self.counts.total)
+        fallbacks = sum(total.get(s, 0) for s in (STATUS_FALLBACK_SHIFTED, STATUS_FALLBACK_SAFE))
+        level = diagnostics.OK
+        message = label
+        if self.bridge.problem:
+            level, message = diagnostics.ERROR, f'{label}: invalid parameters: ' \
+                f'{self.bridge.problem}'
+        elif self._active and (window.get(STATUS_NO_STATE) or window.get(STATUS_STALE_STATE)
+                               or window.get('invalid_state')):
+            level, message = diagnostics.ERROR, f'{label}: no usable state, sending safe torque'
+        elif self._active and (window.get(STATUS_FALLBACK_SHIFTED)
+                               or window.get(STATUS_FALLBACK_SAFE)):
+            level, message = diagnostics.WARN, f'{label}: solver fallbacks'
+        values = dict(loop)
+        values.update({
+            'lifecycle_state': label,
+            'solve_time_p50_ms': p50 * 1e3,
+            'solve_time_p99_ms': p99 * 1e3,
+            'solve_time_max_ms': pmax * 1e3,
+            'fallbacks_total': fallbacks,
+            'safe_commands_total': self.safe_commands,
+            'rebuilds_total': self.rebuilds,
+        })
+        values.update({f'status_{k}': v for k, v in window.items()})
+        values.update({f'status_total_{k}': v for k, v in total.items()})
+        if getattr(self, 'cfg', None) is not None:
+            values['preset'] = self.cfg.preset
+            values['damping'] = f'{self.cfg.plant.damping} (d={self.cfg.plant.d:+.0f})'
+        st = diagnostics.status(f'{self.node_name}: control loop', level, message, values,
+                                hardware_id=topics.JOINT_NAME)
+        self.diag_pub.publish(diagnostics.array(self.get_clock().now().to_msg(), [st]))
+
+
+def make_executor(kind):
+    """The executor named by the ``executor`` parameter."""
+    if kind == 'events':
+        from rclpy.experimental import EventsExecutor
+        return EventsExecutor()
+    return SingleThreadedExecutor()
+
+
+def run(node_cls, args=None):
+    """main() of a controller executable: init, optional autostart, spin, clean shutdown."""
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = node_cls()
+        if node.autostart:
+            if node.trigger_configure() == TransitionCallbackReturn.SUCCESS:
+                node.trigger_activate()
+        executor = make_executor(node.executor_kind)
+        executor.add_node(node)
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except RCLError:
+        if rclpy.ok():  # a publish racing the SIGINT shutdown is not an error
+            raise
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()

@@ -1,0 +1,346 @@
+"""Tier 3: belt_plant, belt_mpc and belt_smc as separate processes on real DDS.
+
+Every test runs in its own ROS domain (fixtures in tests/conftest.py); a probe node in the test
+process listens to the graph and calls the real parameter/reset services. Assertions are about
+behaviour with generous margins (the machine is shared); exact trajectories are checked only in
+lockstep, against ``belt_core.simulate``.
+"""
+
+import math
+import signal
+import time
+
+from belt_core import topics
+from belt_core.controllers import make_controller
+from belt_core.scenario import PAPER_SCENARIO
+from belt_core.simulate import simulate
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import WrenchStamped
+import harness
+import numpy as np
+import pytest
+from rcl_interfaces.msg import Parameter as ParameterMsg
+from rcl_interfaces.msg import ParameterType
+from rcl_interfaces.msg import ParameterValue
+from rcl_interfaces.srv import GetParameters
+from rcl_interfaces.srv import SetParameters
+from rcl_interfaces.srv import SetParametersAtomically
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import HistoryPolicy
+from rclpy.qos import QoSProfile
+from rclpy.qos import ReliabilityPolicy
+from sensor_msgs.msg import JointState
+from std_srvs.srv import Trigger
+
+pytestmark = [pytest.mark.ros, pytest.mark.e2e]
+
+DEEP = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5000,
+                  reliability=ReliabilityPolicy.RELIABLE)
+U_MAX = 5.0  # N*m, paper set
+
+
+def ns(stamp):
+    return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+
+def param_msg(name, value):
+    """rcl_interfaces/Parameter for a bool, int, float or str value."""
+    pv = ParameterValue()
+    if isinstance(value, bool):
+        pv.type, pv.bool_value = ParameterType.PARAMETER_BOOL, value
+    elif isinstance(value, int):
+        pv.type, pv.integer_value = ParameterType.PARAMETER_INTEGER, value
+    elif isinstance(value, float):
+        pv.type, pv.double_value = ParameterType.PARAMETER_DOUBLE, value
+    else:
+        pv.type, pv.string_value = ParameterType.PARAMETER_STRING, value
+    return ParameterMsg(name=name, value=pv)
+
+
+class Probe:
+    """A test-side node: records states, commands, diagnostics; calls services."""
+
+    def __init__(self, context):
+        self.node = Node('belt_test_probe', context=context)
+        self.executor = SingleThreadedExecutor(context=context)
+        self.executor.add_node(self.node)
+        self.states = []  # (stamp_ns, alpha, alpha_dot, effort, wall_s)
+        self.commands = {c: [] for c in topics.CONTROLLERS}  # (stamp_ns, u, wall_s)
+        self.diag = {}  # status name -> (level, message, values)
+        self.node.create_subscription(JointState, topics.JOINT_STATE, self._on_state, DEEP)
+        for c in topics.CONTROLLERS:
+            self.node.create_subscription(
+                WrenchStamped, topics.torque_cmd(c),
+                lambda m, c=c: self.commands[c].append(
+                    (ns(m.header.stamp), m.wrench.torque.z, time.time())), DEEP)
+        self.node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, self._on_diag, 50)
+
+    def _on_state(self, m):
+        self.states.append((ns(m.header.stamp), m.position[0], m.velocity[0], m.effort[0],
+                            time.time()))
+
+    def _on_diag(self, m):
+        for st in m.status:
+            self.diag[st.name] = (st.level, st.message, {kv.key: kv.value for kv in st.values})
+
+    def spin_until(self, predicate, timeout, what):
+        harness.spin_until(self.executor, predicate, timeout, what)
+
+    def spin_for(self, seconds):
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            self.executor.spin_once(timeout_sec=0.01)
+
+    def call(self, srv_type, name, request, timeout=10.0):
+        client = self.node.create_client(srv_type, name)
+        try:
+            assert client.wait_for_service(timeout_sec=timeout), f'service {name} not found'
+            future = client.call_async(request)
+            self.executor.spin_until_future_complete(future, timeout_sec=timeout)
+            assert future.done(), f'no response from {name} within {timeout} s'
+            return future.result()
+        finally:
+            self.node.destroy_client(client)
+
+    def set_params(self, node, **values):
+        req = SetParameters.Request(parameters=[param_msg(k, v) for k, v in values.items()])
+        return self.call(SetParameters, f'/{node}/set_parameters', req).results
+
+    def set_params_atomically(self, node, **values):
+        req = SetParametersAtomically.Request(
+            parameters=[param_msg(k, v) for k, v in values.items()])
+        return self.call(SetParametersAtomically, f'/{node}/set_parameters_atomically',
+                         req).result
+
+    def get_params(self, node, *names):
+        res = self.call(GetParameters, f'/{node}/get_parameters',
+                        GetParameters.Request(names=list(names)))
+        out = {}
+        for n, v in zip(names, res.values):
+            out[n] = {ParameterType.PARAMETER_DOUBLE: v.double_value,
+                      ParameterType.PARAMETER_STRING: v.string_value,
+                      ParameterType.PARAMETER_INTEGER: v.integer_value,
+                      ParameterType.PARAMETER_BOOL: v.bool_value}.get(v.type)
+        return out
+
+    def reset_plant(self):
+        res = self.call(Trigger, '/' + topics.RESET_SERVICE, Trigger.Request())
+        assert res.success, res.message
+        return time.time()
+
+    def close(self):
+        self.executor.remove_node(self.node)
+        self.node.destroy_node()
+
+
+@pytest.fixture
+def probe(rclpy_context):
+    p = Probe(rclpy_context)
+    yield p
+    p.close()
+
+
+def start_loop(procs, plant_args=(), smc=True, mpc=True):
+    """Plant plus controllers (the fast-converging presets), as ros2 run would start them."""
+    started = {'plant': procs.start(['belt_plant', '--ros-args', *plant_args])}
+    if smc:
+        started['smc'] = procs.start(['belt_smc', '--ros-args', '-p', 'preset:=tuned'])
+    if mpc:
+        started['mpc'] = procs.start(['belt_mpc', '--ros-args', '-p', 'preset:=recommended'])
+    return started
+
+
+def wait_commands(probe, controllers, timeout=30.0):
+    start = {c: len(probe.commands[c]) for c in controllers}
+    probe.spin_until(lambda: all(len(probe.commands[c]) > start[c] + 5 for c in controllers),
+                     timeout, f'commands from {controllers}')
+
+
+def states_since(probe, wall):
+    return [s for s in probe.states if s[4] >= wall]
+
+
+def test_state_rate_commands_and_convergence_for_each_controller(procs, probe):
+    start_loop(procs)
+    probe.spin_until(lambda: len(probe.states) > 100, 30.0, 'joint states')
+    wait_commands(probe, topics.CONTROLLERS)
+
+    # State arrives at about the configured 1 kHz (a 2-core shared machine: wide margin).
+    n0, t0 = len(probe.states), time.monotonic()
+    probe.spin_for(2.0)
+    rate = (len(probe.states) - n0) / (time.monotonic() - t0)
+    assert 500.0 < rate < 1100.0, f'state rate {rate:.0f} Hz, configured 1000 Hz'
+    stamps = np.array([s[0] for s in probe.states[n0:]])
+    assert np.all(np.diff(stamps) > 0), 'state stamps must increase'
+
+    for controller in ('mpc', 'smc'):
+        assert all(r.successful for r in probe.set_params(topics.PLANT_NODE,
+                                                          active_controller=controller))
+        t_reset = probe.reset_plant()
+        probe.spin_for(3.0)
+        window = states_since(probe, t_reset + 2.5)
+        assert window, 'no states after the reset'
+        alpha = np.array([s[1] for s in window])
+        assert np.max(np.abs(alpha)) < 0.03, (
+            f'{controller}: |alpha| = {np.max(np.abs(alpha)):.4f} rad 2.5 s after the reset')
+        efforts = {s[3] for s in window}
+        cmds = {c[1] for c in probe.commands[controller][-400:]}
+        assert efforts <= cmds, f'{controller}: applied torques that {controller} never sent'
+
+
+def test_swap_is_next_tick_and_bounded(procs, probe):
+    start_loop(procs)
+    wait_commands(probe, topics.CONTROLLERS)
+    jumps = []
+    for old, new in (('mpc', 'smc'), ('smc', 'mpc'), ('mpc', 'smc'), ('smc', 'mpc')):
+        assert all(r.successful for r in probe.set_params(topics.PLANT_NODE,
+                                                          active_controller=old))
+        probe.reset_plant()
+        probe.spin_for(0.3)  # mid-transient: the two laws ask for different torques
+        t_req = time.time()
+        res = probe.set_params(topics.PLANT_NODE, active_controller=new)
+        t_resp = time.time()
+        assert res[0].successful, res[0].reason
+        probe.spin_for(0.3)
+        new_cmds = {c[1] for c in probe.commands[new]}
+        old_cmds = {c[1] for c in probe.commands[old]}
+        after = [s for s in probe.states if s[0] * 1e-9 >= t_resp + 0.002]
+        before = [s for s in probe.states if s[0] * 1e-9 < t_req]
+        assert after and before
+        # Next tick after the parameter service answered: the new controller's torque.
+        assert all(s[3] in new_cmds for s in after[:50]), (
+            f'{old}->{new}: applied torque not from {new} right after the swap')
+        assert before[-1][3] in old_cmds
+        # The torque jump at the swap: last applied by the old vs first by the new controller.
+        seq = [s for s in probe.states if s[0] * 1e-9 >= t_req - 0.05]
+        k = next((i for i, s in enumerate(seq) if i > 0 and s[3] in new_cmds
+                  and s[3] not in old_cmds), None)
+        if k is None:  # both sent the same torques (e.g. both saturated): no jump at all
+            jumps.append(0.0)
+            continue
+        jumps.append(abs(seq[k][3] - seq[k - 1][3]))
+        # The plant kept ticking across the swap: no gap in the received stamps.
+        assert (seq[k][0] - seq[k - 1][0]) * 1e-9 < 0.02
+    print(f'swap torque jumps (N*m): {[round(j, 4) for j in jumps]}')
+    assert max(jumps) <= 2.0 * U_MAX
+    assert max(jumps) < U_MAX, f'torque jump at swap {max(jumps):.3f} N*m'
+
+
+def test_killing_active_controller_goes_safe_then_recovers(procs, probe):
+    started = start_loop(procs, plant_args=['-p', 'active_controller:=smc',
+                                            '-p', 'command_timeout:=0.05'], mpc=False)
+    wait_commands(probe, ['smc'])
+    probe.reset_plant()
+    probe.spin_for(0.2)
+    assert probe.states[-1][3] != 0.0
+    t_kill = time.time()
+    started['smc'].signal(signal.SIGKILL)
+    probe.spin_until(lambda: any(s[3] == 0.0 and s[4] > t_kill for s in probe.states), 5.0,
+                     'safe torque after the kill')
+    first_safe = next(s for s in probe.states if s[4] > t_kill and s[3] == 0.0)
+    delay = first_safe[0] * 1e-9 - t_kill
+    print(f'kill -> safe torque after {delay * 1e3:.1f} ms (timeout 50 ms)')
+    assert delay < 0.05 + 0.25, f'safe torque only {delay:.3f} s after the kill'
+    probe.spin_until(lambda: probe.diag.get('belt_plant: loop', (None, '', {}))[2].get(
+        'watchdog_tripped') == 'True', 5.0, 'watchdog on /diagnostics')
+    assert 'watchdog' in probe.diag['belt_plant: loop'][1]
+
+    t_restart = time.time()
+    procs.start(['belt_smc', '--ros-args', '-p', 'preset:=tuned'])
+    probe.spin_until(lambda: any(s[3] != 0.0 and s[4] > t_restart for s in probe.states),
+                     30.0, 'control after the restart')
+    probe.reset_plant()
+    probe.spin_for(2.5)
+    assert abs(probe.states[-1][1]) < 0.03
+    probe.spin_until(lambda: probe.diag['belt_plant: loop'][2].get('watchdog_tripped')
+                     == 'False', 5.0, 'watchdog cleared on /diagnostics')
+
+
+def test_bad_parameter_sets_rejected_with_reason(procs, probe):
+    start_loop(procs, mpc=False)
+    wait_commands(probe, ['smc'])
+    bad = [
+        ({'active_controller': 'pid'}, 'active_controller'),
+        ({'command_timeout': -1.0}, 'command_timeout'),
+        ({'mu': 2.0}, 'read-only'),
+        ({'drive_sine_frequency': -3.0}, 'drive_sine_frequency'),
+    ]
+    before = probe.get_params(topics.PLANT_NODE, 'active_controller', 'command_timeout', 'mu',
+                              'drive_sine_frequency')
+    for change, word in bad:
+        (res,) = probe.set_params(topics.PLANT_NODE, **change)
+        assert not res.successful, change
+        assert word in res.reason, (change, res.reason)
+    assert probe.get_params(topics.PLANT_NODE, *before) == before
+
+    # A whole set judged together: eta*ts/phi >= 2 is unstable; the reason names phi.
+    old = probe.get_params(topics.SMC_NODE, 'eta', 'phi')
+    res = probe.set_params_atomically(topics.SMC_NODE, eta=50.0, phi=0.2)
+    assert not res.successful and 'phi' in res.reason, res.reason
+    assert probe.get_params(topics.SMC_NODE, 'eta', 'phi') == old
+    # A good live change is accepted and the loop keeps running.
+    res = probe.set_params_atomically(topics.SMC_NODE, eta=6.0, phi=0.2)
+    assert res.successful, res.reason
+    n = len(probe.commands['smc'])
+    probe.spin_until(lambda: len(probe.commands['smc']) > n + 20, 10.0, 'commands after change')
+
+
+@pytest.mark.parametrize('kind,preset', [('smc', 'paper'), ('mpc', 'paper')])
+def test_lockstep_reproduces_simulate(procs, probe, kind, preset):
+    duration = 2.0
+    plant = procs.start(['belt_plant', '--ros-args', '-p', 'lockstep:=true',
+                         '-p', f'active_controller:={kind}',
+                         '-p', f'lockstep_duration:={duration}'])
+    # The plant republishes its initial state while it waits: once the probe hears it, it
+    # is matched and will see the whole run.
+    probe.spin_until(lambda: probe.states, 30.0, 'the waiting lockstep plant')
+    procs.start([f'belt_{kind}', '--ros-args', '-p', 'lockstep:=true',
+                 '-p', 'use_sim_time:=true', '-p', f'preset:={preset}'])
+    end_ns = int(duration * 1e9)
+    probe.spin_until(lambda: probe.states and probe.states[-1][0] >= end_ns, 60.0,
+                     f'lockstep run to {duration} s')
+    assert plant.alive()
+    ref = simulate(PAPER_SCENARIO.replace(duration=duration),
+                   make_controller(kind, preset, PAPER_SCENARIO.plant))
+    got = {s[0]: s for s in probe.states}
+    ks = sorted(k // 1_000_000 for k in got)
+    assert len(ks) > 100, f'only {len(ks)} states received'
+    x_node = np.array([[got[k * 1_000_000][1], got[k * 1_000_000][2]] for k in ks])
+    x_ref = ref.x[ks]
+    err = np.max(np.abs(x_node - x_ref))
+    print(f'lockstep {kind}: {len(ks)} samples compared, max |x - x_sim| = {err:.3g}')
+    # Same PlantSim, same controller, same loop: identical up to float round-off of the
+    # stamp-derived time; 1e-9 leaves room for OSQP warm-start differences.
+    assert err < 1e-9, f'lockstep differs from simulate by {err:.3g}'
+    assert math.isclose(got[end_ns][1], ref.x[-1, 0], abs_tol=1e-9)
+
+
+@pytest.mark.parametrize('files', [['paper.yaml'], ['paper.yaml', 'wrist_belt.yaml']])
+def test_config_files_start_all_nodes(procs, probe, files):
+    args = []
+    for f in files:
+        args += ['--params-file', f'{harness.REPO}/config/{f}']
+    for exe in ('belt_plant', 'belt_mpc', 'belt_smc'):
+        procs.start([exe, '--ros-args', *args])
+    wait_commands(probe, topics.CONTROLLERS)
+    probe.spin_until(lambda: 'belt_plant: loop' in probe.diag, 10.0, 'plant diagnostics')
+    model = probe.diag['belt_plant: loop'][2]['model']
+    assert f'plant_set={"wrist_belt" if len(files) > 1 else "paper"}' in model
+    assert 'damping=physical' in model
+    for name in ('belt_mpc: control loop', 'belt_smc: control loop'):
+        probe.spin_until(lambda: name in probe.diag and float(
+            probe.diag[name][2].get('rate_achieved_hz', 'nan')) > 0, 15.0, name)
+        values = probe.diag[name][2]
+        for key in ('jitter_p99_ms', 'deadline_misses', 'solve_time_p50_ms',
+                    'solve_time_p99_ms', 'solve_time_max_ms', 'fallbacks_total'):
+            assert key in values, (name, key)
+        assert 30.0 < float(values['rate_achieved_hz']) < 130.0, values
+    for p in procs.procs:
+        assert p.alive(), (p.name, p.output()[1][-2000:])
+
+
+def test_launch_file_compiles(tmp_path):
+    import py_compile
+    py_compile.compile(f'{harness.REPO}/src/belt_bringup/launch/belt_demo.launch.py',
+                       cfile=str(tmp_path / 'belt_demo.pyc'), doraise=True)

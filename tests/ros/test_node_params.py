@@ -1,0 +1,171 @@
+"""Tier 2: the node shells in-process with real rclpy (a private Context per test).
+
+Parameter validation (a bad value or set is rejected with a reason naming the field, the old
+values stay), preset expansion, and the controller lifecycle (configure/activate/deactivate/
+cleanup, FAILURE on a bad config, safe torque for missing or non-finite state).
+"""
+
+import json
+import math
+
+from belt_core import topics
+from belt_core.params import PAPER_PLANT
+from belt_core.smc import SMC_PRESETS
+from belt_plant_node.plant_node import PlantNode
+from belt_smc_node.smc_node import SmcNode
+from geometry_msgs.msg import WrenchStamped
+import harness
+import pytest
+from rclpy.exceptions import InvalidParameterValueException
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.lifecycle import TransitionCallbackReturn
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import JointState
+from std_msgs.msg import String
+
+pytestmark = pytest.mark.ros
+
+
+@pytest.fixture
+def executor(rclpy_context):
+    ex = SingleThreadedExecutor(context=rclpy_context)
+    yield ex
+    ex.shutdown()
+
+
+def test_plant_rejects_bad_values_with_reason_and_keeps_old(rclpy_context):
+    node = PlantNode(context=rclpy_context)
+    try:
+        cases = [
+            ('active_controller', 'pid', 'active_controller'),
+            ('command_timeout', -1.0, 'command_timeout'),
+            ('load_step_time', -0.5, 'load_step_time'),
+            ('alpha_std', -1.0, 'alpha_std'),
+            ('mu', 3.0, 'read-only'),
+            ('rate_hz', 10.0, 'read-only'),
+        ]
+        for name, value, word in cases:
+            old = node.get_parameter(name).value
+            (res,) = node.set_parameters([Parameter(name, value=value)])
+            assert not res.successful, name
+            assert word in res.reason, (name, res.reason)
+            assert node.get_parameter(name).value == old
+        # Good live change: accepted, applied at the next tick (pending until taken).
+        (res,) = node.set_parameters([Parameter('load_step_torque', value=0.5)])
+        assert res.successful
+        cfg = node.bridge.take()
+        assert cfg is not None and cfg.disturbance.load_step_torque == 0.5
+        # Unknown names are never rejected by our callback (rclpy reports them undeclared).
+        assert node.bridge._on_set([Parameter('someone_else', value=1)]).successful
+    finally:
+        node.destroy_node()
+
+
+def test_plant_rejects_bad_yaml_at_startup(rclpy_context):
+    # k2^2 >= 3 k3 omega0^2: non-monotone stiffness; the core's message names k2.
+    with pytest.raises(InvalidParameterValueException, match='k2'):
+        PlantNode(context=rclpy_context, parameter_overrides=[
+            Parameter('k2', value=40.0), Parameter('k3', value=1.0)])
+
+
+def test_plant_builds_wrist_belt_set(rclpy_context):
+    node = PlantNode(context=rclpy_context, parameter_overrides=[
+        Parameter('plant_set', value='wrist_belt'), Parameter('damping', value='as_printed')])
+    try:
+        p = node.cfg.plant
+        assert p.damping == 'as_printed' and p.d == -1.0
+        assert p.b == pytest.approx(100.0)  # 1/J1 with J1 = 0.01 kg*m^2
+    finally:
+        node.destroy_node()
+
+
+def test_smc_set_validated_as_a_whole(rclpy_context):
+    node = SmcNode(context=rclpy_context)
+    try:
+        old = {n: node.get_parameter(n).value for n in ('eta', 'phi')}
+        res = node.set_parameters_atomically([Parameter('eta', value=50.0),
+                                              Parameter('phi', value=0.2)])
+        assert not res.successful
+        assert 'phi' in res.reason, res.reason
+        assert {n: node.get_parameter(n).value for n in old} == old
+        # Preset expansion: setting the preset rewrites every tuning parameter.
+        (res,) = node.set_parameters([Parameter('preset', value='tuned')])
+        assert res.successful, res.reason
+        tuned = SMC_PRESETS['tuned'](PAPER_PLANT)
+        assert node.get_parameter('lambda_').value == tuned.lambda_
+        assert node.get_parameter('phi').value == tuned.phi
+        assert node.bridge.config.params.eta == tuned.eta
+        (res,) = node.set_parameters([Parameter('preset', value='nope')])
+        assert not res.successful and 'preset' in res.reason
+        # du_max: 0.0 on the ROS side means "no limit" (None) in the core.
+        assert node.bridge.config.params.du_max is None
+    finally:
+        node.destroy_node()
+
+
+def test_controller_lifecycle_and_safe_outputs(rclpy_context, executor):
+    node = SmcNode(context=rclpy_context)
+    probe = Node('probe', context=rclpy_context)
+    cmds, statuses = [], []
+    probe.create_subscription(WrenchStamped, topics.torque_cmd('smc'),
+                              lambda m: cmds.append(m.wrench.torque.z), 100)
+    probe.create_subscription(String, topics.controller_status('smc'),
+                              lambda m: statuses.append(json.loads(m.data)), 100)
+    state_pub = probe.create_publisher(JointState, topics.JOINT_STATE, 10)
+    executor.add_node(node)
+    executor.add_node(probe)
+    try:
+        assert node.trigger_configure() == TransitionCallbackReturn.SUCCESS
+        assert node.controller is not None and node.timer is None
+        assert node.trigger_activate() == TransitionCallbackReturn.SUCCESS
+        assert node.timer is not None
+        # No state yet: safe torque and an error status.
+        harness.spin_until(executor, lambda: statuses, 10.0, 'a status')
+        assert statuses[-1]['status'] == 'no_state' and cmds[-1] == 0.0
+        # Non-finite state: still a finite (safe) command.
+        harness.spin_until(executor, lambda: state_pub.get_subscription_count() > 0, 10.0,
+                           'state subscription')
+
+        def publish(alpha):
+            m = JointState(name=[topics.JOINT_NAME], position=[alpha], velocity=[0.0],
+                           effort=[0.0])
+            m.header.stamp = node.get_clock().now().to_msg()
+            state_pub.publish(m)
+        n = len(statuses)
+        publish(math.nan)
+        harness.spin_until(executor, lambda: any(s['status'] == 'invalid_state'
+                                                 for s in statuses[n:]), 10.0, 'invalid')
+        assert all(math.isfinite(u) for u in cmds) and cmds[-1] == 0.0
+        n = len(statuses)
+        publish(0.5)
+        harness.spin_until(executor, lambda: any(s['status'] == 'ok' for s in statuses[n:]),
+                           10.0, 'a computed command')
+        assert cmds[-1] != 0.0
+        # Deactivate: timer off and exactly one safe command.
+        n = len(cmds)
+        assert node.trigger_deactivate() == TransitionCallbackReturn.SUCCESS
+        assert node.timer is None
+        harness.spin_until(executor, lambda: len(cmds) > n, 10.0, 'the safe command')
+        assert cmds[-1] == 0.0
+        assert node.trigger_cleanup() == TransitionCallbackReturn.SUCCESS
+        assert node.controller is None and node.cmd_pub is None
+    finally:
+        executor.remove_node(node)
+        executor.remove_node(probe)
+        probe.destroy_node()
+        node.destroy_node()
+
+
+def test_controller_bad_config_fails_configure(rclpy_context):
+    node = SmcNode(context=rclpy_context, parameter_overrides=[
+        Parameter('eta', value=50.0), Parameter('phi', value=0.2)])
+    try:
+        assert 'phi' in node.bridge.problem
+        assert node.trigger_configure() == TransitionCallbackReturn.FAILURE
+        # Fix it live (a whole set), then configure succeeds.
+        res = node.set_parameters_atomically([Parameter('eta', value=2.0)])
+        assert res.successful, res.reason
+        assert node.trigger_configure() == TransitionCallbackReturn.SUCCESS
+    finally:
+        node.destroy_node()
