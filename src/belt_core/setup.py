@@ -20,6 +20,8 @@ setup(
     entry_points={
         'console_scripts': [
             'belt_sim = belt_core.cli:main',
+            'belt_report = belt_core.report:main',
+            'belt_sweep = belt_core.sweep:main',
         ],
     },
 )

@@ -19,16 +19,19 @@ pytestmark = [pytest.mark.ros, pytest.mark.e2e]
 WORKSPACE = os.path.join(harness.REPO, 'ros2_ws')
 PACKAGES = ('belt_core', 'belt_ros', 'belt_plant_node', 'belt_mpc_node', 'belt_smc_node',
             'belt_bag', 'belt_bringup')
-# (package, executable, extra argv): nodes get --ros-args, CLIs --help.
+# (package, executable, node name): started with --ros-args, must appear in the graph.
 NODE_EXECUTABLES = (
-    ('belt_plant_node', 'belt_plant'),
-    ('belt_mpc_node', 'belt_mpc'),
-    ('belt_smc_node', 'belt_smc'),
+    ('belt_plant_node', 'belt_plant', 'belt_plant'),
+    ('belt_mpc_node', 'belt_mpc', 'belt_mpc'),
+    ('belt_smc_node', 'belt_smc', 'belt_smc'),
+    ('belt_bag', 'belt_record', 'belt_record'),
 )
+# Command-line tools: --help prints usage and exits 0.
 CLI_EXECUTABLES = (
     ('belt_core', 'belt_sim'),
-    ('belt_bag', 'belt_record'),
-    ('belt_bag', 'belt_replay'),
+    ('belt_core', 'belt_report'),
+    ('belt_core', 'belt_sweep'),
+    ('belt_bag', 'belt_bag_eval'),
     ('belt_bringup', 'belt_demo'),
 )
 
@@ -94,14 +97,18 @@ def test_cli_resolves_and_runs(colcon_install, tmp_path, package, executable):
     assert 'usage' in proc.stdout.lower()
 
 
-@pytest.mark.parametrize('package,executable', NODE_EXECUTABLES)
-def test_node_resolves_and_starts(colcon_install, tmp_path, domain_id, package, executable):
+@pytest.mark.parametrize('package,executable,node_name', NODE_EXECUTABLES)
+def test_node_resolves_and_starts(colcon_install, tmp_path, domain_id, package, executable,
+                                  node_name):
     env = sourced_env(colcon_install, domain_id, tmp_path / 'roslog')
     path = resolve(env, package, executable)
     assert os.access(path, os.X_OK), f'{path} is not an executable file'
     assert path.startswith(str(colcon_install))
     group = harness.ProcGroup(env, tmp_path / 'proc')
-    proc = group.start([path, '--ros-args', '-p', 'use_sim_time:=false'])
+    argv = [path, '--ros-args', '-p', 'use_sim_time:=false']
+    if executable == 'belt_record':
+        argv += ['-p', f'output:={tmp_path / "bag.mcap"}']
+    proc = group.start(argv)
     try:
         import rclpy
         from rclpy.context import Context
@@ -113,8 +120,6 @@ def test_node_resolves_and_starts(colcon_install, tmp_path, domain_id, package, 
             probe = Node('colcon_probe', context=ctx)
             executor = SingleThreadedExecutor(context=ctx)
             executor.add_node(probe)
-            node_name = {'belt_plant': 'belt_plant', 'belt_mpc': 'belt_mpc',
-                         'belt_smc': 'belt_smc'}[executable]
             harness.spin_until(
                 executor,
                 lambda: not proc.alive() or node_name in probe.get_node_names(),
@@ -127,3 +132,14 @@ def test_node_resolves_and_starts(colcon_install, tmp_path, domain_id, package, 
     finally:
         rc = proc.stop()
     assert rc == 0, f'{executable} exited with {rc} after SIGINT:\n{proc.output()[1][-2000:]}'
+
+
+def test_replay_resolves_and_reports_a_missing_bag(colcon_install, tmp_path):
+    """belt_replay needs a bag: started without one it says so in one line and exits 2."""
+    env = sourced_env(colcon_install, 0, tmp_path)
+    path = resolve(env, 'belt_bag', 'belt_replay')
+    assert path.startswith(str(colcon_install))
+    proc = subprocess.run([path, '--ros-args', '-p', f'bag:={tmp_path / "missing.mcap"}'],
+                          env=env, capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2
+    assert 'no such file' in proc.stderr and 'Traceback' not in proc.stderr
