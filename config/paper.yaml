@@ -43,21 +43,13 @@ belt_mpc:
     autostart: true
     state_timeout: 0.05       # s, older state -> safe torque (live)
     reference_alpha: 0.0      # rad (live)
-    preset: paper             # paper | recommended; setting it rewrites the values below (live)
-    horizon: 5                # samples (live, rebuilds the QP)
-    q_alpha: 100.0            # 1/rad^2
-    q_alpha_dot: 100.0        # s^2/rad^2
-    terminal: weights         # weights | riccati
-    f_alpha: 0.1              # 1/rad^2
-    f_alpha_dot: 0.1          # s^2/rad^2
-    r_du: 0.1                 # 1/(N*m)^2
-    alpha_max: 3.141592653589793  # rad, soft bound
-    alpha_dot_max: 5.0        # rad/s, soft bound
-    du_max: 100.0             # N*m per sample, hard bound
-    eps_abs: 1.0e-5
-    eps_rel: 1.0e-5
-    max_iter: 4000
-    time_limit: 0.0           # s, 0.0 = none
+    # paper: model.md 7 exactly (N = 5, Q = diag(100, 100), F = diag(0.1, 0.1), R = 0.1,
+    # |alpha| <= pi and |alpha_dot| <= 5 soft, |du| <= 100, OSQP eps 1e-5);
+    # recommended: Riccati terminal cost, N = 20 (docs/mpc.md). The values come from the
+    # core presets; any field given here (horizon, q_alpha, q_alpha_dot, terminal, f_alpha,
+    # f_alpha_dot, r_du, alpha_max, alpha_dot_max, du_max, eps_abs, eps_rel, max_iter,
+    # time_limit, ...) overrides the preset's value.
+    preset: paper             # paper | recommended (live; rewrites every tuning value)
 
 belt_smc:
   ros__parameters:
@@ -65,8 +57,7 @@ belt_smc:
     autostart: true
     state_timeout: 0.05       # s (live)
     reference_alpha: 0.0      # rad (live)
+    # paper: lambda_ = 0.5 1/s, eta = 2 rad/s^2, phi = 0.1 rad/s (model.md 5);
+    # tuned: fastest 2 % settling within |u| <= 5 (docs/smc.md). Fields given here
+    # (lambda_, eta, phi, du_max) override the preset's value.
     preset: paper             # paper | tuned (live)
-    lambda_: 0.5              # 1/s, surface slope
-    eta: 2.0                  # rad/s^2, reaching rate
-    phi: 0.1                  # rad/s, boundary layer
-    du_max: 0.0               # N*m per sample, 0.0 = no rate limit
