@@ -166,7 +166,8 @@ def analyse_demo_bag(path, events, out_dir):
              '## Messages recorded', '', '| topic | messages |', '| --- | ---: |']
     lines += [f'| `{k}` | {v} |' for k, v in sorted(counts.items())]
     lines += ['', f'Plant state rate (median period): {rate:.1f} Hz; largest gap between state '
-              f'samples {1e3 * float(dt.max()):.1f} ms.', '', '## Transients (metrics from each reset)', '',
+              f'samples {1e3 * float(dt.max()):.1f} ms.', '',
+              '## Transients (metrics from each reset)', '',
               format_table(metrics), '', '## Swaps', '',
               '| t after start (s) | to | applied-torque jump (N*m) | largest step elsewhere '
               '(N*m) | gap between commands (N*m) |', '| ---: | --- | ---: | ---: | ---: |']
