@@ -6,27 +6,36 @@
    separate processes on a private domain (localhost discovery only). Both controllers run hot;
    the demo resets the plant to the paper's initial state and swaps the active controller live
    through the plant's parameter service, in both directions, one swap in mid-transient.
-3. Everything is stopped by PID (SIGINT), the MCAP bag is read back and a report is written:
-   metrics per segment, the torque jump at each swap, loop latency, and where the files are.
+3. Everything is stopped by PID (SIGINT), the MCAP bag is read back and belt_report writes the
+   report (plots, metrics per transient, torque jump at each swap, latency, the paper's claims)
+   next to it; the summary and both paths are printed.
 
-Timeline (wall seconds after the first reset; options change it):
-    0.0  reset, active mpc           (MPC starts the paper transient)
-    0.8  swap mpc -> smc             (mid-transient, torque unsaturated: SMC takes over)
-    3.0  reset                       (SMC starts the paper transient)
-    3.8  swap smc -> mpc             (mid-transient: MPC takes over)
-    6.0  stop
+Timeline (wall seconds after the start; ``--timeline`` changes it): each controller first
+runs a whole paper transient alone, then takes over the other's transient in mid-flight.
+    0.0  reset   (mpc active)    MPC alone on the paper transient
+    2.5  -> smc                  swap at rest
+    2.6  reset                   SMC alone on the paper transient
+    5.1  reset
+    5.9  -> mpc                  mid-transient swap smc -> mpc
+    8.0  reset
+    8.8  -> smc                  mid-transient swap mpc -> smc
+   11.0  end
 """
 
 import argparse
 import json
+import math
 import os
 import random
 import sys
 import time
 
+from belt_core import topics
+
 from belt_bringup.launcher import Supervisor
 
 DEFAULT_PARAMS = ('paper.yaml', 'demo.yaml')
+DEFAULT_TIMELINE = '0:reset,2.5:smc,2.6:reset,5.1:reset,5.9:mpc,8.0:reset,8.8:smc,11:end'
 
 
 def config_dir():
@@ -54,22 +63,42 @@ def parse_args(argv):
                          'config/paper.yaml then config/demo.yaml)')
     ap.add_argument('--domain-id', type=int, default=None,
                     help='ROS_DOMAIN_ID for the run (default: a random one in 1..100)')
-    ap.add_argument('--swap-at', type=float, default=0.8,
-                    help='s after the first reset: swap mpc -> smc (default: %(default)s)')
-    ap.add_argument('--second-reset-at', type=float, default=3.0,
-                    help='s: reset to the initial state again, SMC active (default: %(default)s)')
-    ap.add_argument('--swap-back-at', type=float, default=3.8,
-                    help='s: swap smc -> mpc (default: %(default)s)')
-    ap.add_argument('--duration', type=float, default=6.0,
-                    help='s of the ROS run after the first reset (default: %(default)s)')
+    ap.add_argument('--timeline', default=DEFAULT_TIMELINE,
+                    help='comma-separated TIME:ACTION (s after start; ACTION: reset, mpc, smc, '
+                         'none, end) (default: %(default)s)')
     ap.add_argument('--skip-headless', action='store_true', help='only the ROS 2 run')
     ap.add_argument('--skip-ros', action='store_true', help='only the headless comparison')
     args = ap.parse_args(argv)
-    if not (0.0 < args.swap_at < args.second_reset_at < args.swap_back_at < args.duration):
-        ap.error('need 0 < --swap-at < --second-reset-at < --swap-back-at < --duration')
+    try:
+        args.timeline = parse_timeline(args.timeline)
+    except ValueError as exc:
+        ap.error(str(exc))
     if args.domain_id is not None and not 0 <= args.domain_id <= 101:
         ap.error(f'--domain-id={args.domain_id} is invalid: must be in [0, 101]')
     return args
+
+
+def parse_timeline(text):
+    """'0:reset,2.5:smc,...,11:end' -> [(0.0, 'reset'), (2.5, 'smc'), ...]; checked."""
+    actions = ('reset', 'end') + tuple(topics.CONTROLLERS) + (topics.OPEN_LOOP,)
+    out = []
+    for item in text.split(','):
+        when, sep, what = item.strip().partition(':')
+        try:
+            at = float(when)
+        except ValueError:
+            at = math.nan
+        if not sep or not math.isfinite(at) or at < 0.0 or what not in actions:
+            raise ValueError(f'--timeline item {item.strip()!r} is invalid: must be TIME:ACTION '
+                             f'with TIME >= 0 s and ACTION one of {", ".join(actions)}')
+        if out and at < out[-1][0]:
+            raise ValueError(f'--timeline times must not decrease ({at:g} after {out[-1][0]:g})')
+        out.append((at, what))
+    if out[-1][1] != 'end' or [w for _t, w in out].count('end') != 1:
+        raise ValueError('--timeline must finish with one TIME:end item')
+    if out[0][1] != 'reset':
+        raise ValueError('--timeline must start with a reset (the paper initial state)')
+    return out
 
 
 def ros_environment(domain_id, log_dir):
@@ -100,9 +129,7 @@ class GraphClient:
         from rclpy.node import Node
         from rcl_interfaces.srv import SetParameters
         from std_srvs.srv import Trigger
-        from belt_core import topics
         self.rclpy = rclpy
-        self.topics = topics
         os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
         self.ctx = Context()
         rclpy.init(context=self.ctx, domain_id=domain_id)
@@ -123,7 +150,7 @@ class GraphClient:
     def wait_ready(self, children, timeout=60.0):
         """Until the plant's services exist and both controllers publish commands."""
         deadline = time.monotonic() + timeout
-        cmd_topics = ['/' + self.topics.torque_cmd(c) for c in self.topics.CONTROLLERS]
+        cmd_topics = ['/' + topics.torque_cmd(c) for c in topics.CONTROLLERS]
         while time.monotonic() < deadline:
             dead = [c.name for c in children if not c.alive()]
             if dead:
@@ -202,15 +229,16 @@ def run_ros(args, out_dir):
         client.wait_ready([recorder, plant, mpc, smc])
         client.spin_for(1.0)  # let the recorder discover every topic
         print('[ros] graph ready: recorder, plant, mpc, smc', flush=True)
-        timeline = [(0.0, client.reset, ()), (args.swap_at, client.swap, ('smc',)),
-                    (args.second_reset_at, client.reset, ()),
-                    (args.swap_back_at, client.swap, ('mpc',))]
         t0 = time.monotonic()
-        for at, action, action_args in timeline:
+        for at, what in args.timeline:
             client.spin_for(max(0.0, t0 + at - time.monotonic()))
-            action(*action_args)
+            if what == 'end':
+                break
+            if what == 'reset':
+                client.reset()
+            else:
+                client.swap(what)
             print(f'[ros] t={time.monotonic() - t0:5.2f} s  {client.events[-1][1]}', flush=True)
-        client.spin_for(max(0.0, t0 + args.duration - time.monotonic()))
     finally:
         if client is not None:
             client.close()
@@ -241,10 +269,21 @@ def main(argv=None):
         print('== ROS 2: plant + MPC + SMC as processes, live swaps, recorded to MCAP ==',
               flush=True)
         bag_path, events, codes = run_ros(args, out_dir)
-        from belt_bringup import analysis
-        summary = analysis.analyse_demo_bag(bag_path, events, out_dir)
+        from belt_core import baglog
+        from belt_core import report
+        print('== report (belt_report) ==', flush=True)
+        try:
+            path = report.write_report([bag_path], out_dir, events=events)
+        except (baglog.BagLogError, report.ReportError) as exc:
+            print(f'belt_demo: error: {exc}', file=sys.stderr)
+            return 1
+        print(report.summary_of(out_dir))
+        data = baglog.load_bag(bag_path)
+        summary = {'bag': bag_path, 'report': path, 'events': events, 'exit_codes': codes,
+                   'counts': data.topic_counts}
         with open(os.path.join(out_dir, 'ros_summary.json'), 'w') as f:
-            json.dump(summary, f, indent=2, default=str)
+            json.dump(summary, f, indent=2)
+        print(f'bag:    {bag_path}\nreport: {path}')
         if any(v != 0 for v in codes.values()):
             status = 1
     return status

@@ -63,7 +63,8 @@ class Child:
 
     def tail(self, n=20):
         """Last n lines of the process log."""
-        self._log.flush()
+        if not self._log.closed:
+            self._log.flush()
         with open(self.log_path, 'rb') as f:
             lines = f.read().decode(errors='replace').splitlines()
         return '\n'.join(lines[-n:])
