@@ -71,7 +71,10 @@ from belt_core.params import ParameterError
 
 TERMINALS = ('weights', 'riccati')
 LINEARIZATIONS = ('current', 'trajectory')
+SCHEDULES = ('fixed', 'adaptive')
+SCHEDULE_ENTRIES = ('far', 'near')  # the adaptive schedule's table (see _Schedule)
 MAX_HORIZON = 1000
+MAX_SWITCH_FRACTION = 10.0  # upper limit of switch_enter / switch_exit
 
 _DEFAULT_REF = ctl.Reference()
 _EXT_API = ('update_data_vec', 'update_data_mat', 'warm_start', 'solve', 'info', 'solution')
@@ -116,6 +119,12 @@ class MpcParams:
     time_limit: float = 0.0  # s, OSQP time limit per solve; 0 = none
     polishing: bool = False  # OSQP solution polishing
     warm_start: bool = True  # OSQP warm start from the previous solution
+    # Adaptive 'time-domain parameter switching' (docs/adaptive_mpc.md); ignored when 'fixed'.
+    schedule: str = 'fixed'  # 'fixed' (one QP) or 'adaptive' (far/near entries, hysteresis)
+    near_horizon: int = 5  # samples, N of the 'near' entry (<= horizon, the 'far' entry's N)
+    near_r_du_scale: float = 1.0  # 'near' entry's r_du = near_r_du_scale * r_du
+    switch_enter: float = 0.5  # enter 'near' when rho < switch_enter * rho_adm (see below)
+    switch_exit: float = 0.8  # back to 'far' when rho > switch_exit * rho_adm (> switch_enter)
 
     def __post_init__(self):
         check_range('ts', self.ts, 0.0, 10.0, low_open=True)
@@ -145,6 +154,19 @@ class MpcParams:
                                  f'<= ts = {self.ts:g} s (0 = no limit)')
         _check_bool('polishing', self.polishing)
         _check_bool('warm_start', self.warm_start)
+        check_choice('schedule', self.schedule, SCHEDULES)
+        _check_int('near_horizon', self.near_horizon, 1, MAX_HORIZON)
+        check_positive('near_r_du_scale', self.near_r_du_scale)
+        check_range('switch_enter', self.switch_enter, 0.0, MAX_SWITCH_FRACTION,
+                    low_open=True)
+        check_range('switch_exit', self.switch_exit, 0.0, MAX_SWITCH_FRACTION, low_open=True)
+        if self.schedule == 'adaptive':  # cross-checks only where they mean something
+            if self.near_horizon > self.horizon:
+                raise ParameterError('near_horizon', self.near_horizon,
+                                     f'an integer in [1, horizon = {self.horizon}]')
+            if not self.switch_exit > self.switch_enter:
+                raise ParameterError('switch_exit', self.switch_exit,
+                                     f'> switch_enter = {self.switch_enter:g} (hysteresis)')
 
     def replace(self, **changes):
         """Return a validated copy with ``changes`` applied."""
@@ -177,7 +199,20 @@ def recommended_preset(plant):
                      q_alpha_dot=q_alpha / plant.omega0_sq, r_du=0.1)
 
 
-MPC_PRESETS = {'paper': paper_preset, 'recommended': recommended_preset}
+def adaptive_preset(plant):
+    """``recommended`` with the adaptive schedule (docs/adaptive_mpc.md): far N = 20, near N = 5.
+
+    Our reading of the paper's 'adaptive time-domain parameter switching' (model.md 9.21): the
+    horizon ('time domain') is chosen by the operating condition, the normalised distance rho
+    from the target. Far from it (torque limit active) the recommended N = 20; inside the
+    region where the unconstrained LQR keeps every bound, where any horizon with the Riccati
+    terminal gives the same move, the paper's N = 5.
+    """
+    return recommended_preset(plant).replace(schedule='adaptive', near_horizon=5)
+
+
+MPC_PRESETS = {'paper': paper_preset, 'recommended': recommended_preset,
+               'adaptive': adaptive_preset}
 
 
 def augmented_model(plant, ts, x_bar, w=0.0, method='zoh'):
@@ -215,6 +250,56 @@ def reference_input(plant, alpha_ref, load_torque):
     return (stiffness(alpha_ref, plant) - w) / plant.b
 
 
+def radius_scale(plant):
+    """Weights (1, 1/omega0, b/omega0^2) of the normalised distance rho (all terms in rad)."""
+    return np.array([1.0, 1.0 / plant.omega0, plant.b / plant.omega0_sq])
+
+
+def operating_radius(plant, x, u_prev, alpha_ref=0.0, u_ref=0.0):
+    """The schedule's operating condition rho, rad: normalised distance of xi from its target.
+
+    rho^2 = (alpha - alpha_ref)^2 + (alpha_dot / omega0)^2 + (b (u_prev - u_ref) / omega0^2)^2:
+    the twist, the amplitude the velocity carries (kinetic energy) and the static twist the
+    torque offset would hold, so rho^2 is an energy of the linear oscillator plus its input.
+    """
+    sc = radius_scale(plant)
+    e = float(x[ALPHA]) - alpha_ref
+    v = float(x[ALPHA_DOT]) * sc[1]
+    w = (ctl.saturate(float(u_prev), plant.u_max) - u_ref) * sc[2]
+    return math.sqrt(e * e + v * v + w * w)
+
+
+def admissible_radius(plant, params, alpha_ref=0.0, load_torque=0.0, max_steps=100000):
+    """rho_adm, rad: from every xi with rho <= rho_adm the unconstrained LQR keeps every bound.
+
+    LQR of the delta-u system linearised at the reference with ``params``' weights (the move
+    any horizon's QP with the Riccati terminal returns while no bound is active). The bounds
+    are |du| <= du_max, |u| <= u_max, |alpha| <= alpha_max, |alpha_dot| <= alpha_dot_max along
+    the whole closed-loop trajectory; the sup over the rho-ball of each is rho times a row norm
+    of C Acl^j T (T = diag(1 / radius_scale)). 0 when u_ref is not inside the torque limit.
+    """
+    _, k_gain = lqr_delta_u(plant, params, alpha_ref)
+    abar, bbar, _ = augmented_model(plant, params.ts, np.array([alpha_ref, 0.0]),
+                                    method=params.discretization)
+    acl = abar - np.outer(bbar, k_gain[0])
+    u_ref = reference_input(plant, alpha_ref, load_torque)
+    limits = np.array([params.du_max, plant.u_max - abs(u_ref),
+                       params.alpha_max - abs(alpha_ref), params.alpha_dot_max])
+    if np.any(limits <= 0.0):
+        return 0.0
+    rows = np.vstack((k_gain[0], np.eye(3)[[2, 0, 1]]))  # du_j, then u, alpha, alpha_dot
+    m = np.diag(1.0 / radius_scale(plant))  # M_j = Acl^j T
+    worst = np.zeros(4)
+    first = np.linalg.norm(m)
+    for j in range(max_steps):
+        worst[0] = max(worst[0], np.linalg.norm(rows[0] @ m))  # du_j = -K xi_j
+        m = acl @ m
+        worst[1:] = np.maximum(worst[1:], np.linalg.norm(rows[1:] @ m, axis=1))  # xi_{j+1}
+        if np.linalg.norm(m) < 1e-9 * first:
+            break
+    return float(np.min(limits / np.maximum(worst, 1e-300)))
+
+
 class MpcController:
     """The paper's MPC on OSQP (see the module docstring for the QP and its layout)."""
 
@@ -227,7 +312,11 @@ class MpcController:
     def __init__(self, plant, params=None):
         self.plant = plant
         self.params = params if params is not None else MpcParams()
-        self._build()
+        self._sched = None
+        if self.params.schedule == 'adaptive':
+            self._sched = _Schedule(plant, self.params)
+        else:
+            self._build()
         self.reset()
 
     # ----------------------------------------------------------------------------- setup
@@ -462,6 +551,9 @@ class MpcController:
     # --------------------------------------------------------------------------- interface
     def reset(self, u_applied=0.0):
         """Forget the plan and the solver's warm start; ``u_applied`` is applied now (N*m)."""
+        if self._sched is not None:
+            self._sched.reset(u_applied)
+            return
         self._plan = None  # (N+1, 3) predicted augmented trajectory of the last good solve
         self._plan_age = 0
         self._u_applied = float(u_applied) if math.isfinite(u_applied) else ctl.SAFE_TORQUE
@@ -470,6 +562,8 @@ class MpcController:
 
     def compute(self, t, x, u_prev, ref=_DEFAULT_REF):
         """One MPC step at time t (s) from x = [alpha, alpha_dot] with u_prev applied (N*m)."""
+        if self._sched is not None:
+            return self._sched.compute(t, x, u_prev, ref)
         t_start = time.perf_counter()
         # Fast path for the usual float array; anything else goes through state_problem.
         try:
@@ -641,7 +735,146 @@ class MpcController:
     @property
     def safe_gain(self):
         """The safe law's gain K (1x3) at the current reference: du = -K (xi - xi_ref)."""
+        if self._sched is not None:
+            return self._sched.active_controller.safe_gain
         return self._lqr(self._ref_key[0])[1]
+
+    # ------------------------------------------------------------- adaptive schedule
+    @property
+    def schedule_entry(self):
+        """Active schedule entry ('far' or 'near'); None for schedule='fixed'."""
+        return None if self._sched is None else self._sched.active
+
+    @property
+    def schedule_entries(self):
+        """{entry name: its fixed-schedule MpcController}; {} for schedule='fixed'."""
+        return {} if self._sched is None else dict(self._sched.entries)
+
+    @property
+    def switch_count(self):
+        """Schedule switches since the last reset (0 for schedule='fixed')."""
+        return 0 if self._sched is None else self._sched.switches
+
+    def switch_radii(self, ref=_DEFAULT_REF):
+        """(rho_enter, rho_exit, rho_adm) in rad at ``ref``; None for schedule='fixed'."""
+        return None if self._sched is None else self._sched.radii(ref)[:3]
+
+
+class _Schedule:
+    """schedule='adaptive': a 'far' and a 'near' fixed-schedule MPC, switched on rho.
+
+    Both QPs are built once here (each its own OSQP workspace and sparsity, nothing is rebuilt
+    at a switch). Before each solve the operating condition rho (``operating_radius``) of the
+    measurement is compared with rho_enter = switch_enter * rho_adm and rho_exit =
+    switch_exit * rho_adm (``admissible_radius`` of the near entry at the reference, cached
+    per reference): far -> near when rho < rho_enter, near -> far when rho > rho_exit. The
+    switch is bumpless by construction (u_prev, the applied torque, is the QP's initial input
+    state, so |du| <= du_max holds at the switch too); the incoming entry inherits the
+    outgoing plan (for its fallback and the 'trajectory' linearisation) and a warm start
+    mapped from the outgoing solution.
+    """
+
+    def __init__(self, plant, params):
+        self.plant = plant
+        base = params.replace(schedule='fixed')
+        near = base.replace(horizon=params.near_horizon,
+                            r_du=params.r_du * params.near_r_du_scale)
+        self.params = params
+        self.entries = {'far': MpcController(plant, base), 'near': MpcController(plant, near)}
+        self._scale = radius_scale(plant)
+        self._radii_cache = {}
+        self._tags = {name: f'schedule: {name} (N={c.params.horizon})'
+                      for name, c in self.entries.items()}
+        self.active = 'far'
+        self.switches = 0
+
+    @property
+    def active_controller(self):
+        return self.entries[self.active]
+
+    def radii(self, ref):
+        """(rho_enter, rho_exit, rho_adm, u_ref) at ``ref`` (cached)."""
+        key = (ref.alpha, ref.load_torque)
+        hit = self._radii_cache.get(key)
+        if hit is None:
+            if len(self._radii_cache) > 64:
+                self._radii_cache.clear()
+            p = self.params
+            adm = admissible_radius(self.plant, self.entries['near'].params, ref.alpha,
+                                    ref.load_torque)
+            u_ref = reference_input(self.plant, ref.alpha, ref.load_torque)
+            hit = (p.switch_enter * adm, p.switch_exit * adm, adm, u_ref)
+            self._radii_cache[key] = hit
+        return hit
+
+    def reset(self, u_applied):
+        for c in self.entries.values():
+            c.reset(u_applied)
+        self.active = 'far'
+        self.switches = 0
+
+    def compute(self, t, x, u_prev, ref):
+        t_start = time.perf_counter()
+        switched = ''
+        try:
+            a0 = float(x[ALPHA])
+            v0 = float(x[ALPHA_DOT])
+            u0 = float(u_prev)
+            usable = (len(x) == 2 and abs(a0) <= _STATE_LIMIT and abs(v0) <= _STATE_LIMIT
+                      and math.isfinite(u0))
+        except (TypeError, ValueError, IndexError):
+            usable = False
+        if usable:  # else the entry reports invalid_state; the schedule stays as it is
+            r_in, r_out, _, u_ref = self.radii(ref)
+            sc = self._scale
+            e = a0 - ref.alpha
+            v = v0 * sc[1]
+            w = (ctl.saturate(u0, self.plant.u_max) - u_ref) * sc[2]
+            rho = math.sqrt(e * e + v * v + w * w)
+            if self.active == 'far' and rho < r_in:
+                switched = self._switch('near', rho)
+            elif self.active == 'near' and rho > r_out:
+                switched = self._switch('far', rho)
+        res = self.entries[self.active].compute(t, x, u_prev, ref)
+        tag = switched or self._tags[self.active]
+        msg = f'{res.message}; {tag}' if res.message else tag
+        return replace(res, message=msg, solve_time=time.perf_counter() - t_start)
+
+    def _switch(self, to, rho):
+        src = self.entries[self.active]
+        dst = self.entries[to]
+        dst._plan = _resize_plan(src._plan, dst._n_h)
+        dst._plan_age = src._plan_age
+        if src._last_x is None:
+            dst._last_x = None
+        else:
+            dst._last_x = src._last_x[_stage_map(src._n_h, dst._n_h)]
+        tag = (f'schedule: {self.active} -> {to} (N={dst._n_h}) at rho = {rho:.4g} rad')
+        self.active = to
+        self.switches += 1
+        return tag
+
+
+def _resize_plan(plan, n_h):
+    """A plan (N_src+1, 3) cut or padded (last row repeated) to (n_h+1, 3); None stays."""
+    if plan is None:
+        return None
+    if len(plan) >= n_h + 1:
+        return plan[:n_h + 1].copy()
+    return np.vstack((plan, np.repeat(plan[-1:], n_h + 1 - len(plan), axis=0)))
+
+
+def _stage_map(n_src, n_dst):
+    """Index into a horizon-n_src solution giving a horizon-n_dst one (stage i <- min(i, end)).
+
+    Layout of both: [xi (3 per stage) | du (1) | s (2)] (see the module docstring).
+    """
+    idx = []
+    for start, width in ((0, 3), (3 * n_src, 1), (4 * n_src, 2)):  # blocks in the same order
+        for i in range(n_dst):
+            k = start + width * min(i, n_src - 1)
+            idx.extend(range(k, k + width))
+    return np.array(idx, dtype=np.intp)
 
 
 def _shift_index(blocks, n_h, size):

@@ -69,6 +69,10 @@ PRESETS = {
         'doc': 'MPC weights q_alpha_dot x r_du around the paper values',
         'controllers': 'mpc:paper',
         'grid': {'q_alpha_dot': '1,10,100', 'r_du': '0.01,0.1,1'}, 'curves': False},
+    'adaptive': {
+        'doc': 'adaptive horizon schedule vs fixed MPC presets over mu (docs/adaptive_mpc.md)',
+        'controllers': 'mpc:paper,mpc:recommended,mpc:adaptive',
+        'grid': {'mu': '0.5,1,2.5,6'}, 'curves': False},
     'smc-gains': {
         'doc': 'SMC surface slope x reaching gain',
         'controllers': 'smc:paper', 'grid': {'lambda_': '0.5,2,8', 'eta': '2,8,16'},

@@ -30,6 +30,14 @@ MPC_TUNING = {
     'time_limit': ('OSQP time limit per solve, s (0.0: none; <= ts).', 0.0, None),
     'polishing': ('OSQP solution polishing.',),
     'warm_start': ('OSQP warm start from the previous solution.',),
+    'schedule': ('Horizon schedule: fixed, or adaptive (far: horizon, near: near_horizon; '
+                 'docs/adaptive_mpc.md).',),
+    'near_horizon': ('Horizon of the near entry of the adaptive schedule, samples.', 1, 1000),
+    'near_r_du_scale': ('Factor on r_du in the near entry of the adaptive schedule.', 0.0, None),
+    'switch_enter': ('Adaptive: switch to near below this fraction of the admissible radius.',
+                     0.0, 10.0),
+    'switch_exit': ('Adaptive: switch back to far above this fraction of the admissible '
+                    'radius.', 0.0, 10.0),
 }
 
 
