@@ -8,6 +8,8 @@ Prints Markdown tables:
    OSQP, same tolerances) replayed on the same states: ratios against ours.
 2. The step called once per 10 ms period with idle time in between (as an executor calls it).
 3. 'current' (paper) vs 'trajectory' (RTI-style) linearisation: quality and cost.
+4. Real-time factor of the headless closed loop (belt_core.simulate: plant at 1 kHz with 10
+   RK4 sub-steps, MPC N = 20 at Ts = 10 ms and 1 ms), with the plant integrator's share.
 Timings depend on the machine; run it on a quiet one.
 """
 
@@ -176,6 +178,36 @@ def table_linearisation(steps):
     print()
 
 
+def table_realtime(duration):
+    """Simulated seconds per wall second of simulate(), and what the plant alone costs."""
+    from belt_core.controllers import make_controller
+    from belt_core.scenario import paper_scenario
+    from belt_core.simulate import simulate
+    sc = paper_scenario(duration=duration)
+
+    def timed(ctrl):
+        t0 = time.perf_counter()
+        simulate(sc, ctrl)
+        return time.perf_counter() - t0
+
+    plant_only = min(timed(None) for _ in range(3))
+    print(f'### Headless closed loop, real-time factor ({duration:g} s paper scenario, plant '
+          f'1 kHz x 10 RK4 sub-steps)\n')
+    print('| controller | Ts | wall [s] | real-time factor | plant integrator share |')
+    print('|---|---|---:|---:|---:|')
+    print(f'| open loop (plant only) | - | {plant_only:.3f} | {duration / plant_only:.0f}x | '
+          '100 % |')
+    for preset, ts in (('recommended', 0.01), ('recommended', 0.001), ('paper', 0.01)):
+        over = {'ts': ts}
+        if preset == 'paper':
+            over['horizon'] = 20
+        wall = min(timed(make_controller('mpc', preset, sc.plant, **over)) for _ in range(2))
+        label = f'MPC {preset}, N = 20'
+        print(f'| {label} | {ts * 1e3:g} ms | {wall:.3f} | {duration / wall:.0f}x | '
+              f'{100.0 * plant_only / wall:.0f} % |')
+    print()
+
+
 def main(argv=None):
     """Print the benchmark tables."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -191,6 +223,7 @@ def main(argv=None):
     table_step(horizons, steps, cvx_steps)
     table_idle(horizons, idle_steps)
     table_linearisation(steps)
+    table_realtime(2.0 if args.quick else 10.0)
 
 
 if __name__ == '__main__':

@@ -2,10 +2,10 @@
 
 ``rk4_step`` is the generic classical Runge-Kutta step for any f(t, x). ``integrate_hold`` is
 the plant's fast path: plain floats (no array allocation per stage), ``substeps`` RK4 steps over
-one hold interval, the disturbance evaluated at each stage time. Both are 4th order.
+one hold interval, the disturbance evaluated at each stage time. Both are 4th order; the
+fast path inlines ``model.accel`` (tests check it against ``rk4_step`` on ``belt_dynamics``).
 """
 
-from belt_core.model import accel
 from belt_core.model import ALPHA
 from belt_core.model import ALPHA_DOT
 
@@ -33,25 +33,37 @@ def integrate_hold(t, x, u, dt, p, substeps=10, disturbance=None):
     v = float(x[ALPHA_DOT])
     h = dt / substeps
     hh = 0.5 * h
+    h6 = h / 6.0
+    # The model's coefficients, hoisted out of the loop (this is the plant's hot path):
+    # alpha'' = -c v - a (w2 + a (k2 + a k3)) + f, with f = b u + w(t).
+    c = 2.0 * p.d * p.mu
+    w2, k2, k3 = p.omega0_sq, p.k2, p.k3
+    bu = p.b * u
     if disturbance is None or disturbance.is_zero:
         for _ in range(substeps):
-            k1a, k1v = v, accel(a, v, u, p)
-            k2a, k2v = v + hh * k1v, accel(a + hh * k1a, v + hh * k1v, u, p)
-            k3a, k3v = v + hh * k2v, accel(a + hh * k2a, v + hh * k2v, u, p)
-            k4a, k4v = v + h * k3v, accel(a + h * k3a, v + h * k3v, u, p)
-            a += (h / 6.0) * (k1a + 2.0 * k2a + 2.0 * k3a + k4a)
-            v += (h / 6.0) * (k1v + 2.0 * k2v + 2.0 * k3v + k4v)
+            k1v = bu - c * v - a * (w2 + a * (k2 + a * k3))
+            a2, v2 = a + hh * v, v + hh * k1v
+            k2v = bu - c * v2 - a2 * (w2 + a2 * (k2 + a2 * k3))
+            a3, v3 = a + hh * v2, v + hh * k2v
+            k3v = bu - c * v3 - a3 * (w2 + a3 * (k2 + a3 * k3))
+            a4, v4 = a + h * v3, v + h * k3v
+            k4v = bu - c * v4 - a4 * (w2 + a4 * (k2 + a4 * k3))
+            a += h6 * (v + 2.0 * v2 + 2.0 * v3 + v4)
+            v += h6 * (k1v + 2.0 * k2v + 2.0 * k3v + k4v)
     else:
         acc = disturbance.accel
         for i in range(substeps):
             ts = t + i * h
-            w0 = acc(ts, p)
-            wm = acc(ts + hh, p)
-            w1 = acc(ts + h, p)
-            k1a, k1v = v, accel(a, v, u, p, w0)
-            k2a, k2v = v + hh * k1v, accel(a + hh * k1a, v + hh * k1v, u, p, wm)
-            k3a, k3v = v + hh * k2v, accel(a + hh * k2a, v + hh * k2v, u, p, wm)
-            k4a, k4v = v + h * k3v, accel(a + h * k3a, v + h * k3v, u, p, w1)
-            a += (h / 6.0) * (k1a + 2.0 * k2a + 2.0 * k3a + k4a)
-            v += (h / 6.0) * (k1v + 2.0 * k2v + 2.0 * k3v + k4v)
+            f0 = bu + acc(ts, p)
+            fm = bu + acc(ts + hh, p)
+            f1 = bu + acc(ts + h, p)
+            k1v = f0 - c * v - a * (w2 + a * (k2 + a * k3))
+            a2, v2 = a + hh * v, v + hh * k1v
+            k2v = fm - c * v2 - a2 * (w2 + a2 * (k2 + a2 * k3))
+            a3, v3 = a + hh * v2, v + hh * k2v
+            k3v = fm - c * v3 - a3 * (w2 + a3 * (k2 + a3 * k3))
+            a4, v4 = a + h * v3, v + h * k3v
+            k4v = f1 - c * v4 - a4 * (w2 + a4 * (k2 + a4 * k3))
+            a += h6 * (v + 2.0 * v2 + 2.0 * v3 + v4)
+            v += h6 * (k1v + 2.0 * k2v + 2.0 * k3v + k4v)
     return np.array([a, v])
