@@ -31,6 +31,7 @@ so a controller that starts late still gets it; sim time does not advance meanwh
 
 from dataclasses import dataclass
 import math
+import sys
 import time
 
 from belt_core import topics
@@ -48,8 +49,6 @@ from belt_core.scenario import PAPER_X0
 from belt_core.scenario import ticks_per
 from belt_ros import diagnostics
 from belt_ros import qos
-from belt_ros.controller_node import EXECUTORS
-from belt_ros.controller_node import make_executor
 from belt_ros.params import build_plant_params
 from belt_ros.params import check_choices
 from belt_ros.params import field_values
@@ -58,12 +57,11 @@ from belt_ros.params import model_summary
 from belt_ros.params import ParameterBridge
 from belt_ros.params import ParamSpec
 from belt_ros.params import spec_from_field
+from belt_ros.runtime import EXECUTORS
+from belt_ros.runtime import run_nodes
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import WrenchStamped
 import numpy as np
-import rclpy
-from rclpy._rclpy_pybind11 import RCLError
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
@@ -335,13 +333,16 @@ class PlantNode(Node):
             if not self.cfg.publish_clock:
                 self.origin_ns = (self.get_clock().now().nanoseconds
                                   - (self.ticks + 1) * self.dt_ns)
+        # Every tick's sample is published, the caught-up ones too: a late timer must not
+        # leave gaps in the state stream (a recorder keeps them all; depth-1 readers see the
+        # newest).
         for _ in range(max(1, n)):
             u, self.source = self._select(self.stamp_ns())
             self.sim.step(u)
             self.ticks += 1
-        if self.clock_pub is not None:
-            self.clock_pub.publish(Clock(clock=self._to_msg_time(self.stamp_ns())))
-        self._publish_state()
+            if self.clock_pub is not None:
+                self.clock_pub.publish(Clock(clock=self._to_msg_time(self.stamp_ns())))
+            self._publish_state()
         self.stats.tick_end(start)
 
     # -- lockstep -------------------------------------------------------------------------
@@ -437,23 +438,11 @@ class PlantNode(Node):
 
 
 def main(args=None):
-    rclpy.init(args=args)
-    node = None
-    try:
+    def build():
         node = PlantNode()
-        executor = make_executor(node.get_parameter('executor').value)
-        executor.add_node(node)
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except RCLError:
-        if rclpy.ok():  # a publish racing the SIGINT shutdown is not an error
-            raise
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+        return [node], node.get_parameter('executor').value
+    return run_nodes(topics.PLANT_NODE, build, args)
 
 
 if __name__ == '__main__':
-    main()
+    sys.exit(main())
