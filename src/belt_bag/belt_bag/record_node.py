@@ -144,6 +144,14 @@ class Recorder(Node):
                                f'{p["compression"]})')
         self._discover()
         self.create_timer(p['discovery_period'], self._discover)
+        self.create_timer(0.2, self._check_writer)
+
+    def _check_writer(self):
+        """A failed write (disk full, file gone) stops the recorder at once, loudly."""
+        if self._error is not None:
+            self.get_logger().error(f'writing {self.writer.path} failed: {self._error}; '
+                                    'stopping the recording')
+            self.context.try_shutdown()
 
     def _resolve(self, topic):
         try:
@@ -260,10 +268,18 @@ class Recorder(Node):
         for topic in sorted(self.stats):
             s = self.stats[topic]
             t = self.writer.topics.get(topic)
-            drops = s.dropped + s.lost + s.gaps
+            if self._error is None:
+                kept = t.count if t else 0
+                unwritten = 0
+            else:
+                # Only chunks that reached the file count; the rest of what arrived is lost.
+                kept = t.durable if t else 0
+                unwritten = s.received - s.dropped - kept
+            drops = s.dropped + s.lost + s.gaps + unwritten
             total_drop += drops
-            lines.append(f'  {topic}: {t.count if t else 0} recorded, {drops} dropped '
-                         f'(backlog {s.dropped}, lost {s.lost}, sequence gaps {s.gaps})')
+            lines.append(f'  {topic}: {kept} recorded, {drops} dropped '
+                         f'(backlog {s.dropped}, lost {s.lost}, sequence gaps {s.gaps}, '
+                         f'unwritten {unwritten})')
         lines.append(f'dropped total: {total_drop}')
         return lines
 

@@ -295,6 +295,7 @@ class _Topic:
     header_first: bool
     type_hash: str
     count: int = 0  # messages in the whole bag
+    durable: int = 0  # of those, messages in chunks already written to the file
 
 
 class BagWriter:
@@ -347,6 +348,7 @@ class BagWriter:
         self._channels = {}  # topic -> channel id in the current file
         self._schemas = {}  # msgtype -> schema id in the current file
         self._chunk_t0 = None  # monotonic time of the first message of the open chunk
+        self._open_counts = {}  # topic -> messages in the open (unwritten) chunk
         self._writes_seen = 0
         self._file_t0 = None
         self.closed = False
@@ -427,6 +429,7 @@ class BagWriter:
             self._chunk_t0 = now
         self._writer.add_message(self._channels[topic], log_time, bytes(data), publish_time)
         info.count += 1
+        self._open_counts[topic] = self._open_counts.get(topic, 0) + 1
         f = self.files[-1]
         f['count'] += 1
         f['counts'][topic] = f['counts'].get(topic, 0) + 1
@@ -435,8 +438,15 @@ class BagWriter:
         if self._file.writes != self._writes_seen:  # mcap finalized a chunk (size reached)
             self._writes_seen = self._file.writes
             self._chunk_t0 = None
+            self._commit()
         else:
             self.tick(now)
+
+    def _commit(self):
+        """The open chunk reached the file: its messages are durable now."""
+        for topic, n in self._open_counts.items():
+            self.topics[topic].durable += n
+        self._open_counts = {}
 
     def tick(self, now=None):
         """Write the open chunk if it is older than chunk_duration (call when idle too)."""
@@ -445,6 +455,7 @@ class BagWriter:
             self._writer.flush()
             self._writes_seen = self._file.writes
             self._chunk_t0 = None
+            self._commit()
 
     def _maybe_split(self):
         if self.single_file or not self.files[-1]['count']:
@@ -466,6 +477,7 @@ class BagWriter:
             return
         self.closed = True
         self._close_file()
+        self._commit()
         if not self.single_file:
             meta = {'rosbag2_bagfile_information': self._metadata(self.files)}
             tmp = os.path.join(self.path, 'metadata.yaml.tmp')
