@@ -25,6 +25,9 @@ setup(
     entry_points={
         'console_scripts': [
             'belt_demo = belt_bringup.demo:main',
+            'belt_composed = belt_bringup.composed:main',
+            'belt_faults = belt_bringup.faults:main',
+            'belt_soak = belt_bringup.soak:main',
         ],
     },
 )

@@ -48,6 +48,7 @@ from dataclasses import dataclass
 from dataclasses import fields
 from dataclasses import replace
 import math
+import signal
 import time
 
 import numpy as np
@@ -505,6 +506,7 @@ class MpcController:
         self._ext = ext
         self._solved = osqp.SolverStatus.OSQP_SOLVED
         self._inaccurate = osqp.SolverStatus.OSQP_SOLVED_INACCURATE
+        self._sigint = osqp.SolverStatus.OSQP_SIGINT
         self._xi0 = np.zeros(3)
 
     def _lqr(self, alpha_ref):
@@ -621,6 +623,10 @@ class MpcController:
             status = info.status_val
             sol = res.x
         self._last_x = sol
+        if status == self._sigint:
+            # OSQP's C code catches a SIGINT that arrives during a solve and only reports it;
+            # hand it back to the process so its owner (rclpy, a script) stops as asked.
+            signal.raise_signal(signal.SIGINT)
         if (status == self._solved or status == self._inaccurate) and math.isfinite(sol.sum()):
             return self._from_solution(t_start, sol, info, u0, u_prev, status)
         return self._fallback(t_start, xi0, u0, u_prev, info)

@@ -4,6 +4,8 @@ All behaviour lives in ``belt_ros.controller_node.ControllerNode``; this module 
 controller, its default rate (100 Hz: model.md Ts = 10 ms) and describes its parameters.
 """
 
+import sys
+
 from belt_core import topics
 from belt_ros.controller_node import ControllerNode
 from belt_ros.controller_node import run
@@ -52,8 +54,8 @@ class MpcNode(ControllerNode):
 
 
 def main(args=None):
-    run(MpcNode, args)
+    return run(MpcNode, args)
 
 
 if __name__ == '__main__':
-    main()
+    sys.exit(main())

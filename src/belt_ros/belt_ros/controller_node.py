@@ -57,20 +57,18 @@ from belt_ros.params import model_summary
 from belt_ros.params import ParameterBridge
 from belt_ros.params import ParamSpec
 from belt_ros.params import spec_from_field
+from belt_ros.runtime import autostart
+from belt_ros.runtime import EXECUTORS
+from belt_ros.runtime import run_nodes
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import WrenchStamped
 import numpy as np
-import rclpy
-from rclpy._rclpy_pybind11 import RCLError
-from rclpy.executors import ExternalShutdownException
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.lifecycle import LifecycleNode
 from rclpy.lifecycle import LifecycleState
 from rclpy.lifecycle import TransitionCallbackReturn
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
-EXECUTORS = ('single_threaded', 'events')
 STATUS_NO_STATE = 'no_state'  # node-level statuses (the core's are in belt_core.controller)
 STATUS_STALE_STATE = 'stale_state'
 
@@ -459,32 +457,10 @@ class ControllerNode(LifecycleNode):
         self.diag_pub.publish(diagnostics.array(self.get_clock().now().to_msg(), [st]))
 
 
-def make_executor(kind):
-    """The executor named by the ``executor`` parameter."""
-    if kind == 'events':
-        from rclpy.experimental import EventsExecutor
-        return EventsExecutor()
-    return SingleThreadedExecutor()
-
-
 def run(node_cls, args=None):
     """main() of a controller executable: init, optional autostart, spin, clean shutdown."""
-    rclpy.init(args=args)
-    node = None
-    try:
+    def build():
         node = node_cls()
-        if node.autostart:
-            if node.trigger_configure() == TransitionCallbackReturn.SUCCESS:
-                node.trigger_activate()
-        executor = make_executor(node.executor_kind)
-        executor.add_node(node)
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except RCLError:
-        if rclpy.ok():  # a publish racing the SIGINT shutdown is not an error
-            raise
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+        autostart(node)
+        return [node], node.executor_kind
+    return run_nodes(node_cls.node_name, build, args)

@@ -5,6 +5,8 @@ controller, its default rate (100 Hz, the same Ts = 10 ms as the MPC) and descri
 parameters.
 """
 
+import sys
+
 from belt_core import topics
 from belt_ros.controller_node import ControllerNode
 from belt_ros.controller_node import run
@@ -29,8 +31,8 @@ class SmcNode(ControllerNode):
 
 
 def main(args=None):
-    run(SmcNode, args)
+    return run(SmcNode, args)
 
 
 if __name__ == '__main__':
-    main()
+    sys.exit(main())

@@ -1,0 +1,87 @@
+"""How every beltdrive executable runs: executor choice, spinning, start-up errors, shutdown.
+
+``run_nodes(prog, build, args)`` is the body of each ``main()``: rclpy.init, build the nodes,
+spin them on one executor, shut down cleanly on SIGINT. A start-up problem (a parameter file
+rclpy cannot parse, a value of the wrong type or out of range, a set the core rejects) ends
+with one line ``<prog>: error: ...`` on stderr and exit code 2, never a traceback.
+"""
+
+import sys
+
+from belt_core.params import ParameterError
+import rclpy
+from rclpy._rclpy_pybind11 import RCLError
+from rclpy.exceptions import ParameterException
+from rclpy.executors import ExternalShutdownException
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.lifecycle import TransitionCallbackReturn
+
+EXECUTORS = ('single_threaded', 'events')
+SPIN_SLICE = 0.1  # s, longest wait of one EventsExecutor.spin_once in spin_executor()
+EXIT_BAD_CONFIG = 2
+
+
+def make_executor(kind):
+    """The executor named by the ``executor`` parameter."""
+    if kind == 'events':
+        from rclpy.experimental import EventsExecutor
+        return EventsExecutor()
+    return SingleThreadedExecutor()
+
+
+def spin_executor(executor):
+    """Spin ``executor`` until rclpy shuts down (SIGINT raises out of it as usual).
+
+    ``EventsExecutor.spin()`` without a timeout busy-waits in the Jazzy rclpy 7.1.6 wheel (its
+    queue waits until ``steady_clock::time_point::max()``, which libstdc++ built for glibc 2.28
+    turns into an already expired deadline) and starves every timer, subscription and the SIGINT
+    wake-up. Bounded ``spin_once`` calls do not hit that path.
+    """
+    if isinstance(executor, SingleThreadedExecutor):
+        executor.spin()
+        return
+    while rclpy.ok():
+        executor.spin_once(timeout_sec=SPIN_SLICE)
+
+
+def autostart(node):
+    """Configure and activate a lifecycle controller node if its ``autostart`` is set."""
+    if node.autostart:
+        if node.trigger_configure() == TransitionCallbackReturn.SUCCESS:
+            node.trigger_activate()
+
+
+def one_line(exc):
+    """An exception as one short line (rcl errors carry multi-line context)."""
+    text = ' '.join(str(exc).split())
+    return text if len(text) <= 400 else text[:397] + '...'
+
+
+def run_nodes(prog, build, args=None):
+    """Init, ``build() -> (nodes, executor kind)``, spin, shut down; return the exit code."""
+    try:
+        rclpy.init(args=args)
+    except RCLError as exc:
+        sys.stderr.write(f'{prog}: error: cannot start: {one_line(exc)}\n')
+        return EXIT_BAD_CONFIG
+    nodes = []
+    try:
+        try:
+            nodes, kind = build()
+        except (ParameterException, ParameterError, ValueError, TypeError) as exc:
+            sys.stderr.write(f'{prog}: error: invalid parameters: {one_line(exc)}\n')
+            return EXIT_BAD_CONFIG
+        executor = make_executor(kind)
+        for node in nodes:
+            executor.add_node(node)
+        spin_executor(executor)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except RCLError:
+        if rclpy.ok():  # a publish racing the SIGINT shutdown is not an error
+            raise
+    finally:
+        for node in reversed(nodes):
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
