@@ -57,6 +57,7 @@ from belt_ros.params import model_summary
 from belt_ros.params import ParameterBridge
 from belt_ros.params import ParamSpec
 from belt_ros.params import spec_from_field
+from belt_ros.runtime import DEFAULT_EXECUTOR
 from belt_ros.runtime import EXECUTORS
 from belt_ros.runtime import run_nodes
 from builtin_interfaces.msg import Time
@@ -143,7 +144,8 @@ def plant_specs():
                   '(0.0: never).', 0.0, None, read_only=True),
         ParamSpec('diagnostics_period', 1.0, 'Period of /diagnostics, s.', 0.05, 60.0,
                   read_only=True),
-        ParamSpec('executor', 'single_threaded', 'rclpy executor of main().', read_only=True,
+        ParamSpec('executor', DEFAULT_EXECUTOR, 'rclpy executor of main(): events '
+                  '(rclpy.experimental.EventsExecutor) or single_threaded.', read_only=True,
                   choices=EXECUTORS),
     ]
 

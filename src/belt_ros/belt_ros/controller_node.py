@@ -58,6 +58,7 @@ from belt_ros.params import ParameterBridge
 from belt_ros.params import ParamSpec
 from belt_ros.params import spec_from_field
 from belt_ros.runtime import autostart
+from belt_ros.runtime import DEFAULT_EXECUTOR
 from belt_ros.runtime import EXECUTORS
 from belt_ros.runtime import run_nodes
 from builtin_interfaces.msg import Time
@@ -196,7 +197,8 @@ class ControllerNode(LifecycleNode):
                       read_only=True),
             ParamSpec('autostart', True, 'Configure and activate at start (ros2 run).',
                       read_only=True),
-            ParamSpec('executor', 'single_threaded', 'rclpy executor of main().',
+            ParamSpec('executor', DEFAULT_EXECUTOR, 'rclpy executor of main(): events '
+                      '(rclpy.experimental.EventsExecutor) or single_threaded.',
                       read_only=True, choices=EXECUTORS),
             ParamSpec('lockstep', False, 'Compute on the arrival of a state at a control '
                       'instant instead of on the timer (with a lockstep plant).',

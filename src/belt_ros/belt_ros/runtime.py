@@ -17,6 +17,10 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.lifecycle import TransitionCallbackReturn
 
 EXECUTORS = ('single_threaded', 'events')
+# The default, chosen with numbers (docs/benchmarks_nodes.md): on the 2-core machine the
+# EventsExecutor halved the latency p99 and the CPU of every node against the
+# SingleThreadedExecutor at 100 and 250 Hz, and lost 5x fewer control instants at 1 kHz.
+DEFAULT_EXECUTOR = 'events'
 SPIN_SLICE = 0.1  # s, longest wait of one EventsExecutor.spin_once in spin_executor()
 EXIT_BAD_CONFIG = 2
 
