@@ -63,6 +63,7 @@ def test_main_job_runs_end_to_end(tmp_path, domain_id):
         # The applied torque never jumps by more than the torque range at a swap.
         assert s['jump_nm'] <= 2 * 5.0 + 1e-9, s
     text = (out / 'report.md').read_text()
+    assert text.startswith('# beltdrive run report') and 'paper' in text
     assert str(out / 'report.md') in proc.stdout
     for fig in report['figures']:
         assert os.path.getsize(os.path.join(out, fig)) > 5_000, fig

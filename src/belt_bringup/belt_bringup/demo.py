@@ -32,6 +32,7 @@ import time
 
 from belt_core import topics
 
+from belt_bringup.launcher import ros_environ
 from belt_bringup.launcher import Supervisor
 
 DEFAULT_PARAMS = ('paper.yaml', 'demo.yaml')
@@ -99,24 +100,6 @@ def parse_timeline(text):
     if out[0][1] != 'reset':
         raise ValueError('--timeline must start with a reset (the paper initial state)')
     return out
-
-
-def ros_environment(domain_id, log_dir):
-    """Environment of the demo's ROS processes: private domain, localhost only."""
-    env = dict(os.environ)
-    env.update({
-        'ROS_DOMAIN_ID': str(domain_id),
-        'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST',
-        'ROS_LOG_DIR': log_dir,
-        'PYTHONUNBUFFERED': '1',
-        'RCUTILS_COLORIZED_OUTPUT': '0',
-    })
-    env.pop('ROS_LOCALHOST_ONLY', None)
-    prefixes = [p for p in env.get('AMENT_PREFIX_PATH', '').split(os.pathsep) if p]
-    if sys.prefix not in prefixes:
-        prefixes.insert(0, sys.prefix)
-    env['AMENT_PREFIX_PATH'] = os.pathsep.join(prefixes)
-    return env
 
 
 class GraphClient:
@@ -208,7 +191,7 @@ def run_ros(args, out_dir):
         if not os.path.isfile(path):
             raise FileNotFoundError(f'--params-file {path} does not exist')
     log_dir = os.path.join(out_dir, 'logs')
-    env = ros_environment(domain_id, log_dir)
+    env = ros_environ(domain_id, log_dir)
     bag_path = os.path.join(out_dir, 'demo.mcap')
     if os.path.exists(bag_path):
         os.remove(bag_path)
@@ -220,11 +203,10 @@ def run_ros(args, out_dir):
           flush=True)
     client = None
     try:
-        recorder = sup.start('belt_record', 'belt_record',
-                             ['--ros-args', '-p', f'output:={bag_path}'])
-        plant = sup.start('belt_plant', 'belt_plant', ros_args + ['-p', 'active_controller:=mpc'])
-        mpc = sup.start('belt_mpc', 'belt_mpc', ros_args)
-        smc = sup.start('belt_smc', 'belt_smc', ros_args)
+        recorder = sup.start(['belt_record', '--ros-args', '-p', f'output:={bag_path}'])
+        plant = sup.start(['belt_plant', *ros_args, '-p', 'active_controller:=mpc'])
+        mpc = sup.start(['belt_mpc', *ros_args])
+        smc = sup.start(['belt_smc', *ros_args])
         client = GraphClient(domain_id)
         client.wait_ready([recorder, plant, mpc, smc])
         client.spin_for(1.0)  # let the recorder discover every topic
@@ -243,14 +225,12 @@ def run_ros(args, out_dir):
         if client is not None:
             client.close()
         # Controllers first (the plant's watchdog then holds the safe torque), recorder last.
-        codes = {}
-        for child in reversed(sup.children):
-            codes[child.name] = child.stop()
+        codes = sup.stop_all()
     bad = {k: v for k, v in codes.items() if v != 0}
     if bad:
         for name in bad:
             print(f'[ros] {name} exited with {bad[name]}; log tail:', file=sys.stderr)
-            print(next(c for c in sup.children if c.name == name).tail(), file=sys.stderr)
+            print(next(c for c in sup.procs if c.name == name).tail(), file=sys.stderr)
     events = client.events if client is not None else []
     return bag_path, events, codes
 

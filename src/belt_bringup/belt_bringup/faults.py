@@ -29,6 +29,9 @@ import sys
 import tempfile
 import time
 
+from belt_bringup.launcher import ros_environ
+from belt_bringup.launcher import Supervisor
+
 SAFE_TORQUE = 0.0  # N*m, belt_core.controller.SAFE_TORQUE (kept here: no rclpy at import)
 U_MAX = 5.0  # N*m, paper set
 PLANT_DT_NS = 1_000_000  # 1 kHz plant (the default)
@@ -80,100 +83,6 @@ def table(results):
         lines.append('| ' + ' | '.join(c.replace('|', '/').replace('\n', ' ')
                                        for c in cells) + ' |')
     return '\n'.join(lines)
-
-
-# ---------------------------------------------------------------------------------------------
-# Processes (the same interface as tests/harness.py ProcGroup, so the tests pass theirs)
-
-
-class _Proc:
-    def __init__(self, argv, env, log_dir, name):
-        self.argv = list(argv)
-        self.name = name
-        os.makedirs(log_dir, exist_ok=True)
-        self.out_path = os.path.join(log_dir, f'{name}.out')
-        self.err_path = os.path.join(log_dir, f'{name}.err')
-        self._out = open(self.out_path, 'wb')
-        self._err = open(self.err_path, 'wb')
-        self.popen = subprocess.Popen(self.argv, env=env, stdout=self._out, stderr=self._err,
-                                      stdin=subprocess.DEVNULL, start_new_session=True)
-        self.pid = self.popen.pid
-        self.returncode = None
-
-    def alive(self):
-        return self.popen.poll() is None
-
-    def signal(self, sig):
-        if self.alive():
-            os.kill(self.pid, sig)
-
-    def stop(self, grace=5.0):
-        if self.alive():
-            try:
-                os.kill(self.pid, signal.SIGCONT)  # a stopped process cannot handle SIGINT
-                os.kill(self.pid, signal.SIGINT)
-                self.popen.wait(timeout=grace)
-            except (ProcessLookupError, subprocess.TimeoutExpired):
-                pass
-        if self.alive():
-            try:
-                os.killpg(self.pid, signal.SIGKILL)
-            except ProcessLookupError:
-                pass
-            self.popen.wait(timeout=5.0)
-        self.returncode = self.popen.returncode
-        self._out.close()
-        self._err.close()
-        return self.returncode
-
-
-class Launcher:
-    """Starts the executables of one case; ``stop_all`` stops every one by PID."""
-
-    def __init__(self, env, log_dir):
-        self.env = env
-        self.log_dir = str(log_dir)
-        self.procs = []
-
-    def start(self, argv, name=None, extra_env=None):
-        argv = list(argv)
-        if os.sep not in argv[0]:
-            cand = os.path.join(os.path.dirname(sys.executable), argv[0])
-            if os.path.exists(cand):
-                argv[0] = cand
-        env = dict(self.env)
-        env.update(extra_env or {})
-        base = name or os.path.basename(argv[0])
-        n = sum(1 for p in self.procs if p.name.split('.')[0] == base)
-        proc = _Proc(argv, env, self.log_dir, base if n == 0 else f'{base}.{n}')
-        self.procs.append(proc)
-        return proc
-
-    def stop_all(self):
-        for p in reversed(self.procs):
-            if p.returncode is None:
-                p.stop()
-
-
-def read_output(proc):
-    """(stdout, stderr) of a process started by a Launcher or tests/harness.py."""
-    with open(proc.out_path, errors='replace') as f:
-        out = f.read()
-    with open(proc.err_path, errors='replace') as f:
-        return out, f.read()
-
-
-def ros_environ(domain_id, log_dir):
-    env = dict(os.environ)
-    env.update({'ROS_DOMAIN_ID': str(domain_id), 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST',
-                'ROS_LOG_DIR': str(log_dir), 'PYTHONUNBUFFERED': '1',
-                'RCUTILS_COLORIZED_OUTPUT': '0',
-                'PATH': os.path.dirname(sys.executable) + os.pathsep + env.get('PATH', '')})
-    prefixes = [sys.prefix] + [p for p in env.get('AMENT_PREFIX_PATH', '').split(os.pathsep)
-                               if p and p != sys.prefix]
-    env['AMENT_PREFIX_PATH'] = os.pathsep.join(prefixes)
-    env.pop('ROS_LOCALHOST_ONLY', None)
-    return env
 
 
 # ---------------------------------------------------------------------------------------------
@@ -868,7 +777,7 @@ def case_bad_yaml(env, timeout=30.0):
                    'no traceback')
         if lifecycle:
             end = time.monotonic() + 30.0
-            while time.monotonic() < end and 'configure failed' not in read_output(proc)[1]:
+            while time.monotonic() < end and 'configure failed' not in proc.output()[1]:
                 time.sleep(0.05)
             r.detect_s = time.time() - t0
             alive = proc.alive()
@@ -876,7 +785,7 @@ def case_bad_yaml(env, timeout=30.0):
         else:
             end = ends.get(id(proc))
             r.detect_s = end - t0 if end is not None else math.nan
-        out, err = read_output(proc)
+        out, err = proc.output()
         text = out + err
         r.check('no traceback', 'Traceback' not in text)
         if lifecycle:
@@ -944,7 +853,7 @@ def case_recorder_faults(env, run_s=3.0):
                'plant keeps publishing at rate')
     out = os.path.join(env.tmp, 'killed')
     rec = procs.start(['belt_record', '--ros-args', '-p', f'output:={out}', *rec_args])
-    p.spin_until(lambda: 'recording /belt/joint_state' in read_output(rec)[1], 30.0,
+    p.spin_until(lambda: 'recording /belt/joint_state' in rec.output()[1], 30.0,
                  'the recorder subscribed')
     p.spin_for(run_s)
     t_kill = time.time()
@@ -984,13 +893,13 @@ def case_recorder_faults(env, run_s=3.0):
                           name='belt_record_full')
         t0 = time.time()
         p.spin_for(run_s + 3.0)
-        out_, err = read_output(rec)
+        out_, err = rec.output()
         during = [ln for ln in err.splitlines() if 'No space' in ln or 'ENOSPC' in ln]
         exited = not rec.alive()
         t_stop = time.time()
         rate = state_rate(p, t0, t_stop)
         rc = rec.stop(grace=15.0)
-        out_, err = read_output(rec)
+        out_, err = rec.output()
         text = out_ + err
         r.check('error reported while running', bool(during) or exited)
         r.check('error names ENOSPC', 'No space left' in text)
@@ -1046,7 +955,7 @@ def case_recorder_faults(env, run_s=3.0):
                 p.spin_for(0.05)
             r.detect_s = time.time() - t0
             rc = rec.stop()
-            _, err = read_output(rec)
+            _, err = rec.output()
             lines = [ln for ln in err.splitlines() if 'belt_record' in ln and 'error' in ln]
             r.check('exit 2', rc == 2)
             r.check('one line naming the path', len(lines) == 1 and target in lines[0])
@@ -1152,7 +1061,7 @@ def case_bad_bags(env, tools=('belt_replay', 'belt_report')):
         end = ends[id(proc)]
         r.detect_s = end - t0 if end is not None else math.nan
         rc = proc.stop()
-        out, err = read_output(proc)
+        out, err = proc.output()
         lines = [ln for ln in err.splitlines() if f'{tool}: error' in ln]
         r.check('exited by itself', math.isfinite(r.detect_s))
         r.check('exit code 2 or 3', rc in (2, 3))
@@ -1212,7 +1121,7 @@ def run_case(name, tmp_root, domain_id):
     tmp = os.path.join(tmp_root, name)
     os.makedirs(tmp, exist_ok=True)
     env_vars = ros_environ(domain_id, os.path.join(tmp, 'roslog'))
-    procs = Launcher(env_vars, os.path.join(tmp, 'proc'))
+    procs = Supervisor(env_vars, os.path.join(tmp, 'proc'))
     probe = ctx = None
     try:
         if needs_ros:

@@ -1,9 +1,10 @@
-"""A small process supervisor for the demo: start executables, stop them by PID.
+"""Start executables and stop them by PID: the one process supervisor of the project.
 
-The pip-only machines have no ``ros2 launch``; this is the part of it the demo needs. Each
-child runs in its own session (so a terminal's Ctrl-C reaches only us), writes its output to a
-log file, and is stopped with SIGINT then, after a grace period, SIGKILL of its process group.
-Arguments are passed as argv lists, never through a shell.
+The pip-only machines have no ``ros2 launch``; this is the part of it that belt_demo,
+belt_faults, belt_soak, the benchmarks and the tests need. Each child runs in its own session
+(a terminal's Ctrl-C reaches only its parent), writes stdout and stderr to files, and is
+stopped with SIGCONT + SIGINT, then, after a grace period, SIGKILL of its process group.
+Arguments are argv lists, never shell strings.
 """
 
 import os
@@ -11,6 +12,27 @@ import shutil
 import signal
 import subprocess
 import sys
+
+
+def ros_environ(domain_id, log_dir, extra=None):
+    """Environment for ROS processes of a run: its own domain, discovery on localhost only."""
+    env = dict(os.environ)
+    env.update({
+        'ROS_DOMAIN_ID': str(domain_id),
+        'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST',
+        'ROS_LOG_DIR': str(log_dir),
+        'PYTHONUNBUFFERED': '1',
+        'RCUTILS_LOGGING_BUFFERED_STREAM': '0',
+        'RCUTILS_COLORIZED_OUTPUT': '0',
+        'PATH': os.path.dirname(sys.executable) + os.pathsep + env.get('PATH', ''),
+    })
+    env.pop('ROS_LOCALHOST_ONLY', None)
+    prefixes = [sys.prefix] + [p for p in env.get('AMENT_PREFIX_PATH', '').split(os.pathsep)
+                               if p and p != sys.prefix]
+    env['AMENT_PREFIX_PATH'] = os.pathsep.join(prefixes)
+    if extra:
+        env.update(extra)
+    return env
 
 
 def find_executable(name):
@@ -26,16 +48,18 @@ def find_executable(name):
 
 
 class Child:
-    """One supervised process."""
+    """One supervised process; its output goes to ``<log_dir>/<name>.out`` and ``.err``."""
 
-    def __init__(self, name, argv, env, log_dir):
-        self.name = name
+    def __init__(self, argv, env, log_dir, name):
         self.argv = list(argv)
-        self.log_path = os.path.join(log_dir, f'{name}.log')
-        self._log = open(self.log_path, 'wb')
-        self.popen = subprocess.Popen(self.argv, env=env, stdout=self._log,
-                                      stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                      start_new_session=True)
+        self.name = name
+        os.makedirs(log_dir, exist_ok=True)
+        self.out_path = os.path.join(log_dir, f'{name}.out')
+        self.err_path = os.path.join(log_dir, f'{name}.err')
+        self._out = open(self.out_path, 'wb')
+        self._err = open(self.err_path, 'wb')
+        self.popen = subprocess.Popen(self.argv, env=env, stdout=self._out, stderr=self._err,
+                                      stdin=subprocess.DEVNULL, start_new_session=True)
         self.pid = self.popen.pid
         self.returncode = None
 
@@ -43,10 +67,16 @@ class Child:
         """True while the process runs."""
         return self.popen.poll() is None
 
+    def signal(self, sig):
+        """Send ``sig`` to the process (by PID)."""
+        if self.alive():
+            os.kill(self.pid, sig)
+
     def stop(self, grace=8.0):
         """SIGINT, wait ``grace`` s, then SIGKILL the process group; return the exit code."""
         if self.alive():
             try:
+                os.kill(self.pid, signal.SIGCONT)  # a stopped process cannot handle SIGINT
                 os.kill(self.pid, signal.SIGINT)
                 self.popen.wait(timeout=grace)
             except (ProcessLookupError, subprocess.TimeoutExpired):
@@ -58,34 +88,53 @@ class Child:
                 pass
             self.popen.wait(timeout=5.0)
         self.returncode = self.popen.returncode
-        self._log.close()
+        self._out.close()
+        self._err.close()
         return self.returncode
 
+    def output(self):
+        """(stdout, stderr) so far, as text."""
+        for f in (self._out, self._err):
+            if not f.closed:
+                f.flush()
+        with open(self.out_path, 'rb') as f:
+            out = f.read().decode(errors='replace')
+        with open(self.err_path, 'rb') as f:
+            err = f.read().decode(errors='replace')
+        return out, err
+
     def tail(self, n=20):
-        """Last n lines of the process log."""
-        if not self._log.closed:
-            self._log.flush()
-        with open(self.log_path, 'rb') as f:
-            lines = f.read().decode(errors='replace').splitlines()
-        return '\n'.join(lines[-n:])
+        """The last n lines of stderr and stdout (ROS logs go to stderr)."""
+        out, err = self.output()
+        return '\n'.join((err.splitlines() + out.splitlines())[-n:])
 
 
 class Supervisor:
-    """Starts children with one environment; stops them in reverse order."""
+    """Starts children with one environment; ``stop_all`` stops every one by PID."""
 
     def __init__(self, env, log_dir):
         self.env = env
-        self.log_dir = log_dir
-        os.makedirs(log_dir, exist_ok=True)
-        self.children = []
+        self.log_dir = str(log_dir)
+        self.procs = []
 
-    def start(self, name, executable, args=()):
-        """Start ``executable`` (a console-script name or a path) with ``args``."""
-        path = executable if os.sep in executable else find_executable(executable)
-        child = Child(name, [path, *args], self.env, self.log_dir)
-        self.children.append(child)
+    def start(self, argv, name=None, extra_env=None):
+        """Start argv; a bare executable name is looked up next to this interpreter first."""
+        argv = list(argv)
+        if os.sep not in argv[0]:
+            argv[0] = find_executable(argv[0])
+        env = dict(self.env)
+        env.update(extra_env or {})
+        base = name or os.path.basename(argv[0])
+        n = sum(1 for p in self.procs if p.name.split('.')[0] == base)
+        child = Child(argv, env, self.log_dir, base if n == 0 else f'{base}.{n}')
+        self.procs.append(child)
         return child
 
     def stop_all(self, grace=8.0):
-        """Stop every child (last started first); return {name: exit code}."""
-        return {c.name: c.stop(grace) for c in reversed(self.children)}
+        """Stop every child still running (last started first); return {name: exit code}."""
+        codes = {}
+        for child in reversed(self.procs):
+            if child.returncode is None:
+                child.stop(grace)
+            codes[child.name] = child.returncode
+        return codes

@@ -32,6 +32,8 @@ import tempfile
 import time
 
 from belt_bringup import faults
+from belt_bringup.launcher import ros_environ
+from belt_bringup.launcher import Supervisor
 
 REPO_CONFIG = os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(os.path.dirname(
     os.path.abspath(__file__))))), 'config')
@@ -91,8 +93,8 @@ def main(argv=None):
     tmp = tempfile.mkdtemp(prefix='belt_soak_')
     bag = args.bag or os.path.join(tmp, 'soak_bag')
     domain = 1 + random.Random().randrange(100)
-    procs = faults.Launcher(faults.ros_environ(domain, os.path.join(tmp, 'roslog')),
-                            os.path.join(tmp, 'proc'))
+    procs = Supervisor(ros_environ(domain, os.path.join(tmp, 'roslog')),
+                       os.path.join(tmp, 'proc'))
     import rclpy
     from rclpy.context import Context
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
@@ -109,7 +111,7 @@ def main(argv=None):
         probe.wait_commands(['mpc', 'smc'], timeout=60.0)
         rec = procs.start(['belt_record', '--ros-args', '-p', f'output:={bag}'])
         probe.spin_until(lambda: any('recording /belt/joint_state' in line for line in
-                                     faults.read_output(rec)[1].splitlines()), 30.0,
+                                     rec.output()[1].splitlines()), 30.0,
                          'the recorder')
         probe.spin_for(1.0)
         watched = {'belt_plant': plant, 'belt_mpc': ctrls['mpc'], 'belt_smc': ctrls['smc'],
