@@ -893,6 +893,11 @@ def case_recorder_faults(env, run_s=3.0):
                           name='belt_record_full')
         t0 = time.time()
         p.spin_for(run_s + 3.0)
+        # The 64 KiB fill up after a second or two of the demo's traffic (later on a loaded
+        # machine, which publishes less); the recorder must then stop by itself.
+        end = time.monotonic() + 15.0
+        while rec.alive() and time.monotonic() < end:
+            p.spin_for(0.1)
         out_, err = rec.output()
         during = [ln for ln in err.splitlines() if 'No space' in ln or 'ENOSPC' in ln]
         exited = not rec.alive()

@@ -67,6 +67,7 @@ import numpy as np
 from rclpy.lifecycle import LifecycleNode
 from rclpy.lifecycle import LifecycleState
 from rclpy.lifecycle import TransitionCallbackReturn
+from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
@@ -128,6 +129,7 @@ class ControllerNode(LifecycleNode):
         super().__init__(self.node_name, **kwargs)
         self.controller = None
         self.state = None
+        self._raw_state = None  # newest serialized JointState not decoded yet
         self.timer = None
         self.cmd_pub = None
         self.status_pub = None
@@ -262,8 +264,15 @@ class ControllerNode(LifecycleNode):
             qos_overriding_options=qos.publisher_options())
         self.status_pub = self.create_lifecycle_publisher(
             String, topics.controller_status(self.kind), qos.STATUS_QOS)
-        self.state_sub = self.create_subscription(JointState, topics.JOINT_STATE,
-                                                  self._on_state, qos.STATE_QOS)
+        if cfg.lockstep:  # every state may be a control instant: decode each one
+            self.state_sub = self.create_subscription(JointState, topics.JOINT_STATE,
+                                                      self._on_state, qos.STATE_QOS)
+        else:
+            # The plant publishes at 1 kHz, the controller needs the latest state only at its
+            # ticks: keep the serialized bytes and decode once per tick (docs/nodes.md).
+            self.state_sub = self.create_subscription(JointState, topics.JOINT_STATE,
+                                                      self._on_state_raw, qos.STATE_QOS,
+                                                      raw=True)
         self.get_logger().info(
             f'configured {self.kind} preset={cfg.preset} at {cfg.rate_hz:g} Hz '
             f'(ts={cfg.ts:g} s), lockstep={cfg.lockstep}; '
@@ -273,6 +282,7 @@ class ControllerNode(LifecycleNode):
     def _make_controller(self, cfg):
         ctrl = controllers.make_controller(self.kind, cfg.preset, cfg.plant,
                                            **cfg.params.as_dict())
+        self._take_raw_state()
         u0 = self.state.effort if self.state is not None else SAFE_TORQUE
         ctrl.reset(u0 if math.isfinite(u0) else SAFE_TORQUE)
         return ctrl
@@ -288,6 +298,7 @@ class ControllerNode(LifecycleNode):
     def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
         self._stop_timer()
         self._active = False
+        self._take_raw_state()
         stamp = self.state.stamp_ns if self.state is not None else \
             self.get_clock().now().nanoseconds
         self._publish_command(stamp, SAFE_TORQUE)
@@ -340,7 +351,16 @@ class ControllerNode(LifecycleNode):
             else:
                 self._tick()
 
+    def _on_state_raw(self, data):
+        self._raw_state = data
+
+    def _take_raw_state(self):
+        data, self._raw_state = self._raw_state, None
+        if data is not None:
+            self._on_state(deserialize_message(data, JointState))
+
     def _on_timer(self):
+        self._take_raw_state()
         self._tick()
 
     def _apply_pending(self):
