@@ -6,15 +6,19 @@
 FROM ros:jazzy-ros-base
 
 SHELL ["/bin/bash", "-o", "pipefail", "-c"]
+# numpy comes from Ubuntu (1.26), not pip: Jazzy's message extensions are compiled against
+# numpy 1.x and do not import under numpy 2 (the project's code runs on both).
 RUN apt-get update \
- && apt-get install -y --no-install-recommends python3-pip \
+ && apt-get install -y --no-install-recommends python3-pip python3-numpy \
  && rm -rf /var/lib/apt/lists/*
 
 WORKDIR /ws
-# Same pins as the pip-only setup: requirements.lock is the constraints file.
+# Every other pin is the pip-only setup's: requirements.lock, less numpy, is the constraints file.
 COPY requirements.lock requirements.docker.in /ws/
-RUN pip3 install --no-cache-dir --break-system-packages \
-      -c /ws/requirements.lock -r /ws/requirements.docker.in
+RUN grep -v '^numpy==' /ws/requirements.lock > /ws/constraints.txt \
+ && pip3 install --no-cache-dir --break-system-packages \
+      -c /ws/constraints.txt -r /ws/requirements.docker.in \
+ && python3 -c 'import numpy, sensor_msgs.msg; assert numpy.__version__.startswith("1.")'
 
 COPY src /ws/src
 COPY config /ws/config

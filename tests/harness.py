@@ -1,6 +1,6 @@
 """Test harness for real ROS 2 processes and in-process rclpy, shared by all tiers.
 
-Isolation rules (docs/testing.md): every test gets its own ROS_DOMAIN_ID, discovery stays on
+Isolation rules (README.md, Tests): every test gets its own ROS_DOMAIN_ID, discovery stays on
 localhost, ROS logs go to the test's tmp dir, every wait is bounded, and every process started
 here is stopped by its PID (SIGINT, then SIGKILL of its process group after a grace period).
 """

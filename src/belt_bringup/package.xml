@@ -7,11 +7,22 @@
   <maintainer email="maintainers@beltdrive.invalid">beltdrive maintainers</maintainer>
   <license>Apache-2.0</license>
 
+  <exec_depend>rclpy</exec_depend>
+  <exec_depend>belt_core</exec_depend>
+  <exec_depend>belt_ros</exec_depend>
   <exec_depend>belt_plant_node</exec_depend>
   <exec_depend>belt_mpc_node</exec_depend>
   <exec_depend>belt_smc_node</exec_depend>
   <exec_depend>belt_bag</exec_depend>
+  <exec_depend>launch</exec_depend>
   <exec_depend>launch_ros</exec_depend>
+  <exec_depend>ament_index_python</exec_depend>
+  <exec_depend>std_srvs</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
+  <exec_depend>sensor_msgs</exec_depend>
+  <exec_depend>geometry_msgs</exec_depend>
+  <exec_depend>diagnostic_msgs</exec_depend>
+  <exec_depend>std_msgs</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

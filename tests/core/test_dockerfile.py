@@ -54,15 +54,20 @@ def test_every_copy_source_exists():
 
 
 def test_pip_installs_are_constrained_by_the_lock():
-    runs = ' '.join(arg for key, arg in instructions() if key == 'RUN')
-    pip_calls = re.findall(r'pip3? install[^&;]*', runs)
-    assert pip_calls, 'no pip install in the Dockerfile'
-    for call in pip_calls:
-        assert '-c /ws/requirements.lock' in call, f'pip call not constrained by the lock: {call}'
+    runs = [arg for key, arg in instructions() if key == 'RUN']
+    pip_runs = [r for r in runs if 'pip3 install' in r or 'pip install' in r]
+    assert pip_runs, 'no pip install in the Dockerfile'
+    for run in pip_runs:
+        # The constraints file is the lock less numpy (Ubuntu's numpy 1.26 stays: Jazzy's
+        # message extensions are built against numpy 1.x).
+        assert "grep -v '^numpy==' /ws/requirements.lock > /ws/constraints.txt" in run, run
+        for call in re.findall(r'pip3? install[^&;]*', run):
+            assert '-c /ws/constraints.txt' in call, f'pip call not constrained: {call}'
+    assert 'python3-numpy' in ' '.join(runs)
     pins = lock_pins()
     wanted = [ln.strip() for ln in open(os.path.join(harness.REPO, 'requirements.docker.in'))
               if ln.strip() and not ln.startswith('#')]
-    assert wanted
+    assert wanted and 'numpy' not in wanted
     for name in wanted:
         assert re.fullmatch(r'[A-Za-z0-9_.-]+', name), f'{name}: versions belong in the lock'
         assert name.lower().replace('_', '-') in pins, f'{name} is not pinned in the lock'

@@ -143,7 +143,8 @@ def test_soft_constraints_engage_only_when_needed():
     ctrl = MpcController(PAPER_PLANT, params)
     # Easy case: small state, no bound near.
     res = ctrl.compute(0.0, [0.1, 0.2], 0.0)
-    assert res.status == 'solved' and res.slack < 10 * params.eps_abs
+    # Round-off slacks (~1e-16) are not a relaxed bound: reported as exactly 0, no 'soft'.
+    assert res.status == 'solved' and res.slack == 0.0 and 'soft' not in res.message
     # alpha_dot = 7 > 5: with |u| <= 5 the deceleration is at most 2*mu*7 + g(0) + 5 = 19 rad/s^2,
     # so alpha_dot_1 >= 7 - 0.19 and the bound must be relaxed by >= 1.8 rad/s.
     ctrl.reset()
@@ -184,6 +185,22 @@ def test_solver_failure_falls_back_shifted_then_safe():
     late = MpcController(PAPER_PLANT, MpcParams(time_limit=1e-9))
     res = late.compute(0.0, [1.0, -2.0], 0.0)
     assert res.status == 'fallback_safe' and math.isfinite(res.u)
+
+
+def test_failed_solve_does_not_poison_the_warm_start():
+    """After a failed solve the next one starts cold and succeeds (no NaN iterate kept)."""
+    params = MpcParams()
+    ctrl = MpcController(PAPER_PLANT, params)
+    x, u = np.array([1.0, -2.0]), 0.0
+    res = ctrl.compute(0.0, x, u)
+    assert res.status == 'solved'
+    ctrl._solver.update_settings(max_iter=1)  # fault injection: this solve fails
+    res = ctrl.compute(0.0, x, res.u)
+    assert res.status.startswith('fallback')
+    assert ctrl._last_x is None  # the failed iterate is not kept for the warm start
+    ctrl._solver.update_settings(max_iter=params.max_iter)
+    res = ctrl.compute(0.0, x, res.u)
+    assert res.status == 'solved' and res.iterations < params.max_iter
 
 
 def test_safe_law_stabilises_alone():

@@ -60,8 +60,11 @@ def test_main_job_runs_end_to_end(tmp_path, domain_id):
     swaps = report['bags'][0]['swaps']
     assert len(swaps) == 3, swaps
     for s in swaps:
-        # The applied torque never jumps by more than the torque range at a swap.
-        assert s['jump_nm'] <= 2 * 5.0 + 1e-9, s
+        # Bumpless: around a swap the applied torque changes by no more than the gap between
+        # the two controllers' commands at that instant, or than the largest step a controller
+        # makes by itself elsewhere in the run (both measured from the same bag).
+        bound = max(s['command_gap_nm'], s['normal_max_step_nm'])
+        assert s['jump_nm'] <= bound + 1e-6, s
     text = (out / 'report.md').read_text()
     assert text.startswith('# beltdrive run report') and 'paper' in text
     assert str(out / 'report.md') in proc.stdout

@@ -20,7 +20,11 @@ import time
 from belt_core import bagio
 from belt_core import topics as names
 from rcl_interfaces.msg import ParameterDescriptor
+from belt_ros.runtime import EXIT_BAD_CONFIG
+from belt_ros.runtime import one_line
+from belt_ros.runtime import STARTUP_ERRORS
 import rclpy
+from rclpy._rclpy_pybind11 import RCLError
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.executors import ExternalShutdownException
 from rclpy.executors import SingleThreadedExecutor
@@ -285,7 +289,11 @@ class Recorder(Node):
 
 
 def main(args=None):
-    rclpy.init(args=args)
+    try:
+        rclpy.init(args=args)
+    except RCLError as exc:
+        sys.stderr.write(f'belt_record: error: cannot start: {one_line(exc)}\n')
+        return EXIT_BAD_CONFIG
     node = None
     code = 0
     try:
@@ -293,7 +301,11 @@ def main(args=None):
     except bagio.BagError as exc:
         sys.stderr.write(f'belt_record: error: {exc}\n')
         rclpy.try_shutdown()
-        return 2
+        return EXIT_BAD_CONFIG
+    except STARTUP_ERRORS as exc:
+        sys.stderr.write(f'belt_record: error: invalid parameters: {one_line(exc)}\n')
+        rclpy.try_shutdown()
+        return EXIT_BAD_CONFIG
     executor = SingleThreadedExecutor()
     executor.add_node(node)
     try:

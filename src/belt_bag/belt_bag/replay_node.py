@@ -19,7 +19,11 @@ from belt_bag.record_node import message_class
 from belt_core import bagio
 from belt_core import topics as names
 from rcl_interfaces.msg import ParameterDescriptor
+from belt_ros.runtime import EXIT_BAD_CONFIG
+from belt_ros.runtime import one_line
+from belt_ros.runtime import STARTUP_ERRORS
 import rclpy
+from rclpy._rclpy_pybind11 import RCLError
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy
 from rclpy.qos import HistoryPolicy
@@ -188,11 +192,19 @@ class Replayer(Node):
 
 
 def main(args=None):
-    rclpy.init(args=args)
+    try:
+        rclpy.init(args=args)
+    except RCLError as exc:
+        sys.stderr.write(f'belt_replay: error: cannot start: {one_line(exc)}\n')
+        return EXIT_BAD_CONFIG
     node = None
     code = 0
     try:
-        node = Replayer()
+        try:
+            node = Replayer()
+        except STARTUP_ERRORS as exc:
+            sys.stderr.write(f'belt_replay: error: invalid parameters: {one_line(exc)}\n')
+            return EXIT_BAD_CONFIG
         if node.cfg['delay'] > 0:
             time.sleep(node.cfg['delay'])
         node.wait_for_subscribers()

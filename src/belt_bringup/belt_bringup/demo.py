@@ -145,6 +145,20 @@ class GraphClient:
             self.spin_for(0.1)
         raise RuntimeError(f'the graph was not ready after {timeout:.0f} s')
 
+    def wait_recording(self, children, timeout=30.0):
+        """Until the recorder subscribes to the state, both command topics and diagnostics."""
+        wanted = ['/' + topics.JOINT_STATE, topics.DIAGNOSTICS] + [
+            '/' + topics.torque_cmd(c) for c in topics.CONTROLLERS]
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if not all(c.alive() for c in children):
+                raise RuntimeError('the recorder exited during start-up')
+            if all(any(i.node_name == topics.RECORD_NODE
+                       for i in self.node.get_subscriptions_info_by_topic(t)) for t in wanted):
+                return
+            self.spin_for(0.1)
+        raise RuntimeError(f'the recorder did not subscribe to {wanted} within {timeout:.0f} s')
+
     def _call(self, client, request, what, timeout=5.0):
         future = client.call_async(request)
         end = time.monotonic() + timeout
@@ -209,7 +223,7 @@ def run_ros(args, out_dir):
         smc = sup.start(['belt_smc', *ros_args])
         client = GraphClient(domain_id)
         client.wait_ready([recorder, plant, mpc, smc])
-        client.spin_for(1.0)  # let the recorder discover every topic
+        client.wait_recording([recorder])
         print('[ros] graph ready: recorder, plant, mpc, smc', flush=True)
         t0 = time.monotonic()
         for at, what in args.timeline:

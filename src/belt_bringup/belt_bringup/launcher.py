@@ -78,7 +78,13 @@ class Child:
             try:
                 os.kill(self.pid, signal.SIGCONT)  # a stopped process cannot handle SIGINT
                 os.kill(self.pid, signal.SIGINT)
-                self.popen.wait(timeout=grace)
+                try:
+                    self.popen.wait(timeout=min(2.0, grace))
+                except subprocess.TimeoutExpired:
+                    # One more SIGINT: a library can take the first one for itself (OSQP ends
+                    # its solve on SIGINT; the MPC re-raises it, this covers older builds).
+                    os.kill(self.pid, signal.SIGINT)
+                    self.popen.wait(timeout=max(0.0, grace - 2.0))
             except (ProcessLookupError, subprocess.TimeoutExpired):
                 pass
         if self.alive():

@@ -33,11 +33,12 @@ def generate_launch_description():
             description='ROS 2 parameter YAML for all three nodes (config/paper.yaml).'),
         DeclareLaunchArgument('active_controller', default_value='mpc',
                               description='Controller the plant applies: mpc, smc or none.'),
-        DeclareLaunchArgument('use_sim_time', default_value='false',
-                              description='Controllers follow /clock (set true with '
-                                          'lockstep).'),
         DeclareLaunchArgument('lockstep', default_value='false',
                               description='Deterministic lockstep plant and controllers.'),
+        # Declared after lockstep: its default is the lockstep value (lockstep needs sim time).
+        DeclareLaunchArgument('use_sim_time', default_value=lockstep,
+                              description='Controllers follow /clock (default: the value of '
+                                          'lockstep).'),
         DeclareLaunchArgument('mpc_preset', default_value='paper',
                               description='MPC preset: paper or recommended.'),
         DeclareLaunchArgument('smc_preset', default_value='paper',

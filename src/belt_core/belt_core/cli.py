@@ -20,7 +20,9 @@ import sys
 
 import numpy as np
 
+from belt_core.controllers import CONTROLLER_KINDS
 from belt_core.controllers import make_controller
+from belt_core.controllers import presets as controller_presets
 from belt_core.metrics import format_table
 from belt_core.metrics import metric_names
 from belt_core.metrics import metrics_of
@@ -47,6 +49,12 @@ def parse_controllers(text):
         if not sep or not preset:
             raise argparse.ArgumentTypeError(f'controller {item!r}: use kind:preset, e.g. '
                                              'smc:paper, or open')
+        if kind not in CONTROLLER_KINDS:
+            raise argparse.ArgumentTypeError(f'controller {item!r}: kind must be one of '
+                                             f'{", ".join(CONTROLLER_KINDS)}, or open')
+        if preset not in controller_presets(kind):
+            raise argparse.ArgumentTypeError(f'controller {item!r}: preset must be one of '
+                                             f'{", ".join(controller_presets(kind))}')
         out.append((kind, preset))
     return out
 

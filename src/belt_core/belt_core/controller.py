@@ -113,5 +113,7 @@ def invalid_state_result(u_prev, why):
 
 
 def saturate(u, u_max):
-    """Clip u to [-u_max, u_max]."""
+    """Clip u to [-u_max, u_max]; a NaN becomes SAFE_TORQUE (never passed on)."""
+    if u != u:
+        return SAFE_TORQUE
     return u_max if u > u_max else (-u_max if u < -u_max else u)

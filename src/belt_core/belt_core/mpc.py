@@ -76,6 +76,7 @@ SCHEDULES = ('fixed', 'adaptive')
 SCHEDULE_ENTRIES = ('far', 'near')  # the adaptive schedule's table (see _Schedule)
 MAX_HORIZON = 1000
 MAX_SWITCH_FRACTION = 10.0  # upper limit of switch_enter / switch_exit
+SLACK_TOL_FACTOR = 10.0  # a slack counts when it exceeds 10x the solver tolerance
 
 _DEFAULT_REF = ctl.Reference()
 _EXT_API = ('update_data_vec', 'update_data_mat', 'warm_start', 'solve', 'info', 'solution')
@@ -507,6 +508,9 @@ class MpcController:
         self._solved = osqp.SolverStatus.OSQP_SOLVED
         self._inaccurate = osqp.SolverStatus.OSQP_SOLVED_INACCURATE
         self._sigint = osqp.SolverStatus.OSQP_SIGINT
+        # Slacks below this are round-off (OSQP's primal residual is within eps); above it a
+        # state bound was really relaxed and the step is reported as soft.
+        self._slack_tol = SLACK_TOL_FACTOR * max(p.eps_abs, p.eps_rel)
         self._xi0 = np.zeros(3)
 
     def _lqr(self, alpha_ref):
@@ -622,13 +626,16 @@ class MpcController:
             info = res.info
             status = info.status_val
             sol = res.x
-        self._last_x = sol
         if status == self._sigint:
             # OSQP's C code catches a SIGINT that arrives during a solve and only reports it;
             # hand it back to the process so its owner (rclpy, a script) stops as asked.
             signal.raise_signal(signal.SIGINT)
         if (status == self._solved or status == self._inaccurate) and math.isfinite(sol.sum()):
+            self._last_x = sol
             return self._from_solution(t_start, sol, info, u0, u_prev, status)
+        # A failed solve's iterate (NaN for infeasible/unsolved) must not seed the next warm
+        # start, or every later solve would start from it and fail too.
+        self._last_x = None
         return self._fallback(t_start, xi0, u0, u_prev, info)
 
     # ------------------------------------------------------------------------ internals
@@ -694,7 +701,9 @@ class MpcController:
             du = -p.du_max
         u = ctl.saturate(u0 + du, self.plant.u_max)
         pred = np.concatenate((self._xi0, sol[:i_du])).reshape(n_h + 1, 3)
-        slack = max(float(sol[self._i_s:].max()), 0.0)
+        slack = float(sol[self._i_s:].max())
+        if slack <= self._slack_tol:  # solver round-off, not a relaxed bound
+            slack = 0.0
         self._plan = pred
         self._plan_age = 0
         if status == self._solved:

@@ -84,7 +84,9 @@ class PlantParams:
     k2: float = 2.5  # 1/(rad*s^2), quadratic stiffness; assumption
     k3: float = 2.5  # 1/(rad^2*s^2), cubic stiffness; assumption
     b: float = 1.0  # 1/(kg*m^2), input gain of the drive torque u (1/J1); paper eq. 19
-    b_load: float = 1.0  # 1/(kg*m^2), gain of a load torque on the driven pulley, r2/(r1*J2)
+    # 1/(kg*m^2), gain of the load torque M_load on the driven pulley, r2/(r1*J2); M_load > 0
+    # resists the driven pulley's positive rotation (so it twists the belt like a positive u).
+    b_load: float = 1.0
     u_max: float = 5.0  # N*m, torque limit |u| <= u_max; paper Table 1
     damping: str = 'physical'  # 'physical' (d = +1) or 'as_printed' (d = -1), model.md sec. 3
 
@@ -152,6 +154,12 @@ class PhysicalParams:
             raise ParameterError('a', self.a, f'> |r2 - r1| = {abs(self.r2 - self.r1):g} m')
         check_finite('k_quad', self.k_quad)
         check_nonnegative('k_cubic', self.k_cubic)
+        # Monotone stiffness of the reduced model (PlantParams' k2 rule) depends on these two
+        # only: k2^2 < 3 k3 omega0^2  <=>  k_quad^2 < 3 k_cubic.
+        if self.k_quad != 0.0 and not self.k_quad ** 2 < 3.0 * self.k_cubic:
+            raise ParameterError('k_quad', self.k_quad,
+                                 f'|k_quad| < sqrt(3*k_cubic) = {math.sqrt(3.0 * self.k_cubic):g}'
+                                 ' 1/m (monotone stiffness)')
         check_nonnegative('c', self.c)
         check_positive('u_max', self.u_max)
         check_choice('damping', self.damping, DAMPING_CONVENTIONS)

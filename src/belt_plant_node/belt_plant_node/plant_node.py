@@ -300,12 +300,16 @@ class PlantNode(Node):
             return SAFE_TORQUE, 'none'
         cmd = self.commands[self.active]
         timeout_ns = self.cfg.command_timeout * 1e9
-        if cmd is None or stamp_ns - cmd.stamp_ns > timeout_ns or not math.isfinite(cmd.u):
+        # A command stamped after this sample cannot have been computed from a state of this
+        # plant (clock mix-up or a stray publisher): it is as unusable as a stale one.
+        if (cmd is None or not 0 <= stamp_ns - cmd.stamp_ns <= timeout_ns
+                or not math.isfinite(cmd.u)):
             if not self.watchdog_tripped:
                 self.watchdog_tripped = True
                 self.watchdog_trips += 1
                 why = ('no command yet' if cmd is None else
                        'non-finite command' if not math.isfinite(cmd.u) else
+                       'command stamped in the future' if cmd.stamp_ns > stamp_ns else
                        f'command {(stamp_ns - cmd.stamp_ns) * 1e-9:.3f} s old')
                 self.get_logger().warn(
                     f'watchdog: {why} from {self.active} (timeout '
@@ -351,13 +355,16 @@ class PlantNode(Node):
 
     def _lockstep_poll(self):
         self._apply_pending()
+        if not self._lockstep_done():
+            # Returns at once while the awaited command is missing; advances when it came, or
+            # when active_controller changed meanwhile (to 'none', or to a controller whose
+            # command for this instant is already here).
+            self._lockstep_advance()
         if self._waiting_since is not None or self._lockstep_done():
             now = time.monotonic()
             if now - self._last_republish > LOCKSTEP_REPUBLISH:
                 self._last_republish = now
                 self._publish_state()
-            return
-        self._lockstep_advance()
 
     def _lockstep_done(self):
         d = self.cfg.lockstep_duration

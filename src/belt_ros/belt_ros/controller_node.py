@@ -369,9 +369,13 @@ class ControllerNode(LifecycleNode):
             return
         try:
             ctrl = self._make_controller(cfg)
-        except Exception as exc:
-            self.get_logger().error(f'rebuild failed, keeping the old controller: {exc}')
+        except Exception as exc:  # noqa: B902 - any failure keeps the running controller
+            # The parameters were accepted but cannot be built: say so on /diagnostics too
+            # (ERROR until a later set builds), and keep running the old controller.
+            self.bridge.problem = f'rebuild failed, running the previous controller: {exc}'
+            self.get_logger().error(self.bridge.problem)
             return
+        self.bridge.problem = ''
         self.controller = ctrl
         self.cfg = cfg
         self.rebuilds += 1

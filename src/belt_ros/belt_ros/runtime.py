@@ -23,6 +23,9 @@ EXECUTORS = ('single_threaded', 'events')
 DEFAULT_EXECUTOR = 'events'
 SPIN_SLICE = 0.1  # s, longest wait of one EventsExecutor.spin_once in spin_executor()
 EXIT_BAD_CONFIG = 2
+# What a node's construction raises for bad parameters: rclpy's type/range checks, the core's
+# validation (ParameterError is a ValueError), and conversions.
+STARTUP_ERRORS = (ParameterException, ParameterError, ValueError, TypeError)
 
 
 def make_executor(kind):
@@ -72,7 +75,7 @@ def run_nodes(prog, build, args=None):
     try:
         try:
             nodes, kind = build()
-        except (ParameterException, ParameterError, ValueError, TypeError) as exc:
+        except STARTUP_ERRORS as exc:
             sys.stderr.write(f'{prog}: error: invalid parameters: {one_line(exc)}\n')
             return EXIT_BAD_CONFIG
         executor = make_executor(kind)
