@@ -63,7 +63,6 @@ RESET_JUMP = 0.02  # rad, state-jump threshold of a reset (normal motion: ~1e-5 
 RESET_VEL_JUMP = 0.5  # rad/s per sample (|accel| <= ~40 rad/s^2 -> 0.04 rad/s per 1 ms)
 SNAP = 0.3  # s, a caller's event this close to a detected reset names it
 DEFAULT_COMMAND_TIMEOUT = 0.05  # s, belt_plant's default watchdog timeout
-OK_STATUSES = ('ok', 'solved', 'solved_inaccurate')
 
 
 class BagLogError(Exception):

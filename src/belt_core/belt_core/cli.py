@@ -20,9 +20,8 @@ import sys
 
 import numpy as np
 
-from belt_core.controllers import CONTROLLER_KINDS
 from belt_core.controllers import make_controller
-from belt_core.controllers import presets as controller_presets
+from belt_core.controllers import parse_controller_list
 from belt_core.metrics import format_table
 from belt_core.metrics import metric_names
 from belt_core.metrics import metrics_of
@@ -40,23 +39,10 @@ ALT_PRESETS = {'smc': 'tuned', 'mpc': 'recommended'}
 
 def parse_controllers(text):
     """'open,smc:paper,...' -> [(kind, preset)], with ('open', '') for the open loop."""
-    out = []
-    for item in (s.strip() for s in text.split(',') if s.strip()):
-        if item in ('open', 'open_loop', 'none'):
-            out.append(('open', ''))
-            continue
-        kind, sep, preset = item.partition(':')
-        if not sep or not preset:
-            raise argparse.ArgumentTypeError(f'controller {item!r}: use kind:preset, e.g. '
-                                             'smc:paper, or open')
-        if kind not in CONTROLLER_KINDS:
-            raise argparse.ArgumentTypeError(f'controller {item!r}: kind must be one of '
-                                             f'{", ".join(CONTROLLER_KINDS)}, or open')
-        if preset not in controller_presets(kind):
-            raise argparse.ArgumentTypeError(f'controller {item!r}: preset must be one of '
-                                             f'{", ".join(controller_presets(kind))}')
-        out.append((kind, preset))
-    return out
+    try:
+        return parse_controller_list(text, allow_open=True)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def build_parser():

@@ -35,6 +35,8 @@ STATUS_FALLBACK_SAFE = 'fallback_safe'  # QP failed and no plan left: the declar
 STATUS_INVALID_STATE = 'invalid_state'  # state non-finite or out of range: SAFE_TORQUE
 STATUSES = (STATUS_OK, STATUS_SOLVED, STATUS_INACCURATE, STATUS_FALLBACK_SHIFTED,
             STATUS_FALLBACK_SAFE, STATUS_INVALID_STATE)
+# Steps whose torque came from the controller's primary law (counted as good everywhere).
+OK_STATUSES = (STATUS_OK, STATUS_SOLVED, STATUS_INACCURATE)
 
 # ControlResult.source values: where u came from
 SOURCE_LAW = 'law'

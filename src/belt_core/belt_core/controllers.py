@@ -47,15 +47,35 @@ def make_controller(kind, preset, plant, **overrides):
     table, cls = _load(kind)
     params = make_params(kind, preset, plant)
     if overrides:
-        params = params.replace(**overrides) if hasattr(params, 'replace') else \
-            _dc_replace(params, overrides)
+        params = params.replace(**overrides)
     ctrl = cls(plant, params)
     ctrl.kind = kind
     ctrl.preset = preset
     return ctrl
 
 
-def _dc_replace(params, overrides):
-    """dataclasses.replace for params classes without a ``replace`` method."""
-    import dataclasses
-    return dataclasses.replace(params, **overrides)
+def parse_controller_list(text, allow_open=False):
+    """'mpc:paper,smc:tuned' -> [('mpc', 'paper'), ('smc', 'tuned')]; checked.
+
+    With ``allow_open``, 'open' (or 'open_loop', 'none') gives ('open', ''). A bad item raises
+    ``ValueError`` naming it and what is valid.
+    """
+    out = []
+    or_open = ', or open' if allow_open else ''
+    for item in (s.strip() for s in text.split(',') if s.strip()):
+        if allow_open and item in ('open', 'open_loop', 'none'):
+            out.append(('open', ''))
+            continue
+        kind, sep, preset = item.partition(':')
+        if not sep or not preset:
+            raise ValueError(f'controller {item!r}: use kind:preset, e.g. smc:paper{or_open}')
+        if kind not in CONTROLLER_KINDS:
+            raise ValueError(f'controller {item!r}: kind must be one of '
+                             f'{", ".join(CONTROLLER_KINDS)}{or_open}')
+        if preset not in presets(kind):
+            raise ValueError(f'controller {item!r}: preset must be one of '
+                             f'{", ".join(presets(kind))}')
+        out.append((kind, preset))
+    if not out:
+        raise ValueError('no controller given')
+    return out

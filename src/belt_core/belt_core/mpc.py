@@ -562,7 +562,6 @@ class MpcController:
             return
         self._plan = None  # (N+1, 3) predicted augmented trajectory of the last good solve
         self._plan_age = 0
-        self._u_applied = float(u_applied) if math.isfinite(u_applied) else ctl.SAFE_TORQUE
         self._solver.warm_start(x=np.zeros(self._n), y=np.zeros(self._m))
         self._last_x = None
 

@@ -244,10 +244,10 @@ def _fmt(v):
     return f'{v:.3g}' if abs(v) < 0.01 and v != 0 else f'{v:.2f}'
 
 
-def format_comparison(rows, alt_label='tuned / recommended'):
-    """Markdown table of ComparisonRows."""
+def format_comparison(rows, alt_label='tuned / recommended', ours_label='paper presets'):
+    """Markdown table of ComparisonRows (cells escaped; 'n/a' where a run is missing)."""
     has_alt = any(r.verdict_alt for r in rows)
-    head = '| claim (where) | paper | ours: paper presets | reproduced |'
+    head = f'| claim (where) | paper | ours: {ours_label} | reproduced |'
     sep = '|---|---|---|---|'
     if has_alt:
         head += f' ours: {alt_label} |'
@@ -257,10 +257,12 @@ def format_comparison(rows, alt_label='tuned / recommended'):
     lines = [head, sep]
     for r in rows:
         c = r.claim
-        line = (f'| {md_cell(c.text)} ({c.where}) | {c.value:g} {c.unit} | {_fmt(r.ours)} | '
+        ours = 'n/a' if r.verdict == 'n/a' else _fmt(r.ours)
+        line = (f'| {md_cell(c.text)} ({c.where}) | {c.value:g} {c.unit} | {ours} | '
                 f'{r.verdict} |')
         if has_alt:
-            line += f' {_fmt(r.ours_alt)} ({r.verdict_alt or "n/a"}) |'
+            alt = f'{_fmt(r.ours_alt)} ({r.verdict_alt})' if r.verdict_alt else 'n/a'
+            line += f' {alt} |'
         line += f' {md_cell(c.ours)}: {md_cell(r.note)} |'
         lines.append(line)
     return '\n'.join(lines)

@@ -33,11 +33,13 @@ import sys
 import numpy as np
 
 from belt_core import baglog
+from belt_core.controller import OK_STATUSES
 from belt_core import plots
 from belt_core import topics
 from belt_core.metrics import compute_metrics
 from belt_core.metrics import format_table
 from belt_core.paper import compare
+from belt_core.paper import format_comparison
 
 SWAP_WINDOW = (-0.010, 0.100)  # s around a swap where the applied-torque jump is measured
 MIN_SEGMENT_SAMPLES = 10
@@ -164,7 +166,7 @@ def _segment_timing(data, seg):
     per = np.diff(cmd['log'][csel])
     st = data.status[c]
     ssel = (st['stamp'] >= seg.start) & (st['stamp'] < seg.stop)
-    bad = sum(1 for s, k in zip(st['status'], ssel) if k and s not in baglog.OK_STATUSES)
+    bad = sum(1 for s, k in zip(st['status'], ssel) if k and s not in OK_STATUSES)
     return {'lat_p50': _pct(by_stamp[sel], 50), 'lat_p99': _pct(by_stamp[sel], 99),
             'late': baglog.late_ticks(per), 'commands': int(np.count_nonzero(csel)),
             'solve_p99': _pct(st['solve_time'][ssel], 99), 'not_ok': bad}
@@ -294,37 +296,6 @@ def _headless(an):
 
 
 # --------------------------------------------------------------------------- writing
-
-def _esc(text):
-    return str(text).replace('|', '\\|')
-
-
-def _claim_num(v):
-    if v is None:
-        return 'never'
-    return f'{v:.3g}' if v != 0 and abs(v) < 0.01 else f'{v:.2f}'
-
-
-def comparison_md(rows, alt_label='headless'):
-    """Markdown table of paper.ComparisonRows (like paper.format_comparison, with '|'
-    escaped inside cells)."""
-    has_alt = any(r.verdict_alt for r in rows)
-    head = '| claim (where) | paper | ours | reproduced |'
-    sep = '|---|---|---:|---|'
-    if has_alt:
-        head += f' ours: {alt_label} |'
-        sep += '---:|'
-    lines = [head + ' our measure; note |', sep + '---|']
-    for r in rows:
-        c = r.claim
-        ours = 'n/a' if r.verdict == 'n/a' else _claim_num(r.ours)
-        line = f'| {_esc(c.text)} ({c.where}) | {c.value:g} {c.unit} | {ours} | {r.verdict} |'
-        if has_alt:
-            alt = f'{_claim_num(r.ours_alt)} ({r.verdict_alt})' if r.verdict_alt else 'n/a'
-            line += f' {alt} |'
-        lines.append(line + f' {_esc(c.ours)}: {_esc(r.note)} |')
-    return '\n'.join(lines)
-
 
 def _f(v, fmt='.3g', none='-'):
     if v is None or (isinstance(v, float) and math.isnan(v)):
@@ -537,7 +508,8 @@ def _bag_section(an, index, out_dir, prefix):
                   'the bag.', '']
     if an.headless_note:
         lines += [f'Headless: {an.headless_note}.', '']
-    lines.append(comparison_md(an.claims, alt_label='headless, same presets, 10 s'))
+    lines.append(format_comparison(an.claims, alt_label='headless, same presets, 10 s',
+                                   ours_label='this bag'))
     counts = {v: sum(1 for r in an.claims if r.verdict == v) for v in ('yes', 'partly', 'no',
                                                                        'n/a')}
     lines += ['', f'Bag: {counts["yes"]} yes, {counts["partly"]} partly, {counts["no"]} no, '

@@ -124,13 +124,12 @@ class SmcController:
     def __init__(self, plant, params=None):
         self.plant = plant
         self.params = params if params is not None else SmcParams()
-        self.u_applied = SAFE_TORQUE
         self.last_s = math.nan  # rad/s, surface value of the last compute()
         self.last_u_eq = math.nan  # N*m, equivalent control of the last compute()
 
     def reset(self, u_applied=0.0):
-        """Forget history; ``u_applied`` is what the actuator applies now (N*m)."""
-        self.u_applied = float(u_applied) if math.isfinite(u_applied) else SAFE_TORQUE
+        """Forget history. The law is static (u_prev enters only through du_max), so nothing
+        depends on ``u_applied`` (N*m); it is accepted for the common interface."""
         self.last_s = math.nan
         self.last_u_eq = math.nan
 
@@ -165,6 +164,5 @@ class SmcController:
         u = saturate(u, p.u_max)
         self.last_s = s
         self.last_u_eq = u_eq
-        self.u_applied = u
         return ControlResult(u=u, du=u - base, status=STATUS_OK, source=SOURCE_LAW,
                              solve_time=time.perf_counter() - start)

@@ -38,6 +38,8 @@ import os
 import sys
 import time
 
+from belt_core.controller import OK_STATUSES
+
 import numpy as np
 
 PLANT_KEYS = ('mu', 'omega0_sq', 'k2', 'k3', 'u_max', 'damping')
@@ -98,22 +100,11 @@ def parse_grid_item(text):
 
 def parse_controllers(text):
     """'mpc:paper,smc:tuned' -> [('mpc', 'paper'), ('smc', 'tuned')] (checked)."""
-    from belt_core.controllers import presets
-    out = []
-    for item in (s.strip() for s in text.split(',') if s.strip()):
-        kind, sep, preset = item.partition(':')
-        if not sep:
-            raise SweepError(f'controller {item!r}: use kind:preset (e.g. mpc:paper)')
-        try:
-            valid = presets(kind)
-        except ValueError as exc:
-            raise SweepError(str(exc)) from None
-        if preset not in valid:
-            raise SweepError(f'controller {item!r}: preset must be one of {valid}')
-        out.append((kind, preset))
-    if not out:
-        raise SweepError('no controller given')
-    return out
+    from belt_core.controllers import parse_controller_list
+    try:
+        return parse_controller_list(text)
+    except ValueError as exc:
+        raise SweepError(str(exc)) from None
 
 
 def _params_fields(kind):
@@ -225,17 +216,12 @@ def run_point(point, curves=False):
                 'duration': sc.duration})
     row.update({k: v for k, v in point['values'].items()})
     row.update(m.as_dict())
-    ok = {'ok', 'solved'}
-    row['n_not_ok'] = int(sum(1 for s in res.status if s not in ok))
+    row['n_not_ok'] = int(sum(1 for s in res.status if s not in OK_STATUSES))
     row['solve_p50_ms'] = float(np.median(res.solve_time)) * 1e3 if res.solve_time.size else None
     row['solve_max_ms'] = float(np.max(res.solve_time)) * 1e3 if res.solve_time.size else None
     row['wall_s'] = time.perf_counter() - t0
     row['error'] = ''
     return row, ((res.t, res.x, res.u) if curves else None)
-
-
-def _run_star(args):
-    return run_point(*args)
 
 
 # --------------------------------------------------------------------------- running
