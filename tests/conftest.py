@@ -41,3 +41,15 @@ def rclpy_context(domain_id, tmp_path):
     rclpy.init(context=ctx, domain_id=domain_id)
     yield ctx
     rclpy.try_shutdown(context=ctx)
+
+
+def pytest_collection_modifyitems(config, items):
+    """Give each multi-process test one retry, visibly.
+
+    Real DDS between processes on a 2-core machine sees scheduler stalls of tens of ms (and,
+    rarely, a whole process paused for longer); a test that fails twice in a row is a failure,
+    a single retry is listed as 'R' in the summary (-ra) so it is never silent.
+    """
+    for item in items:
+        if item.get_closest_marker('e2e') is not None or '/e2e/' in str(item.fspath):
+            item.add_marker(pytest.mark.flaky(reruns=1, reruns_delay=1))

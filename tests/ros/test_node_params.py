@@ -169,3 +169,30 @@ def test_controller_bad_config_fails_configure(rclpy_context):
         assert node.trigger_configure() == TransitionCallbackReturn.SUCCESS
     finally:
         node.destroy_node()
+
+
+@pytest.mark.parametrize('first,second', [('paper', 'adaptive'), ('adaptive', 'paper'),
+                                          ('recommended', 'paper')])
+def test_mpc_preset_change_applies_whole_or_nothing(rclpy_context, first, second):
+    """`ros2 param set /belt_mpc preset X`: the pre-set callback expands X into its tuning
+    values and rclpy applies the expansion as one set, so the node ends with exactly X's
+    values even where an item alone would be invalid against the old ones."""
+    from belt_core.mpc import MPC_PRESETS
+    from belt_mpc_node.mpc_node import MpcNode
+    node = MpcNode(context=rclpy_context,
+                   parameter_overrides=[Parameter('preset', value=first)])
+    try:
+        if first == 'adaptive':
+            # A tuned value that only the whole target makes consistent again: with N = 5
+            # (paper) a near_horizon of 10 is invalid while schedule is still 'adaptive'.
+            (res,) = node.set_parameters([Parameter('near_horizon', value=10)])
+            assert res.successful, res.reason
+        results = node.set_parameters([Parameter('preset', value=second)])
+        assert all(r.successful for r in results), [r.reason for r in results]
+        want = MPC_PRESETS[second](PAPER_PLANT)
+        for name in ('horizon', 'terminal', 'q_alpha_dot', 'schedule', 'near_horizon'):
+            assert node.get_parameter(name).value == getattr(want, name), (second, name)
+        cfg = node.bridge.config
+        assert cfg.preset == second and cfg.params == want.replace(ts=cfg.params.ts)
+    finally:
+        node.destroy_node()
