@@ -21,10 +21,10 @@ from belt_core import bagio
 from belt_core import topics as names
 from rcl_interfaces.msg import ParameterDescriptor
 from belt_ros.runtime import EXIT_BAD_CONFIG
+from belt_ros.runtime import init_rclpy
 from belt_ros.runtime import one_line
 from belt_ros.runtime import STARTUP_ERRORS
 import rclpy
-from rclpy._rclpy_pybind11 import RCLError
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.executors import ExternalShutdownException
 from rclpy.executors import SingleThreadedExecutor
@@ -289,10 +289,7 @@ class Recorder(Node):
 
 
 def main(args=None):
-    try:
-        rclpy.init(args=args)
-    except RCLError as exc:
-        sys.stderr.write(f'belt_record: error: cannot start: {one_line(exc)}\n')
+    if not init_rclpy('belt_record', args):
         return EXIT_BAD_CONFIG
     node = None
     code = 0

@@ -64,12 +64,19 @@ def one_line(exc):
     return text if len(text) <= 400 else text[:397] + '...'
 
 
-def run_nodes(prog, build, args=None):
-    """Init, ``build() -> (nodes, executor kind)``, spin, shut down; return the exit code."""
+def init_rclpy(prog, args=None):
+    """rclpy.init; False (after one line on stderr) when rcl refuses the arguments."""
     try:
         rclpy.init(args=args)
     except RCLError as exc:
         sys.stderr.write(f'{prog}: error: cannot start: {one_line(exc)}\n')
+        return False
+    return True
+
+
+def run_nodes(prog, build, args=None):
+    """Init, ``build() -> (nodes, executor kind)``, spin, shut down; return the exit code."""
+    if not init_rclpy(prog, args):
         return EXIT_BAD_CONFIG
     nodes = []
     try:
