@@ -20,13 +20,26 @@ REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 VENV_BIN = os.path.dirname(sys.executable)
 
 # Domain ids: a per-session random base so parallel sessions rarely collide, then one per test.
-# Valid ROS_DOMAIN_ID for Fast DDS on Linux: 0..101; we use 1..100.
-_domain_counter = itertools.count(int.from_bytes(os.urandom(2), 'little') % 100)
+# Valid ROS_DOMAIN_ID for Fast DDS on Linux: 0..101; we use 1..100. BELT_TEST_DOMAINS=LO-HI
+# confines a session to its own range (for test runs side by side on one machine).
+def _domain_range():
+    spec = os.environ.get('BELT_TEST_DOMAINS', '')
+    if spec:
+        lo, _, hi = spec.partition('-')
+        lo, hi = int(lo), int(hi or lo)
+        if not 1 <= lo <= hi <= 100:
+            raise ValueError(f'BELT_TEST_DOMAINS={spec!r}: want LO-HI within 1-100')
+        return lo, hi
+    return 1, 100
+
+
+_DOMAIN_LO, _DOMAIN_HI = _domain_range()
+_domain_counter = itertools.count(int.from_bytes(os.urandom(2), 'little'))
 
 
 def next_domain_id():
-    """A domain id not used by any earlier test of this session (cycles after 100)."""
-    return 1 + next(_domain_counter) % 100
+    """A domain id not used by any earlier test of this session (cycles through the range)."""
+    return _DOMAIN_LO + next(_domain_counter) % (_DOMAIN_HI - _DOMAIN_LO + 1)
 
 
 def wait_for(predicate, timeout, interval=0.05, what='condition'):
