@@ -101,7 +101,7 @@ def run_record(scale, seconds, compression, tmp):
     recorded = sum(int(m) for m in re.findall(r': (\d+) recorded', stdout))
     dropped = int(re.search(r'dropped total: (\d+)', stdout).group(1))
     size = sum(os.path.getsize(os.path.join(out, f)) for f in os.listdir(out))
-    data = sum(len(m.data) for m in __import__('belt_core.bagio', fromlist=['x']).BagReader(
+    data = sum(len(m.data) for m in __import__('belt_mcap.bagio', fromlist=['x']).BagReader(
         out).messages())
     return dict(scale=scale, compression=compression, sent=int(sent), recorded=recorded,
                 dropped=dropped, wall=wall, cpu=(cpu1 - cpu0) / wall, size=size, data=data,

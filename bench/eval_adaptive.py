@@ -29,7 +29,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), '..'
                                 'belt_core'))
 
 from belt_core.controllers import make_controller  # noqa: E402
-from belt_core.metrics import metrics_of  # noqa: E402
+from belt_analysis.metrics import metrics_of  # noqa: E402
 from belt_core.scenario import paper_scenario  # noqa: E402
 from belt_core.simulate import simulate  # noqa: E402
 

@@ -22,6 +22,8 @@ VENV_BIN = os.path.dirname(sys.executable)
 # Domain ids: a per-session random base so parallel sessions rarely collide, then one per test.
 # Valid ROS_DOMAIN_ID for Fast DDS on Linux: 0..101; we use 1..100. BELT_TEST_DOMAINS=LO-HI
 # confines a session to its own range (for test runs side by side on one machine).
+
+
 def _domain_range():
     spec = os.environ.get('BELT_TEST_DOMAINS', '')
     if spec:

@@ -9,6 +9,7 @@
 
   <exec_depend>rclpy</exec_depend>
   <exec_depend>belt_core</exec_depend>
+  <exec_depend>belt_mcap</exec_depend>
   <exec_depend>belt_ros</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>

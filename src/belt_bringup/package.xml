@@ -9,6 +9,8 @@
 
   <exec_depend>rclpy</exec_depend>
   <exec_depend>belt_core</exec_depend>
+  <exec_depend>belt_mcap</exec_depend>
+  <exec_depend>belt_analysis</exec_depend>
   <exec_depend>belt_ros</exec_depend>
   <exec_depend>belt_plant_node</exec_depend>
   <exec_depend>belt_mpc_node</exec_depend>

@@ -4,17 +4,16 @@
   <name>belt_core</name>
   <version>0.1.0</version>
   <description>
-    Pure-Python core of beltdrive: the belt torsion model, integrators, linearisation,
-    MPC (OSQP) and SMC controllers, closed-loop simulator and metrics. Imports no rclpy.
+    Control-loop core of beltdrive: the belt torsion model, parameters, integrators,
+    linearisation, MPC (OSQP) and SMC controllers, the plant and the closed-loop simulator.
+    Imports no rclpy, matplotlib or mcap.
   </description>
   <maintainer email="maintainers@beltdrive.invalid">beltdrive maintainers</maintainer>
   <license>Apache-2.0</license>
 
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
-  <exec_depend>python3-yaml</exec_depend>
-  <exec_depend>python3-matplotlib</exec_depend>
-  <!-- osqp, mcap, mcap_ros2 and zstandard have no rosdep keys on Jazzy; they come from pip
+  <!-- osqp has no rosdep key on Jazzy; it comes from pip
        (requirements.lock, requirements.docker.in). -->
 
   <test_depend>python3-pytest</test_depend>

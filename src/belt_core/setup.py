@@ -15,13 +15,6 @@ setup(
     zip_safe=True,
     maintainer='beltdrive maintainers',
     maintainer_email='maintainers@beltdrive.invalid',
-    description='Belt torsion model, MPC/SMC controllers, simulator and metrics (no rclpy).',
+    description='Belt torsion model, MPC/SMC controllers, plant and simulator (no rclpy).',
     license='Apache-2.0',
-    entry_points={
-        'console_scripts': [
-            'belt_sim = belt_core.cli:main',
-            'belt_report = belt_core.report:main',
-            'belt_sweep = belt_core.sweep:main',
-        ],
-    },
 )

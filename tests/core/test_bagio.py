@@ -1,9 +1,9 @@
-"""Tier 1: belt_core.bagio without ROS (rosbags serializes, mcap / rosbags read back)."""
+"""Tier 1: belt_mcap.bagio without ROS (rosbags serializes, mcap / rosbags read back)."""
 
 import os
 import shutil
 
-from belt_core import bagio
+from belt_mcap import bagio
 import numpy as np
 import pytest
 from rosbags.rosbag2 import Reader as RosbagsReader

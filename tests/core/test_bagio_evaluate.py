@@ -4,7 +4,7 @@ import subprocess
 import sys
 
 from belt_bag import evaluate
-from belt_core import bagio
+from belt_mcap import bagio
 from belt_core.controller import Reference
 from belt_core.controllers import make_controller
 from belt_core.params import PAPER_PLANT

@@ -7,16 +7,16 @@ import sys
 
 import numpy as np
 
-from belt_core import paper
-from belt_core.cli import main
-from belt_core.metrics import compute_metrics
+from belt_analysis import paper
+from belt_analysis.cli import main
+from belt_analysis.metrics import compute_metrics
 
 TIMEOUT = 180  # s: the full run takes seconds; the bound only stops a hang on a loaded machine
 
 
 def _run(args, tmp_path):
     env = dict(os.environ, PYTHONUNBUFFERED='1')
-    return subprocess.run([sys.executable, '-m', 'belt_core.cli'] + args, capture_output=True,
+    return subprocess.run([sys.executable, '-m', 'belt_analysis.cli'] + args, capture_output=True,
                           text=True, timeout=TIMEOUT, cwd=tmp_path, env=env)
 
 

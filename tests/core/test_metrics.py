@@ -6,13 +6,13 @@ import numpy as np
 import pytest
 from scipy.optimize import brentq
 
-from belt_core.metrics import compute_metrics
-from belt_core.metrics import direction_reversals
-from belt_core.metrics import first_entry
-from belt_core.metrics import format_table
-from belt_core.metrics import overshoot
-from belt_core.metrics import settling_time
-from belt_core.metrics import total_variation
+from belt_analysis.metrics import compute_metrics
+from belt_analysis.metrics import direction_reversals
+from belt_analysis.metrics import first_entry
+from belt_analysis.metrics import format_table
+from belt_analysis.metrics import overshoot
+from belt_analysis.metrics import settling_time
+from belt_analysis.metrics import total_variation
 
 DT = 1e-4
 T = np.arange(0.0, 10.0 + DT / 2, DT)

@@ -1,7 +1,7 @@
-"""Tier 1: belt_core.plots and the paper-figure command write real PNGs."""
+"""Tier 1: belt_analysis.plots and the paper-figure command write real PNGs."""
 
-from belt_core import plots
-from belt_core import report
+from belt_analysis import plots
+from belt_analysis import report
 import numpy as np
 
 

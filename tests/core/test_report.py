@@ -1,4 +1,4 @@
-"""Tier 1: belt_core.report / baglog / plots on small synthetic bags (no ROS).
+"""Tier 1: belt_analysis.report / baglog / plots on small synthetic bags (no ROS).
 
 The bag is built from headless runs (belt_core.simulate) so its truths are known: an MPC
 transient after a reset at 0.2 s, a swap mpc -> smc at 2.2 s (a /parameter_events change), a
@@ -11,12 +11,12 @@ import json
 import math
 import os
 
-from belt_core import bagio
-from belt_core import baglog
-from belt_core import plots
-from belt_core import report
+from belt_mcap import bagio
+from belt_mcap import baglog
+from belt_analysis import plots
+from belt_analysis import report
 from belt_core.controllers import make_controller
-from belt_core.metrics import compute_metrics
+from belt_analysis.metrics import compute_metrics
 from belt_core.scenario import paper_scenario
 from belt_core.simulate import simulate
 import numpy as np

@@ -10,8 +10,8 @@ from belt_core.controller import Reference
 from belt_core.controller import SAFE_TORQUE
 from belt_core.controller import STATUS_INVALID_STATE
 from belt_core.controllers import make_controller
-from belt_core.metrics import metrics_of
-from belt_core.metrics import settling_time
+from belt_analysis.metrics import metrics_of
+from belt_analysis.metrics import settling_time
 from belt_core.params import PAPER_PLANT
 from belt_core.scenario import mu_sweep
 from belt_core.scenario import PAPER_SCENARIO

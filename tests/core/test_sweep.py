@@ -4,11 +4,11 @@ import io
 import json
 import math
 
-from belt_core import sweep
+from belt_analysis import sweep
 from belt_core.controllers import make_controller
-from belt_core.metrics import metric_names
-from belt_core.metrics import metrics_of
-from belt_core.plots import png_size
+from belt_analysis.metrics import metric_names
+from belt_analysis.metrics import metrics_of
+from belt_analysis.plots import png_size
 from belt_core.scenario import paper_scenario
 from belt_core.simulate import simulate
 import pytest

@@ -3,7 +3,7 @@
 import signal
 import time
 
-from belt_core import bagio
+from belt_mcap import bagio
 from diagnostic_msgs.msg import DiagnosticArray
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import WrenchStamped

@@ -1,6 +1,6 @@
 """Tier 3: belt_replay on a bag written by an independent writer (rosbags), re-recorded."""
 
-from belt_core import bagio
+from belt_mcap import bagio
 from harness import spin_until
 import numpy as np
 import pytest

@@ -17,8 +17,8 @@ import harness
 pytestmark = [pytest.mark.ros, pytest.mark.e2e]
 
 WORKSPACE = os.path.join(harness.REPO, 'ros2_ws')
-PACKAGES = ('belt_core', 'belt_ros', 'belt_plant_node', 'belt_mpc_node', 'belt_smc_node',
-            'belt_bag', 'belt_bringup')
+PACKAGES = ('belt_core', 'belt_mcap', 'belt_analysis', 'belt_ros', 'belt_plant_node',
+            'belt_mpc_node', 'belt_smc_node', 'belt_bag', 'belt_bringup')
 # (package, executable, node name): started with --ros-args, must appear in the graph.
 NODE_EXECUTABLES = (
     ('belt_plant_node', 'belt_plant', 'belt_plant'),
@@ -28,9 +28,9 @@ NODE_EXECUTABLES = (
 )
 # Command-line tools: --help prints usage and exits 0.
 CLI_EXECUTABLES = (
-    ('belt_core', 'belt_sim'),
-    ('belt_core', 'belt_report'),
-    ('belt_core', 'belt_sweep'),
+    ('belt_analysis', 'belt_sim'),
+    ('belt_analysis', 'belt_report'),
+    ('belt_analysis', 'belt_sweep'),
     ('belt_bag', 'belt_bag_eval'),
     ('belt_bringup', 'belt_demo'),
 )

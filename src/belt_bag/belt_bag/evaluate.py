@@ -14,7 +14,7 @@ import argparse
 import dataclasses
 import sys
 
-from belt_core import bagio
+from belt_mcap import bagio
 from belt_core import topics
 import numpy as np
 

@@ -2,7 +2,7 @@
 
 Generic serialized subscriptions (``raw=True``, the type class found by name), QoS matched to
 the publishers' offered QoS, periodic graph polling for topics that appear later. The DDS
-callback only queues the bytes; a writer thread owns the :class:`belt_core.bagio.BagWriter`
+callback only queues the bytes; a writer thread owns the :class:`belt_mcap.bagio.BagWriter`
 (compression and file I/O off the executor). SIGINT/SIGTERM: the queue is drained, the file
 finished (summary, indexes, metadata) and counts per topic are logged. SIGKILL: everything up to
 the last written chunk survives (at most ``chunk_duration`` s or ``chunk_size`` bytes lost).
@@ -17,7 +17,7 @@ import sys
 import threading
 import time
 
-from belt_core import bagio
+from belt_mcap import bagio
 from belt_core import topics as names
 from rcl_interfaces.msg import ParameterDescriptor
 from belt_ros.runtime import EXIT_BAD_CONFIG

@@ -16,7 +16,7 @@ import sys
 import time
 
 from belt_bag.record_node import message_class
-from belt_core import bagio
+from belt_mcap import bagio
 from belt_core import topics as names
 from rcl_interfaces.msg import ParameterDescriptor
 from belt_ros.runtime import EXIT_BAD_CONFIG

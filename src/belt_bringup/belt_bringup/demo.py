@@ -256,15 +256,15 @@ def main(argv=None):
     os.makedirs(out_dir, exist_ok=True)
     status = 0
     if not args.skip_headless:
-        from belt_core import cli
+        from belt_analysis import cli
         print('== headless: the paper scenario, every controller (belt_sim) ==', flush=True)
         status = cli.main(['--out', os.path.join(out_dir, 'headless')]) or 0
     if not args.skip_ros:
         print('== ROS 2: plant + MPC + SMC as processes, live swaps, recorded to MCAP ==',
               flush=True)
         bag_path, events, codes = run_ros(args, out_dir)
-        from belt_core import baglog
-        from belt_core import report
+        from belt_mcap import baglog
+        from belt_analysis import report
         print('== report (belt_report) ==', flush=True)
         try:
             path = report.write_report([bag_path], out_dir, events=events)

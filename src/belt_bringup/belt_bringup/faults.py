@@ -831,7 +831,7 @@ def umount(path):
 
 
 def _bag_stamps(path):
-    from belt_core import bagio
+    from belt_mcap import bagio
     with bagio.BagReader(path) as r:
         stamps = [m.publish_time for m in r.messages(topics=['/belt/joint_state'])]
         return stamps, list(r.problems)
@@ -981,7 +981,7 @@ def case_recorder_faults(env, run_s=3.0):
 
 def make_bad_bags(tmp):
     """{name: (path, description)} of malformed, truncated and foreign bags."""
-    from belt_core import bagio
+    from belt_mcap import bagio
     os.makedirs(tmp, exist_ok=True)
     bags = {}
 

@@ -163,7 +163,7 @@ def main(argv=None):
 
 
 def report(args, bag, rss, faults_at, swaps, trips, alive, rc_rec):
-    from belt_core import bagio
+    from belt_mcap import bagio
     stamps, diag = [], {}
     with bagio.BagReader(bag) as r:
         for m in r.messages(topics=['/belt/joint_state', '/diagnostics'], decode=True):

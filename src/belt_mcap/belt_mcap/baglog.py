@@ -161,7 +161,7 @@ def load_bag(path, allow_truncated=False):
     Raises :class:`BagLogError` for a missing, unreadable, truncated (unless
     ``allow_truncated``), foreign (no /belt/joint_state, or wrong types) or too short bag.
     """
-    from belt_core import bagio
+    from belt_mcap import bagio
     path = os.path.abspath(os.path.expanduser(str(path)))
     if not os.path.exists(path):
         raise BagLogError(f'{path}: no such file or directory')

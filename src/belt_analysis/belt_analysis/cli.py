@@ -22,12 +22,12 @@ import numpy as np
 
 from belt_core.controllers import make_controller
 from belt_core.controllers import parse_controller_list
-from belt_core.metrics import format_table
-from belt_core.metrics import metric_names
-from belt_core.metrics import metrics_of
-from belt_core.paper import compare
-from belt_core.paper import format_comparison
-from belt_core.paper import SWEEP_KEYS
+from belt_analysis.metrics import format_table
+from belt_analysis.metrics import metric_names
+from belt_analysis.metrics import metrics_of
+from belt_analysis.paper import compare
+from belt_analysis.paper import format_comparison
+from belt_analysis.paper import SWEEP_KEYS
 from belt_core.scenario import paper_scenario
 from belt_core.scenario import PAPER_MUS
 from belt_core.simulate import simulate

@@ -198,7 +198,7 @@ def scenario_of(point):
 def run_point(point, curves=False):
     """Simulate one grid point; returns (CSV row dict, (t, x, u) or None)."""
     from belt_core.controllers import make_controller
-    from belt_core.metrics import metrics_of
+    from belt_analysis.metrics import metrics_of
     from belt_core.simulate import simulate
     t0 = time.perf_counter()
     row = {'point': point['point'], 'controller': f'{point["kind"]}:{point["preset"]}',
@@ -286,7 +286,7 @@ def run_sweep(points, workers=None, curves=False, progress=None):
 
 def csv_columns(rows, grid_keys):
     """Context columns, the grid keys, every metric, then the run statistics."""
-    from belt_core.metrics import metric_names
+    from belt_analysis.metrics import metric_names
     cols = list(CSV_CONTEXT)
     cols += [k for k in grid_keys if k not in cols]
     cols += metric_names()
@@ -313,7 +313,7 @@ def read_csv(path):
 
 def write_plots(out_dir, rows, grid_keys, arrays=None, points=None, metrics=PLOT_METRICS):
     """Metric-vs-first-key plots (+ curves); returns the file names."""
-    from belt_core import plots
+    from belt_analysis import plots
     names = []
     good = [r for r in rows if not r.get('error')]
     if not good:
@@ -424,7 +424,7 @@ def main(argv=None):
 
 
 def _print_table(rows, keys):
-    from belt_core.metrics import format_value
+    from belt_analysis.metrics import format_value
     cols = ['controller'] + keys + ['settle_alpha_rel', 'settle_alpha_abs', 'overshoot', 'iae',
                                     'peak_abs_u']
     print('| ' + ' | '.join(cols) + ' |')

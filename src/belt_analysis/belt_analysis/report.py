@@ -5,12 +5,12 @@
     belt_report --paper-figures DIR [--presets paper,recommended] [--damping physical]
 
 Per bag: the topics, the events (swaps, resets, watchdog faults, command gaps; see
-``belt_core.baglog``), a timeline of alpha, alpha_dot and torque with the events marked, the
+``belt_mcap.baglog``), a timeline of alpha, alpha_dot and torque with the events marked, the
 transients after each reset overlaid per controller (the paper's Figs. 5-7), by default next to
 the headless simulator started from the same state with the same presets (``--no-headless``
-skips it), the metrics per segment (``belt_core.metrics``), timing per controller (solve time,
+skips it), the metrics per segment (``belt_analysis.metrics``), timing per controller (solve time,
 loop period, latency state stamp -> command, deadline misses) with histograms, the torque jump at
-each swap, and a table against the paper's claims (``belt_core.paper``).
+each swap, and a table against the paper's claims (``belt_analysis.paper``).
 
 ``--paper-figures DIR`` writes the paper's Figs. 5-10 from the headless simulator instead (no
 bag needed). The library entry point is :func:`write_report`; belt_demo calls it.
@@ -32,14 +32,14 @@ import sys
 
 import numpy as np
 
-from belt_core import baglog
+from belt_mcap import baglog
 from belt_core.controller import OK_STATUSES
-from belt_core import plots
+from belt_analysis import plots
 from belt_core import topics
-from belt_core.metrics import compute_metrics
-from belt_core.metrics import format_table
-from belt_core.paper import compare
-from belt_core.paper import format_comparison
+from belt_analysis.metrics import compute_metrics
+from belt_analysis.metrics import format_table
+from belt_analysis.paper import compare
+from belt_analysis.paper import format_comparison
 
 SWAP_WINDOW = (-0.010, 0.100)  # s around a swap where the applied-torque jump is measured
 MIN_SEGMENT_SAMPLES = 10
@@ -266,12 +266,12 @@ def _headless(an):
         except (ValueError, ImportError) as exc:
             notes.append(f'{seg.name}: no headless twin ({exc})')
             continue
-        from belt_core.metrics import metrics_of
+        from belt_analysis.metrics import metrics_of
         twins[seg.name] = (res, metrics_of(res), preset, ts)
     an.headless = twins
     # the same presets over the paper's full 10 s scenario and its mu sweep (claims' alt)
-    from belt_core.metrics import metrics_of
-    from belt_core.paper import SWEEP_KEYS
+    from belt_analysis.metrics import metrics_of
+    from belt_analysis.paper import SWEEP_KEYS
     from belt_core.scenario import PAPER_X0
     alt = {}
     base = Scenario(plant=plant, x0=PAPER_X0, duration=10.0, name='paper_like')
@@ -525,7 +525,7 @@ ASSUMPTIONS = """## Assumptions and definitions
 - The abstract's "2 s / 1 s faster" contradicts Sec. IV's own numbers (4.9 s / 2.5 s,
   model.md 9.23); both are in the table. The SMC "peak 1.5 rad at 0.90 s" is read as
   |min alpha| and is an uncertain target (model.md 9.24).
-- Verdicts (belt_core.paper): a value within max(tolerance, 20 %) is "yes", within 2.5x that
+- Verdicts (belt_analysis.paper): a value within max(tolerance, 20 %) is "yes", within 2.5x that
   "partly"; an upper bound on a time is "yes" up to 1.1x, "partly" up to 2x; "never settles" is
   always "no".
 - Bag times are the plant's stamps; segment metrics start at the segment's first sample.

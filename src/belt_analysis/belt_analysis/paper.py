@@ -21,7 +21,7 @@ import math
 from typing import Callable
 from typing import Optional
 
-from belt_core.metrics import md_cell
+from belt_analysis.metrics import md_cell
 
 SWEEP_KEYS = {0.5: 'mpc_mu0.5', 2.5: 'mpc_mu2.5', 6.0: 'mpc_mu6'}
 YES = 'yes'

@@ -1,0 +1,20 @@
+from setuptools import find_packages
+from setuptools import setup
+
+package_name = 'belt_mcap'
+
+setup(
+    name=package_name,
+    version='0.1.0',
+    packages=find_packages(exclude=['test']),
+    data_files=[
+        ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
+        ('share/' + package_name, ['package.xml']),
+    ],
+    install_requires=['setuptools'],
+    zip_safe=True,
+    maintainer='beltdrive maintainers',
+    maintainer_email='maintainers@beltdrive.invalid',
+    description='rosbag2-style MCAP bag writer, reader and decoded logs without ROS (no rclpy).',
+    license='Apache-2.0',
+)
