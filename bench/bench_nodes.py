@@ -38,16 +38,8 @@ import sys
 import tempfile
 import time
 
-from belt_core import topics
-from diagnostic_msgs.msg import DiagnosticArray
-from geometry_msgs.msg import WrenchStamped
+from belt_bringup.probe import Probe
 import numpy as np
-import rclpy
-from rclpy.context import Context
-from rclpy.executors import SingleThreadedExecutor
-from rclpy.qos import HistoryPolicy
-from rclpy.qos import QoSProfile
-from rclpy.qos import ReliabilityPolicy
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 REPO = os.path.dirname(HERE)
@@ -124,59 +116,6 @@ class Procs:
         return codes
 
 
-class Probe:
-    """Command and /diagnostics recorder on a private rclpy context."""
-
-    def __init__(self, domain):
-        self.ctx = Context()
-        rclpy.init(context=self.ctx, domain_id=domain)
-        self.node = rclpy.create_node('belt_bench_probe', context=self.ctx)
-        self.executor = SingleThreadedExecutor(context=self.ctx)
-        self.executor.add_node(self.node)
-        self.recording = False
-        self.cmds = {c: [] for c in CONTROLLERS}  # (stamp_ns, arrival_ns)
-        self.seen = {c: 0 for c in CONTROLLERS}
-        self.diag = {n: [] for n in NODES}  # (arrival monotonic s, values dict)
-        deep = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10000,
-                          reliability=ReliabilityPolicy.RELIABLE)
-        for c in CONTROLLERS:
-            self.node.create_subscription(WrenchStamped, topics.torque_cmd(c),
-                                          lambda m, c=c: self._on_cmd(c, m), deep)
-        self.node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, self._on_diag, 100)
-
-    def _on_cmd(self, c, m):
-        now = time.time_ns()
-        self.seen[c] += 1
-        if self.recording:
-            self.cmds[c].append((m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec,
-                                 now))
-
-    def _on_diag(self, m):
-        now = time.monotonic()
-        for st in m.status:
-            node = st.name.split(':')[0]
-            if node in self.diag:
-                self.diag[node].append((now, {kv.key: kv.value for kv in st.values}))
-
-    def spin_for(self, seconds):
-        end = time.monotonic() + seconds
-        while time.monotonic() < end:
-            self.executor.spin_once(timeout_sec=0.01)
-
-    def spin_until(self, predicate, timeout):
-        end = time.monotonic() + timeout
-        while not predicate():
-            if time.monotonic() > end:
-                return False
-            self.executor.spin_once(timeout_sec=0.02)
-        return True
-
-    def close(self):
-        self.executor.shutdown()
-        self.node.destroy_node()
-        rclpy.try_shutdown(context=self.ctx)
-
-
 def params_file(path, rate, mpc_preset):
     """A params YAML giving the controllers (only) their rate."""
     doc = {
@@ -187,6 +126,12 @@ def params_file(path, rate, mpc_preset):
     with open(path, 'w') as f:
         json.dump(doc, f)  # JSON is YAML
     return path
+
+
+def node_windows(probe, node):
+    """(arrival wall s, values) of every /diagnostics window of ``node`` the probe received."""
+    return [(wall, values) for wall, name, _level, _msg, values in probe.diag_log
+            if name.split(':')[0] == node]
 
 
 def loop_numbers(windows, t0, t1):
@@ -210,7 +155,7 @@ def loop_numbers(windows, t0, t1):
     }
 
 
-def command_numbers(cmds, rate, t0_ns, t1_ns):
+def command_numbers(cmds, rate):
     """Latency p50/p99 (ms) at the probe and lost control instants of one controller.
 
     The distinct command stamps of the window, in order, should step by one control period;
@@ -243,7 +188,8 @@ def run_one(arrangement, executor, rate, seconds, warmup, mpc_preset, log_root):
     pfile = params_file(os.path.join(log_dir, 'params.yaml'), rate, mpc_preset)
     common = ['--ros-args', '--params-file', pfile, '-p', f'executor:={executor}']
     procs = Procs(env, log_dir)
-    probe = Probe(domain)
+    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    probe = Probe(domain_id=domain, name='belt_bench_probe', watch_states=False)
     out = {'arrangement': arrangement, 'executor': executor, 'rate': rate, 'ok': False}
     try:
         if arrangement == 'separate':
@@ -255,20 +201,22 @@ def run_one(arrangement, executor, rate, seconds, warmup, mpc_preset, log_root):
         else:
             pids = {'all': procs.start('composed', [sys.executable, '-m',
                                                     'belt_bringup.composed'] + common).pid}
-        ready = probe.spin_until(lambda: all(probe.seen[c] > 20 for c in CONTROLLERS)
-                                 and all(probe.diag[n] for n in NODES), 40.0)
-        if not ready:
-            out['error'] = (f'no loop within 40 s (commands {probe.seen}, diagnostics from '
-                            f'{[n for n in NODES if probe.diag[n]]})')
+        try:
+            probe.spin_until(lambda: all(len(probe.commands[c]) > 20 for c in CONTROLLERS)
+                             and all(node_windows(probe, n) for n in NODES), 40.0, 'the loop')
+        except TimeoutError:
+            out['error'] = (f'no loop within 40 s (commands '
+                            f'{ {c: len(probe.commands[c]) for c in CONTROLLERS} }, diagnostics '
+                            f'from {[n for n in NODES if node_windows(probe, n)]})')
             return out
         probe.spin_for(warmup)
         cpu0 = {k: cpu_seconds(p) for k, p in pids.items()}
         own0 = time.process_time()
-        w0, m0, n0 = time.time(), time.monotonic(), time.time_ns()
-        probe.recording = True
+        w0 = time.time()
+        i0 = {c: len(probe.commands[c]) for c in CONTROLLERS}
         probe.spin_for(seconds)
-        probe.recording = False
-        w1, m1, n1 = time.time(), time.monotonic(), time.time_ns()
+        i1 = {c: len(probe.commands[c]) for c in CONTROLLERS}
+        w1 = time.time()
         cpu1 = {k: cpu_seconds(p) for k, p in pids.items()}
         own1 = time.process_time()
         probe.spin_for(DIAG_PERIOD + 0.2)  # the diagnostics window that ends inside the run
@@ -277,9 +225,11 @@ def run_one(arrangement, executor, rate, seconds, warmup, mpc_preset, log_root):
                           if cpu0[k] is not None and cpu1[k] is not None else math.nan)
                       for k in pids}
         out['cpu']['probe'] = 100.0 * (own1 - own0) / wall
-        out['loop'] = {n: loop_numbers(probe.diag[n], m0 + DIAG_PERIOD, m1 + DIAG_PERIOD + 0.1)
-                       for n in NODES}
-        out['cmd'] = {c: command_numbers(probe.cmds[c], rate, n0, n1) for c in CONTROLLERS}
+        out['loop'] = {n: loop_numbers(node_windows(probe, n), w0 + DIAG_PERIOD,
+                                       w1 + DIAG_PERIOD + 0.1) for n in NODES}
+        out['cmd'] = {c: command_numbers(
+            [(stamp, int(wall_s * 1e9)) for stamp, _u, wall_s in probe.commands[c][i0[c]:i1[c]]],
+            rate) for c in CONTROLLERS}
         out['ok'] = True
         return out
     finally:

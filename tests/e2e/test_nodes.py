@@ -10,133 +10,23 @@ import math
 import signal
 import time
 
+from belt_bringup.probe import Probe
 from belt_core import topics
 from belt_core.controllers import make_controller
 from belt_core.scenario import PAPER_SCENARIO
 from belt_core.simulate import simulate
-from diagnostic_msgs.msg import DiagnosticArray
-from geometry_msgs.msg import WrenchStamped
 import harness
 import numpy as np
 import pytest
-from rcl_interfaces.msg import Parameter as ParameterMsg
-from rcl_interfaces.msg import ParameterType
-from rcl_interfaces.msg import ParameterValue
-from rcl_interfaces.srv import GetParameters
-from rcl_interfaces.srv import SetParameters
-from rcl_interfaces.srv import SetParametersAtomically
-from rclpy.executors import SingleThreadedExecutor
-from rclpy.node import Node
-from rclpy.qos import HistoryPolicy
-from rclpy.qos import QoSProfile
-from rclpy.qos import ReliabilityPolicy
-from sensor_msgs.msg import JointState
-from std_srvs.srv import Trigger
 
 pytestmark = [pytest.mark.ros, pytest.mark.e2e]
 
-DEEP = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5000,
-                  reliability=ReliabilityPolicy.RELIABLE)
 U_MAX = 5.0  # N*m, paper set
-
-
-def ns(stamp):
-    return stamp.sec * 1_000_000_000 + stamp.nanosec
-
-
-def param_msg(name, value):
-    """rcl_interfaces/Parameter for a bool, int, float or str value."""
-    pv = ParameterValue()
-    if isinstance(value, bool):
-        pv.type, pv.bool_value = ParameterType.PARAMETER_BOOL, value
-    elif isinstance(value, int):
-        pv.type, pv.integer_value = ParameterType.PARAMETER_INTEGER, value
-    elif isinstance(value, float):
-        pv.type, pv.double_value = ParameterType.PARAMETER_DOUBLE, value
-    else:
-        pv.type, pv.string_value = ParameterType.PARAMETER_STRING, value
-    return ParameterMsg(name=name, value=pv)
-
-
-class Probe:
-    """A test-side node: records states, commands, diagnostics; calls services."""
-
-    def __init__(self, context):
-        self.node = Node('belt_test_probe', context=context)
-        self.executor = SingleThreadedExecutor(context=context)
-        self.executor.add_node(self.node)
-        self.states = []  # (stamp_ns, alpha, alpha_dot, effort, wall_s)
-        self.commands = {c: [] for c in topics.CONTROLLERS}  # (stamp_ns, u, wall_s)
-        self.diag = {}  # status name -> (level, message, values)
-        self.node.create_subscription(JointState, topics.JOINT_STATE, self._on_state, DEEP)
-        for c in topics.CONTROLLERS:
-            self.node.create_subscription(
-                WrenchStamped, topics.torque_cmd(c),
-                lambda m, c=c: self.commands[c].append(
-                    (ns(m.header.stamp), m.wrench.torque.z, time.time())), DEEP)
-        self.node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, self._on_diag, 50)
-
-    def _on_state(self, m):
-        self.states.append((ns(m.header.stamp), m.position[0], m.velocity[0], m.effort[0],
-                            time.time()))
-
-    def _on_diag(self, m):
-        for st in m.status:
-            self.diag[st.name] = (st.level, st.message, {kv.key: kv.value for kv in st.values})
-
-    def spin_until(self, predicate, timeout, what):
-        harness.spin_until(self.executor, predicate, timeout, what)
-
-    def spin_for(self, seconds):
-        end = time.monotonic() + seconds
-        while time.monotonic() < end:
-            self.executor.spin_once(timeout_sec=0.01)
-
-    def call(self, srv_type, name, request, timeout=10.0):
-        client = self.node.create_client(srv_type, name)
-        try:
-            assert client.wait_for_service(timeout_sec=timeout), f'service {name} not found'
-            future = client.call_async(request)
-            self.executor.spin_until_future_complete(future, timeout_sec=timeout)
-            assert future.done(), f'no response from {name} within {timeout} s'
-            return future.result()
-        finally:
-            self.node.destroy_client(client)
-
-    def set_params(self, node, **values):
-        req = SetParameters.Request(parameters=[param_msg(k, v) for k, v in values.items()])
-        return self.call(SetParameters, f'/{node}/set_parameters', req).results
-
-    def set_params_atomically(self, node, **values):
-        req = SetParametersAtomically.Request(
-            parameters=[param_msg(k, v) for k, v in values.items()])
-        return self.call(SetParametersAtomically, f'/{node}/set_parameters_atomically',
-                         req).result
-
-    def get_params(self, node, *names):
-        res = self.call(GetParameters, f'/{node}/get_parameters',
-                        GetParameters.Request(names=list(names)))
-        out = {}
-        for n, v in zip(names, res.values):
-            out[n] = {ParameterType.PARAMETER_DOUBLE: v.double_value,
-                      ParameterType.PARAMETER_STRING: v.string_value,
-                      ParameterType.PARAMETER_INTEGER: v.integer_value,
-                      ParameterType.PARAMETER_BOOL: v.bool_value}.get(v.type)
-        return out
-
-    def reset_plant(self):
-        res = self.call(Trigger, '/' + topics.RESET_SERVICE, Trigger.Request())
-        assert res.success, res.message
-        return time.time()
-
-    def close(self):
-        self.executor.remove_node(self.node)
-        self.node.destroy_node()
 
 
 @pytest.fixture
 def probe(rclpy_context):
-    p = Probe(rclpy_context)
+    p = Probe(rclpy_context, name='belt_test_probe')
     yield p
     p.close()
 
@@ -276,11 +166,11 @@ def test_bad_parameter_sets_rejected_with_reason(procs, probe):
 
     # A whole set judged together: eta*ts/phi >= 2 is unstable; the reason names phi.
     old = probe.get_params(topics.SMC_NODE, 'eta', 'phi')
-    res = probe.set_params_atomically(topics.SMC_NODE, eta=50.0, phi=0.2)
+    res = probe.set_params(topics.SMC_NODE, atomically=True, eta=50.0, phi=0.2)
     assert not res.successful and 'phi' in res.reason, res.reason
     assert probe.get_params(topics.SMC_NODE, 'eta', 'phi') == old
     # A good live change is accepted and the loop keeps running.
-    res = probe.set_params_atomically(topics.SMC_NODE, eta=6.0, phi=0.2)
+    res = probe.set_params(topics.SMC_NODE, atomically=True, eta=6.0, phi=0.2)
     assert res.successful, res.reason
     n = len(probe.commands['smc'])
     probe.spin_until(lambda: len(probe.commands['smc']) > n + 20, 10.0, 'commands after change')

@@ -34,6 +34,7 @@ from belt_core import topics
 
 from belt_bringup.launcher import ros_environ
 from belt_bringup.launcher import Supervisor
+from belt_bringup.probe import Probe
 
 DEFAULT_PARAMS = ('paper.yaml', 'demo.yaml')
 DEFAULT_TIMELINE = '0:reset,2.5:smc,2.6:reset,5.1:reset,5.9:mpc,8.0:reset,8.8:smc,11:end'
@@ -102,101 +103,6 @@ def parse_timeline(text):
     return out
 
 
-class GraphClient:
-    """The demo's own rclpy node: waits for the graph, resets the plant, swaps controllers."""
-
-    def __init__(self, domain_id):
-        import rclpy
-        from rclpy.context import Context
-        from rclpy.executors import SingleThreadedExecutor
-        from rclpy.node import Node
-        from rcl_interfaces.srv import SetParameters
-        from std_srvs.srv import Trigger
-        self.rclpy = rclpy
-        os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-        self.ctx = Context()
-        rclpy.init(context=self.ctx, domain_id=domain_id)
-        self.node = Node('belt_demo', context=self.ctx)
-        self.executor = SingleThreadedExecutor(context=self.ctx)
-        self.executor.add_node(self.node)
-        self.set_params = self.node.create_client(
-            SetParameters, f'/{topics.PLANT_NODE}/set_parameters')
-        self.reset_srv = self.node.create_client(Trigger, '/' + topics.RESET_SERVICE)
-        self.events = []  # (wall time, what)
-
-    def spin_for(self, seconds):
-        """Serve callbacks for ``seconds`` of wall time."""
-        end = time.monotonic() + seconds
-        while time.monotonic() < end:
-            self.executor.spin_once(timeout_sec=min(0.02, max(0.0, end - time.monotonic())))
-
-    def wait_ready(self, children, timeout=60.0):
-        """Until the plant's services exist and both controllers publish commands."""
-        deadline = time.monotonic() + timeout
-        cmd_topics = ['/' + topics.torque_cmd(c) for c in topics.CONTROLLERS]
-        while time.monotonic() < deadline:
-            dead = [c.name for c in children if not c.alive()]
-            if dead:
-                raise RuntimeError(f'{", ".join(dead)} exited during start-up')
-            ready = (self.set_params.service_is_ready() and self.reset_srv.service_is_ready()
-                     and all(self.node.count_publishers(t) > 0 for t in cmd_topics))
-            if ready:
-                return
-            self.spin_for(0.1)
-        raise RuntimeError(f'the graph was not ready after {timeout:.0f} s')
-
-    def wait_recording(self, children, timeout=30.0):
-        """Until the recorder subscribes to the state, both command topics and diagnostics."""
-        wanted = ['/' + topics.JOINT_STATE, topics.DIAGNOSTICS] + [
-            '/' + topics.torque_cmd(c) for c in topics.CONTROLLERS]
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if not all(c.alive() for c in children):
-                raise RuntimeError('the recorder exited during start-up')
-            if all(any(i.node_name == topics.RECORD_NODE
-                       for i in self.node.get_subscriptions_info_by_topic(t)) for t in wanted):
-                return
-            self.spin_for(0.1)
-        raise RuntimeError(f'the recorder did not subscribe to {wanted} within {timeout:.0f} s')
-
-    def _call(self, client, request, what, timeout=5.0):
-        future = client.call_async(request)
-        end = time.monotonic() + timeout
-        while not future.done() and time.monotonic() < end:
-            self.executor.spin_once(timeout_sec=0.01)
-        if not future.done():
-            raise RuntimeError(f'{what}: no answer within {timeout:.0f} s')
-        return future.result()
-
-    def reset(self):
-        """Call the plant's reset service."""
-        from std_srvs.srv import Trigger
-        res = self._call(self.reset_srv, Trigger.Request(), 'reset')
-        if not res.success:
-            raise RuntimeError(f'reset refused: {res.message}')
-        self.events.append((time.time(), 'reset'))
-
-    def swap(self, controller):
-        """Set the plant's active_controller through its parameter service."""
-        from rcl_interfaces.msg import Parameter
-        from rcl_interfaces.msg import ParameterType
-        from rcl_interfaces.msg import ParameterValue
-        from rcl_interfaces.srv import SetParameters
-        req = SetParameters.Request()
-        req.parameters = [Parameter(name='active_controller', value=ParameterValue(
-            type=ParameterType.PARAMETER_STRING, string_value=controller))]
-        res = self._call(self.set_params, req, f'swap to {controller}')
-        if not res.results[0].successful:
-            raise RuntimeError(f'swap to {controller} refused: {res.results[0].reason}')
-        self.events.append((time.time(), f'swap->{controller}'))
-
-    def close(self):
-        """Tear the node and context down."""
-        self.executor.shutdown()
-        self.node.destroy_node()
-        self.rclpy.try_shutdown(context=self.ctx)
-
-
 def run_ros(args, out_dir):
     """Start the graph, drive the timeline, stop everything; return (bag path, events, codes)."""
     domain_id = args.domain_id if args.domain_id is not None else random.randint(1, 100)
@@ -221,9 +127,9 @@ def run_ros(args, out_dir):
         plant = sup.start(['belt_plant', *ros_args, '-p', 'active_controller:=mpc'])
         mpc = sup.start(['belt_mpc', *ros_args])
         smc = sup.start(['belt_smc', *ros_args])
-        client = GraphClient(domain_id)
-        client.wait_ready([recorder, plant, mpc, smc])
-        client.wait_recording([recorder])
+        os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+        client = Probe(domain_id=domain_id, name='belt_demo', watch_states=False)
+        client.wait_graph([recorder, plant, mpc, smc], subscriber=topics.RECORD_NODE)
         print('[ros] graph ready: recorder, plant, mpc, smc', flush=True)
         t0 = time.monotonic()
         for at, what in args.timeline:
@@ -231,7 +137,7 @@ def run_ros(args, out_dir):
             if what == 'end':
                 break
             if what == 'reset':
-                client.reset()
+                client.reset_plant()
             else:
                 client.swap(what)
             print(f'[ros] t={time.monotonic() - t0:5.2f} s  {client.events[-1][1]}', flush=True)

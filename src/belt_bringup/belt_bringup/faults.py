@@ -31,6 +31,7 @@ import time
 
 from belt_bringup.launcher import ros_environ
 from belt_bringup.launcher import Supervisor
+from belt_bringup.probe import Probe
 
 SAFE_TORQUE = 0.0  # N*m, belt_core.controller.SAFE_TORQUE (kept here: no rclpy at import)
 U_MAX = 5.0  # N*m, paper set
@@ -87,170 +88,6 @@ def table(results):
 
 # ---------------------------------------------------------------------------------------------
 # The probe: a node in this process that watches the graph and injects messages
-
-
-def _ns(stamp):
-    return stamp.sec * 1_000_000_000 + stamp.nanosec
-
-
-class Probe:
-    """States, commands, statuses, diagnostics; a JointState publisher; parameter calls."""
-
-    def __init__(self, context):
-        from belt_core import topics
-        from diagnostic_msgs.msg import DiagnosticArray
-        from geometry_msgs.msg import WrenchStamped
-        from rclpy.executors import SingleThreadedExecutor
-        from rclpy.node import Node
-        from rclpy.qos import HistoryPolicy
-        from rclpy.qos import QoSProfile
-        from rclpy.qos import ReliabilityPolicy
-        from sensor_msgs.msg import JointState
-        from std_msgs.msg import String
-        self.topics = topics
-        self._JointState = JointState
-        deep = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5000,
-                          reliability=ReliabilityPolicy.RELIABLE)
-        self.node = Node(f'belt_fault_probe_{os.getpid()}', context=context)
-        self.executor = SingleThreadedExecutor(context=context)
-        self.executor.add_node(self.node)
-        self.states = []  # (stamp_ns, alpha, alpha_dot, effort, wall_s)
-        self.commands = {c: [] for c in topics.CONTROLLERS}  # (stamp_ns, u, wall_s)
-        self.status = {c: [] for c in topics.CONTROLLERS}  # (stamp_ns, status, u, msg, wall)
-        self.diag = {}  # name -> (level, message, values)
-        self.diag_log = []  # (wall, name, level, message, values)
-        self.node.create_subscription(JointState, topics.JOINT_STATE, self._on_state, deep)
-        for c in topics.CONTROLLERS:
-            self.node.create_subscription(
-                WrenchStamped, topics.torque_cmd(c),
-                lambda m, c=c: self.commands[c].append(
-                    (_ns(m.header.stamp), m.wrench.torque.z, time.time())), deep)
-            self.node.create_subscription(String, topics.controller_status(c),
-                                          lambda m, c=c: self._on_status(c, m), deep)
-        self.node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, self._on_diag, 100)
-        self.state_pub = None
-
-    def _on_state(self, m):
-        def first(a):
-            return a[0] if len(a) else math.nan
-        self.states.append((_ns(m.header.stamp), first(m.position), first(m.velocity),
-                            first(m.effort), time.time()))
-
-    def _on_status(self, c, m):
-        d = json.loads(m.data)
-        self.status[c].append((d.get('stamp_ns'), d.get('status'), d.get('u'),
-                               d.get('message', ''), time.time()))
-
-    def _on_diag(self, m):
-        now = time.time()
-        for st in m.status:
-            values = {kv.key: kv.value for kv in st.values}
-            level = st.level[0] if isinstance(st.level, (bytes, bytearray)) else int(st.level)
-            self.diag[st.name] = (level, st.message, values)
-            self.diag_log.append((now, st.name, level, st.message, values))
-
-    def diag_value(self, name, key, default=None):
-        return self.diag.get(name, (None, '', {}))[2].get(key, default)
-
-    # -- spinning ---------------------------------------------------------------------------
-
-    def spin_until(self, predicate, timeout, what):
-        deadline = time.monotonic() + timeout
-        while not predicate():
-            if time.monotonic() > deadline:
-                raise TimeoutError(f'timed out after {timeout:.1f} s waiting for {what}')
-            self.executor.spin_once(timeout_sec=0.01)
-
-    def spin_for(self, seconds):
-        end = time.monotonic() + seconds
-        while time.monotonic() < end:
-            self.executor.spin_once(timeout_sec=0.005)
-
-    def wait_commands(self, controllers, timeout=30.0, n=5):
-        start = {c: len(self.commands[c]) for c in controllers}
-        self.spin_until(lambda: all(len(self.commands[c]) > start[c] + n for c in controllers),
-                        timeout, f'commands from {list(controllers)}')
-
-    # -- injecting --------------------------------------------------------------------------
-
-    def publish_state(self, stamp_ns, alpha, alpha_dot, effort, empty=False):
-        from rclpy.qos import QoSProfile
-        from rclpy.qos import ReliabilityPolicy
-        if self.state_pub is None:
-            self.state_pub = self.node.create_publisher(
-                self._JointState, self.topics.JOINT_STATE,
-                QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE))
-        m = self._JointState()
-        m.header.stamp.sec, m.header.stamp.nanosec = divmod(int(stamp_ns), 1_000_000_000)
-        if not empty:
-            m.name = [self.topics.JOINT_NAME]
-            m.position, m.velocity, m.effort = [alpha], [alpha_dot], [effort]
-        self.state_pub.publish(m)
-
-    def now_ns(self):
-        return self.node.get_clock().now().nanoseconds
-
-    # -- services ---------------------------------------------------------------------------
-
-    def call(self, srv_type, name, request, timeout=10.0):
-        client = self.node.create_client(srv_type, name)
-        try:
-            if not client.wait_for_service(timeout_sec=timeout):
-                raise TimeoutError(f'service {name} not found')
-            future = client.call_async(request)
-            self.executor.spin_until_future_complete(future, timeout_sec=timeout)
-            if not future.done():
-                raise TimeoutError(f'no response from {name} within {timeout} s')
-            return future.result()
-        finally:
-            self.node.destroy_client(client)
-
-    def set_params(self, node, atomically=False, **values):
-        from rcl_interfaces.srv import SetParameters
-        from rcl_interfaces.srv import SetParametersAtomically
-        params = [param_msg(k, v) for k, v in values.items()]
-        if atomically:
-            return self.call(SetParametersAtomically, f'/{node}/set_parameters_atomically',
-                             SetParametersAtomically.Request(parameters=params)).result
-        return self.call(SetParameters, f'/{node}/set_parameters',
-                         SetParameters.Request(parameters=params)).results
-
-    def get_params(self, node, *names):
-        from rcl_interfaces.msg import ParameterType as T
-        from rcl_interfaces.srv import GetParameters
-        res = self.call(GetParameters, f'/{node}/get_parameters',
-                        GetParameters.Request(names=list(names)))
-        return {n: {T.PARAMETER_DOUBLE: v.double_value, T.PARAMETER_STRING: v.string_value,
-                    T.PARAMETER_INTEGER: v.integer_value, T.PARAMETER_BOOL: v.bool_value}.get(
-                        v.type) for n, v in zip(names, res.values)}
-
-    def reset_plant(self):
-        from std_srvs.srv import Trigger
-        res = self.call(Trigger, '/' + self.topics.RESET_SERVICE, Trigger.Request())
-        if not res.success:
-            raise RuntimeError(res.message)
-        return time.time()
-
-    def close(self):
-        self.executor.remove_node(self.node)
-        self.node.destroy_node()
-
-
-def param_msg(name, value):
-    """rcl_interfaces/Parameter for a bool, int, float or str value."""
-    from rcl_interfaces.msg import Parameter
-    from rcl_interfaces.msg import ParameterType as T
-    from rcl_interfaces.msg import ParameterValue
-    pv = ParameterValue()
-    if isinstance(value, bool):
-        pv.type, pv.bool_value = T.PARAMETER_BOOL, value
-    elif isinstance(value, int):
-        pv.type, pv.integer_value = T.PARAMETER_INTEGER, value
-    elif isinstance(value, float):
-        pv.type, pv.double_value = T.PARAMETER_DOUBLE, value
-    else:
-        pv.type, pv.string_value = T.PARAMETER_STRING, value
-    return Parameter(name=name, value=pv)
 
 
 @dataclass
@@ -1127,16 +964,12 @@ def run_case(name, tmp_root, domain_id):
     os.makedirs(tmp, exist_ok=True)
     env_vars = ros_environ(domain_id, os.path.join(tmp, 'roslog'))
     procs = Supervisor(env_vars, os.path.join(tmp, 'proc'))
-    probe = ctx = None
+    probe = None
     try:
         if needs_ros:
-            import rclpy
-            from rclpy.context import Context
             os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
             os.environ['ROS_LOG_DIR'] = os.path.join(tmp, 'roslog')
-            ctx = Context()
-            rclpy.init(context=ctx, domain_id=domain_id)
-            probe = Probe(ctx)
+            probe = Probe(domain_id=domain_id)
         return func(Env(procs, probe, tmp))
     except (TimeoutError, RuntimeError, AssertionError, OSError) as exc:
         r = Result(name, '(see the case)', happened=f'case aborted: {exc}')
@@ -1146,9 +979,6 @@ def run_case(name, tmp_root, domain_id):
         procs.stop_all()
         if probe is not None:
             probe.close()
-        if ctx is not None:
-            import rclpy
-            rclpy.try_shutdown(context=ctx)
 
 
 def build_parser():

@@ -34,6 +34,7 @@ import time
 from belt_bringup import faults
 from belt_bringup.launcher import ros_environ
 from belt_bringup.launcher import Supervisor
+from belt_bringup.probe import Probe
 
 REPO_CONFIG = os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(os.path.dirname(
     os.path.abspath(__file__))))), 'config')
@@ -95,13 +96,9 @@ def main(argv=None):
     domain = 1 + random.Random().randrange(100)
     procs = Supervisor(ros_environ(domain, os.path.join(tmp, 'roslog')),
                        os.path.join(tmp, 'proc'))
-    import rclpy
-    from rclpy.context import Context
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     os.environ['ROS_LOG_DIR'] = os.path.join(tmp, 'roslog')
-    ctx = Context()
-    rclpy.init(context=ctx, domain_id=domain)
-    probe = faults.Probe(ctx)
+    probe = Probe(domain_id=domain)
     rss = {}
     faults_at = []  # (stamp_ns start, stamp_ns end) of each injected fault (plant clock)
     swaps = 0
@@ -131,11 +128,7 @@ def main(argv=None):
                     kb = rss_kb(pr.pid)
                     if kb is not None:
                         rss.setdefault(name, []).append((el, kb))
-                probe.states.clear()  # keep the probe's own memory flat
-                for c in probe.commands:
-                    probe.commands[c].clear()
-                    probe.status[c].clear()
-                del probe.diag_log[:]
+                probe.clear()  # keep the probe's own memory flat
             if el >= next_swap:
                 next_swap += args.swap_period
                 new = 'smc' if active == 'mpc' else 'mpc'
@@ -158,7 +151,6 @@ def main(argv=None):
     finally:
         procs.stop_all()
         probe.close()
-        rclpy.try_shutdown(context=ctx)
     return report(args, bag, rss, faults_at, swaps, trips, alive, rc_rec)
 
 

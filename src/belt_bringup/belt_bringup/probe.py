@@ -1,0 +1,271 @@
+"""The one probe: an rclpy node that watches and drives a running belt graph from outside.
+
+belt_demo, belt_faults, belt_soak, the node benchmark and the end-to-end tests all use it. It
+records what the graph publishes (states, both command topics, controller statuses,
+/diagnostics) with the wall-clock arrival time of each sample, publishes states when a test
+injects them, and calls services (parameters, the plant's reset). Every wait is bounded and
+raises ``TimeoutError`` naming what it waited for.
+
+Records (tuples, so a long run stays cheap):
+- ``states``: (stamp_ns, alpha, alpha_dot, effort, wall_s); a malformed sample gives NaN fields;
+- ``commands[c]``: (stamp_ns, u, wall_s); ``status[c]``: (stamp_ns, status, u, message, wall_s);
+- ``diag``: status name -> (level, message, values) of the newest array; ``diag_log``: every
+  status as (wall_s, name, level, message, values).
+"""
+
+import json
+import math
+import os
+import time
+
+from belt_core import topics
+
+
+def stamp_ns(stamp):
+    """builtin_interfaces/Time as integer nanoseconds."""
+    return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+
+def param_msg(name, value):
+    """rcl_interfaces/Parameter for a bool, int, float or str value."""
+    from rcl_interfaces.msg import Parameter
+    from rcl_interfaces.msg import ParameterType as T
+    from rcl_interfaces.msg import ParameterValue
+    pv = ParameterValue()
+    if isinstance(value, bool):
+        pv.type, pv.bool_value = T.PARAMETER_BOOL, value
+    elif isinstance(value, int):
+        pv.type, pv.integer_value = T.PARAMETER_INTEGER, value
+    elif isinstance(value, float):
+        pv.type, pv.double_value = T.PARAMETER_DOUBLE, value
+    else:
+        pv.type, pv.string_value = T.PARAMETER_STRING, value
+    return Parameter(name=name, value=pv)
+
+
+def _first(a):
+    return a[0] if len(a) else math.nan
+
+
+class Probe:
+    """Watch and drive a belt graph.
+
+    Pass an initialised ``context``, or a ``domain_id`` for a context of the probe's own (shut
+    down by ``close()``). ``watch_states=False`` leaves the 1 kHz state stream alone (the node
+    benchmark, whose numbers a state subscriber would disturb).
+    """
+
+    def __init__(self, context=None, domain_id=None, name=None, watch_states=True, depth=5000):
+        import rclpy
+        from rclpy.context import Context
+        from diagnostic_msgs.msg import DiagnosticArray
+        from geometry_msgs.msg import WrenchStamped
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.node import Node
+        from rclpy.qos import HistoryPolicy
+        from rclpy.qos import QoSProfile
+        from rclpy.qos import ReliabilityPolicy
+        from sensor_msgs.msg import JointState
+        from std_msgs.msg import String
+        self._rclpy = rclpy
+        self._own_context = context is None
+        if context is None:
+            context = Context()
+            rclpy.init(context=context, domain_id=domain_id)
+        self.context = context
+        self._JointState = JointState
+        deep = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
+                          reliability=ReliabilityPolicy.RELIABLE)
+        self.node = Node(name or f'belt_probe_{os.getpid()}', context=context)
+        self.executor = SingleThreadedExecutor(context=context)
+        self.executor.add_node(self.node)
+        self.states = []
+        self.commands = {c: [] for c in topics.CONTROLLERS}
+        self.status = {c: [] for c in topics.CONTROLLERS}
+        self.diag = {}
+        self.diag_log = []
+        self.events = []  # (wall_s, what): resets and swaps made through this probe
+        if watch_states:
+            self.node.create_subscription(JointState, topics.JOINT_STATE, self._on_state, deep)
+        for c in topics.CONTROLLERS:
+            self.node.create_subscription(
+                WrenchStamped, topics.torque_cmd(c),
+                lambda m, c=c: self.commands[c].append(
+                    (stamp_ns(m.header.stamp), m.wrench.torque.z, time.time())), deep)
+            self.node.create_subscription(String, topics.controller_status(c),
+                                          lambda m, c=c: self._on_status(c, m), deep)
+        self.node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, self._on_diag, 100)
+        self.state_pub = None
+
+    def _on_state(self, m):
+        self.states.append((stamp_ns(m.header.stamp), _first(m.position), _first(m.velocity),
+                            _first(m.effort), time.time()))
+
+    def _on_status(self, c, m):
+        try:
+            d = json.loads(m.data)
+        except ValueError:
+            d = {'status': 'unparsable', 'message': m.data[:200]}
+        self.status[c].append((d.get('stamp_ns'), d.get('status'), d.get('u'),
+                               d.get('message', ''), time.time()))
+
+    def _on_diag(self, m):
+        now = time.time()
+        for st in m.status:
+            values = {kv.key: kv.value for kv in st.values}
+            level = st.level[0] if isinstance(st.level, (bytes, bytearray)) else int(st.level)
+            self.diag[st.name] = (level, st.message, values)
+            self.diag_log.append((now, st.name, level, st.message, values))
+
+    def diag_value(self, name, key, default=None):
+        """The newest value of ``key`` in the diagnostics status ``name``."""
+        return self.diag.get(name, (None, '', {}))[2].get(key, default)
+
+    def clear(self):
+        """Forget every record (keeps a long run's memory flat)."""
+        self.states.clear()
+        for c in topics.CONTROLLERS:
+            self.commands[c].clear()
+            self.status[c].clear()
+        self.diag_log.clear()
+
+    # -- spinning ---------------------------------------------------------------------------
+
+    def spin_until(self, predicate, timeout, what='condition'):
+        """Serve callbacks until ``predicate()``; TimeoutError after ``timeout`` s."""
+        deadline = time.monotonic() + timeout
+        while not predicate():
+            if time.monotonic() > deadline:
+                raise TimeoutError(f'timed out after {timeout:.1f} s waiting for {what}')
+            self.executor.spin_once(timeout_sec=0.01)
+        return True
+
+    def spin_for(self, seconds):
+        """Serve callbacks for ``seconds`` of wall time."""
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            self.executor.spin_once(timeout_sec=min(0.005, max(0.0, end - time.monotonic())))
+
+    def wait_commands(self, controllers, timeout=30.0, n=5):
+        """Until each of ``controllers`` has sent ``n`` more commands."""
+        start = {c: len(self.commands[c]) for c in controllers}
+        self.spin_until(lambda: all(len(self.commands[c]) > start[c] + n for c in controllers),
+                        timeout, f'commands from {list(controllers)}')
+
+    def wait_graph(self, children=(), timeout=60.0, services=True, subscriber=None):
+        """Until the plant's services exist and both controllers publish (the graph is up).
+
+        With ``subscriber`` (a node name), also until that node subscribes to the state, both
+        command topics and /diagnostics (a recorder is recording). A child process that exits
+        meanwhile ends the wait with RuntimeError.
+        """
+        from rcl_interfaces.srv import SetParameters
+        from std_srvs.srv import Trigger
+        clients = []
+        if services:
+            clients = [self.node.create_client(SetParameters,
+                                               f'/{topics.PLANT_NODE}/set_parameters'),
+                       self.node.create_client(Trigger, '/' + topics.RESET_SERVICE)]
+        cmd_topics = ['/' + topics.torque_cmd(c) for c in topics.CONTROLLERS]
+        wanted = ['/' + topics.JOINT_STATE, topics.DIAGNOSTICS] + cmd_topics
+
+        def ready():
+            dead = [c.name for c in children if not c.alive()]
+            if dead:
+                raise RuntimeError(f'{", ".join(dead)} exited during start-up')
+            up = (all(c.service_is_ready() for c in clients)
+                  and all(self.node.count_publishers(t) > 0 for t in cmd_topics))
+            if up and subscriber:
+                up = all(any(i.node_name == subscriber
+                             for i in self.node.get_subscriptions_info_by_topic(t))
+                         for t in wanted)
+            return up
+        try:
+            self.spin_until(ready, timeout, 'the graph (plant services, controllers'
+                            + (f', {subscriber} subscribed)' if subscriber else ')'))
+        finally:
+            for c in clients:
+                self.node.destroy_client(c)
+
+    # -- injecting --------------------------------------------------------------------------
+
+    def publish_state(self, stamp, alpha, alpha_dot, effort, empty=False):
+        """Publish one JointState on the state topic, as a rogue or replaying plant would."""
+        from rclpy.qos import QoSProfile
+        from rclpy.qos import ReliabilityPolicy
+        if self.state_pub is None:
+            self.state_pub = self.node.create_publisher(
+                self._JointState, topics.JOINT_STATE,
+                QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE))
+        m = self._JointState()
+        m.header.stamp.sec, m.header.stamp.nanosec = divmod(int(stamp), 1_000_000_000)
+        if not empty:
+            m.name = [topics.JOINT_NAME]
+            m.position, m.velocity, m.effort = [alpha], [alpha_dot], [effort]
+        self.state_pub.publish(m)
+
+    def now_ns(self):
+        """The probe node's clock, in ns."""
+        return self.node.get_clock().now().nanoseconds
+
+    # -- services ---------------------------------------------------------------------------
+
+    def call(self, srv_type, name, request, timeout=10.0):
+        """Call a service; TimeoutError if it is missing or does not answer in time."""
+        client = self.node.create_client(srv_type, name)
+        try:
+            if not client.wait_for_service(timeout_sec=timeout):
+                raise TimeoutError(f'service {name} not found')
+            future = client.call_async(request)
+            self.executor.spin_until_future_complete(future, timeout_sec=timeout)
+            if not future.done():
+                raise TimeoutError(f'no response from {name} within {timeout} s')
+            return future.result()
+        finally:
+            self.node.destroy_client(client)
+
+    def set_params(self, node, atomically=False, **values):
+        """Set parameters of ``node``: a list of SetParametersResult (one if atomically)."""
+        from rcl_interfaces.srv import SetParameters
+        from rcl_interfaces.srv import SetParametersAtomically
+        params = [param_msg(k, v) for k, v in values.items()]
+        if atomically:
+            return self.call(SetParametersAtomically, f'/{node}/set_parameters_atomically',
+                             SetParametersAtomically.Request(parameters=params)).result
+        return self.call(SetParameters, f'/{node}/set_parameters',
+                         SetParameters.Request(parameters=params)).results
+
+    def get_params(self, node, *names):
+        """{name: value} of ``node``'s parameters (None for an unset one)."""
+        from rcl_interfaces.msg import ParameterType as T
+        from rcl_interfaces.srv import GetParameters
+        res = self.call(GetParameters, f'/{node}/get_parameters',
+                        GetParameters.Request(names=list(names)))
+        return {n: {T.PARAMETER_DOUBLE: v.double_value, T.PARAMETER_STRING: v.string_value,
+                    T.PARAMETER_INTEGER: v.integer_value, T.PARAMETER_BOOL: v.bool_value}.get(
+                        v.type) for n, v in zip(names, res.values)}
+
+    def reset_plant(self):
+        """Call the plant's reset service; return the wall time of the call."""
+        from std_srvs.srv import Trigger
+        res = self.call(Trigger, '/' + topics.RESET_SERVICE, Trigger.Request())
+        if not res.success:
+            raise RuntimeError(f'reset refused: {res.message}')
+        now = time.time()
+        self.events.append((now, 'reset'))
+        return now
+
+    def swap(self, controller):
+        """Make ``controller`` the active one (the plant's active_controller parameter)."""
+        (res,) = self.set_params(topics.PLANT_NODE, active_controller=controller)
+        if not res.successful:
+            raise RuntimeError(f'swap to {controller} refused: {res.reason}')
+        self.events.append((time.time(), f'swap->{controller}'))
+
+    def close(self):
+        """Destroy the node (and the probe's own context, if it made one)."""
+        self.executor.remove_node(self.node)
+        self.node.destroy_node()
+        if self._own_context:
+            self.executor.shutdown()
+            self._rclpy.try_shutdown(context=self.context)
