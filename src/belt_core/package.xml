@@ -13,7 +13,7 @@
 
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
-  <!-- osqp has no rosdep key on Jazzy; it comes from pip
+  <!-- osqp and daqp have no rosdep keys on Jazzy; they come from pip
        (requirements.lock, requirements.docker.in). -->
 
   <test_depend>python3-pytest</test_depend>

@@ -13,6 +13,7 @@ from belt_core.mpc import lqr_delta_u
 from belt_core.mpc import MPC_PRESETS
 from belt_core.mpc import MpcController
 from belt_core.mpc import MpcParams
+from belt_core.mpc import SOLVERS
 from belt_core.params import PAPER_PLANT
 from belt_core.params import ParameterError
 from belt_core.params import PlantParams
@@ -159,8 +160,9 @@ def test_soft_constraints_engage_only_when_needed():
     assert np.all(np.abs(xs[-50:, 1]) <= params.alpha_dot_max)
 
 
-def test_solver_failure_falls_back_shifted_then_safe():
-    params = MpcParams()
+@pytest.mark.parametrize('solver', SOLVERS)
+def test_solver_failure_falls_back_shifted_then_safe(solver):
+    params = MpcParams(solver=solver)
     ctrl = MpcController(PAPER_PLANT, params)
     x = np.array([1.0, -2.0])
     u = 0.0
@@ -169,7 +171,7 @@ def test_solver_failure_falls_back_shifted_then_safe():
         assert res.status == 'solved'
         u = res.u
     plan = res.predicted
-    ctrl._solver.update_settings(max_iter=1)  # fault injection: every solve now fails
+    ctrl.qp.limit_iterations(1)  # fault injection: every solve now fails
     statuses = []
     for k in range(8):
         res = ctrl.compute(0.0, x + [0.1 * k, 0.3], u)
@@ -182,30 +184,31 @@ def test_solver_failure_falls_back_shifted_then_safe():
     assert statuses[:n_h - 1] == ['fallback_shifted'] * (n_h - 1)
     assert statuses[n_h - 1:] == ['fallback_safe'] * (8 - n_h + 1)
     # Tiny time limit: the first solve is late, there is no plan, so straight to the safe law.
-    late = MpcController(PAPER_PLANT, MpcParams(time_limit=1e-9))
+    late = MpcController(PAPER_PLANT, MpcParams(time_limit=1e-9, solver=solver))
     res = late.compute(0.0, [1.0, -2.0], 0.0)
     assert res.status == 'fallback_safe' and math.isfinite(res.u)
 
 
-def test_failed_solve_does_not_poison_the_warm_start():
+@pytest.mark.parametrize('solver', SOLVERS)
+def test_failed_solve_does_not_poison_the_warm_start(solver):
     """After a failed solve the next one starts cold and succeeds (no NaN iterate kept)."""
-    params = MpcParams()
+    params = MpcParams(solver=solver)
     ctrl = MpcController(PAPER_PLANT, params)
     x, u = np.array([1.0, -2.0]), 0.0
     res = ctrl.compute(0.0, x, u)
     assert res.status == 'solved'
-    ctrl._solver.update_settings(max_iter=1)  # fault injection: this solve fails
+    ctrl.qp.limit_iterations(1)  # fault injection: this solve fails
     res = ctrl.compute(0.0, x, res.u)
     assert res.status.startswith('fallback')
-    assert ctrl._last_x is None  # the failed iterate is not kept for the warm start
-    ctrl._solver.update_settings(max_iter=params.max_iter)
+    ctrl.qp.limit_iterations(params.max_iter)
     res = ctrl.compute(0.0, x, res.u)
     assert res.status == 'solved' and res.iterations < params.max_iter
 
 
 def test_safe_law_stabilises_alone():
     """The declared safe law (saturated delta-u LQR) brings the paper scenario to rest."""
-    params = MpcParams(max_iter=1)  # every solve fails: only the safe law acts
+    # Every solve fails (OSQP: one ADMM iteration never meets eps): only the safe law acts.
+    params = MpcParams(max_iter=1, solver='osqp')
     ctrl = MpcController(PAPER_PLANT, params)
     xs, us, results = closed_loop(ctrl, PAPER_PLANT, X0, 10.0)
     assert {r.status for r in results} == {'fallback_safe'}

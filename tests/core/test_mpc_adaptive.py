@@ -169,8 +169,12 @@ def test_switch_happens_where_designed_and_is_bumpless():
 
 
 def test_forced_early_switch_stays_within_du_max_and_keeps_warm_start():
-    """A switch in the saturated transient (switch_enter large) is still bumpless."""
-    ctrl = adaptive(switch_enter=8.0, switch_exit=9.0)
+    """A switch in the saturated transient (switch_enter large) is still bumpless.
+
+    On OSQP, whose primal warm start is mapped between the horizons (DAQP's working set is
+    not: its first solve after a switch starts cold, a handful of iterations).
+    """
+    ctrl = adaptive(switch_enter=8.0, switch_exit=9.0, solver='osqp')
     _, us, results, entries, _ = closed_loop(ctrl, PAPER_PLANT, X0, 3.0)
     k = entries.index('near')
     assert k > 0 and abs(results[k - 1].u) > 0.99 * PAPER_PLANT.u_max  # at the limit

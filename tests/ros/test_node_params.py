@@ -196,3 +196,26 @@ def test_mpc_preset_change_applies_whole_or_nothing(rclpy_context, first, second
         assert cfg.preset == second and cfg.params == want.replace(ts=cfg.params.ts)
     finally:
         node.destroy_node()
+
+
+def test_mpc_solver_parameter_is_validated_and_live(rclpy_context):
+    """`solver` lists its allowed values, rejects others with a reason, and rebuilds live."""
+    from belt_core.mpc_params import SOLVERS
+    from belt_mpc_node.mpc_node import MpcNode
+    node = MpcNode(context=rclpy_context, parameter_overrides=[Parameter('autostart',
+                                                                         value=False)])
+    try:
+        desc = node.describe_parameter('solver')
+        assert all(s in desc.additional_constraints for s in SOLVERS), desc
+        assert node.get_parameter('solver').value == 'daqp'  # the presets' default
+        (res,) = node.set_parameters([Parameter('solver', value='quadprog')])
+        assert not res.successful and 'solver' in res.reason, res.reason
+        assert node.get_parameter('solver').value == 'daqp'  # the old value stays
+        assert node.trigger_configure() == TransitionCallbackReturn.SUCCESS
+        assert node.controller.qp.name == 'daqp'
+        (res,) = node.set_parameters([Parameter('solver', value='osqp')])
+        assert res.successful, res.reason
+        node._apply_pending()  # what the next tick does first
+        assert node.controller.params.solver == 'osqp' and node.controller.qp.name == 'osqp'
+    finally:
+        node.destroy_node()

@@ -32,6 +32,7 @@ import time
 from belt_bringup.launcher import ros_environ
 from belt_bringup.launcher import Supervisor
 from belt_bringup.probe import Probe
+from belt_core.mpc_params import MpcParams
 
 SAFE_TORQUE = 0.0  # N*m, belt_core.controller.SAFE_TORQUE (kept here: no rclpy at import)
 U_MAX = 5.0  # N*m, paper set
@@ -449,7 +450,11 @@ def _status_counts(probe, c, wall0, wall1):
 
 
 def case_osqp_failures(env, phase_s=1.5):
-    """max_iter / time_limit made impossible through the parameter service, in closed loop."""
+    """max_iter / time_limit made impossible through the parameter service, in closed loop.
+
+    The first two phases run on the default backend, the third switches to OSQP live (an
+    active-set solve needs a handful of iterations, so only ADMM is cut short by 60).
+    """
     p = env.probe
     start_loop(env.procs, 'mpc')
     p.wait_commands(['mpc'])
@@ -459,11 +464,12 @@ def case_osqp_failures(env, phase_s=1.5):
          'maximum iterations'),
         ('time limit (time_limit=1e-7 s)', {'time_limit': 1e-7}, ('fallback_safe',),
          'time limit'),
-        ('tight limit (max_iter=60): inaccurate / shifted plan', {'max_iter': 60},
+        ('tight limit (OSQP, max_iter=60): inaccurate / shifted plan',
+         {'max_iter': 60, 'solver': 'osqp'},
          ('solved_inaccurate', 'fallback_shifted', 'fallback_safe'), ''),
     ]
     results = []
-    restore = {'max_iter': 4000, 'time_limit': 0.0}
+    restore = {'max_iter': 4000, 'time_limit': 0.0, 'solver': MpcParams().solver}
     for label, change, want, reason in phases:
         r = Result(f'OSQP failure: {label}, set live via /belt_mpc/set_parameters',
                    'fallback chain (solved_inaccurate -> shifted plan -> safe law), reported '

@@ -1,4 +1,4 @@
-"""belt_mpc: the MPC (belt_core.mpc.MpcController on OSQP) as a lifecycle node.
+"""belt_mpc: the MPC (belt_core.mpc.MpcController on DAQP or OSQP) as a lifecycle node.
 
 All behaviour lives in ``belt_ros.controller_node.ControllerNode``; this module only names the
 controller, its default rate (100 Hz: model.md Ts = 10 ms) and describes its parameters.
@@ -7,10 +7,12 @@ controller, its default rate (100 Hz: model.md Ts = 10 ms) and describes its par
 import sys
 
 from belt_core import topics
+from belt_core.mpc_params import SOLVERS
 from belt_ros.controller_node import ControllerNode
 from belt_ros.controller_node import run
 
-# field -> (description with unit, low, high); defaults come from belt_core.mpc presets.
+# field -> (description with unit, low, high) or (description, allowed strings); defaults come
+# from belt_core.mpc presets.
 MPC_TUNING = {
     'horizon': ('Prediction horizon N, samples (rebuilds the QP).', 1, 1000),
     'q_alpha': ('Stage weight on alpha - alpha_ref, 1/rad^2.', 0.0, None),
@@ -26,12 +28,15 @@ MPC_TUNING = {
     'discretization': ('Discretisation of the prediction model: zoh or euler.',),
     'linearization': ('Linearise about the current state (paper) or along the shifted plan '
                       '(trajectory).',),
+    'solver': ('QP backend: daqp (condensed QP, dual active set, exact) or osqp (sparse QP, '
+               'ADMM, accurate to eps_abs/eps_rel); rebuilds the QP.', SOLVERS),
     'eps_abs': ('OSQP absolute tolerance.', 0.0, None),
     'eps_rel': ('OSQP relative tolerance.', 0.0, None),
-    'max_iter': ('OSQP iteration limit.', 1, 1000000000),
-    'time_limit': ('OSQP time limit per solve, s (0.0: none; <= ts).', 0.0, None),
+    'max_iter': ('Iteration limit of the QP solver.', 1, 1000000000),
+    'time_limit': ('Time limit per solve, s (0.0: none; <= ts); a later answer is a failed '
+                   'solve.', 0.0, None),
     'polishing': ('OSQP solution polishing.',),
-    'warm_start': ('OSQP warm start from the previous solution.',),
+    'warm_start': ('Warm start from the previous solution (OSQP) or working set (DAQP).',),
     'schedule': ('Horizon schedule: fixed, or adaptive (far: horizon, near: near_horizon; '
                  'docs/adaptive_mpc.md).',),
     'near_horizon': ('Horizon of the near entry of the adaptive schedule, samples.', 1, 1000),

@@ -185,6 +185,9 @@ class ControllerNode(LifecycleNode):
                 continue  # ts = 1/rate_hz
             row = self.tuning_table.get(f.name, (f'{self.kind} parameter {f.name}.',))
             desc = row[0]
+            if len(row) > 1 and isinstance(row[1], tuple):  # (description, allowed strings)
+                specs.append(spec_from_field(base, f.name, desc, choices=row[1]))
+                continue
             low = row[1] if len(row) > 1 else None
             high = row[2] if len(row) > 2 else None
             none_value = row[3] if len(row) > 3 else None
