@@ -1,11 +1,11 @@
 """Benchmark of the MPC step (a script, no assertions): python bench/bench_mpc.py [--quick].
 
 Prints Markdown tables:
-1. The full MpcController.compute() step (linearise, update, solve, extract) on the paper
-   scenario closed loop (x0 = [pi/3, -2], Ts = 10 ms, paper settings, N = 5 / 20 / 50), next to
-   OSQP's own reported update+solve time for the same QP, the same step through OSQP's public
-   Python API, and the same QP written the way a typical user would (cvxpy Parameters, solver
-   OSQP, same tolerances) replayed on the same states: ratios against ours.
+1. The full MpcController.compute() step (linearise, build, solve, extract) in the closed loop
+   of the paper set (paper preset, Ts = 10 ms) and of the physical wrist_belt set (recommended
+   preset, Ts = 1 ms), N = 5 / 20 / 50, on each backend (daqp, osqp), next to the solver's own
+   update+solve time and the same QP written the way a typical user would (cvxpy Parameters,
+   solver OSQP, same tolerances) replayed on the same states: ratios against ours.
 2. The step called once per 10 ms period with idle time in between (as an executor calls it).
 3. 'current' (paper) vs 'trajectory' (RTI-style) linearisation: quality and cost.
 4. Real-time factor of the headless closed loop (belt_core.simulate: plant at 1 kHz with 10
@@ -26,9 +26,11 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), '..'
 
 from belt_core.model import disturbance_accel  # noqa: E402
 from belt_core.mpc import augmented_model  # noqa: E402
+from belt_core.mpc import lqr_delta_u  # noqa: E402
 from belt_core.mpc import MPC_PRESETS  # noqa: E402
 from belt_core.mpc import MpcController  # noqa: E402
 from belt_core.params import PAPER_PLANT  # noqa: E402
+from belt_core.params import WRIST_BELT  # noqa: E402
 from belt_core.plant import PlantSim  # noqa: E402
 
 X0 = (math.pi / 3, -2.0)
@@ -39,12 +41,23 @@ def pct(a, q):
     return float(np.percentile(np.asarray(a), q)) * 1e6
 
 
-def run_closed_loop(params, steps, public_api=False):
-    """Paper scenario closed loop; per-step wall time, OSQP's own time, states, results."""
-    ctrl = MpcController(PAPER_PLANT, params)
+SETS = {  # name: (plant, preset, Ts, x0): the paper scenario and the physical belt at 1 kHz
+    'paper': (PAPER_PLANT, 'paper', 0.01, X0),
+    'wrist_belt': (WRIST_BELT.to_plant(), 'recommended', 0.001, (0.02, -2.0)),
+}
+
+
+def set_params(name, **changes):
+    plant, preset, ts, x0 = SETS[name]
+    return plant, MPC_PRESETS[preset](plant).replace(ts=ts, **changes), x0
+
+
+def run_closed_loop(params, steps, public_api=False, plant=PAPER_PLANT, x0=X0):
+    """Closed loop; per-step wall time, the solver's own time, states, results."""
+    ctrl = MpcController(plant, params)
     if public_api:
-        ctrl._ext = None
-    sim = PlantSim(PAPER_PLANT, X0, params.ts, substeps=10)
+        ctrl.qp._ext = None
+    sim = PlantSim(plant, x0, params.ts, substeps=10)
     wall, own, states, results = [], [], [], []
     for _ in range(steps):
         x = sim.measure()
@@ -52,15 +65,14 @@ def run_closed_loop(params, steps, public_api=False):
         t0 = time.perf_counter()
         res = ctrl.compute(sim.t, x, u_prev)
         wall.append(time.perf_counter() - t0)
-        info = ctrl._solver._solver.info
-        own.append(info.update_time + info.solve_time + info.polish_time)
+        own.append(ctrl.last_solution.solver_time)
         states.append((x.copy(), u_prev))
         results.append(res)
         sim.step(res.u)
     return np.array(wall), np.array(own), states, results
 
 
-def cvxpy_step_factory(params):
+def cvxpy_step_factory(params, plant=PAPER_PLANT):
     """The same sparse delta-u QP in cvxpy with Parameters (a typical user's version)."""
     import cvxpy as cp
     n_h = params.horizon
@@ -75,20 +87,24 @@ def cvxpy_step_factory(params):
     cons = [xi[0] == xi0, s >= 0]
     for i in range(n_h):
         cons.append(xi[i + 1] == ab @ xi[i] + bb * du[i] + eb)
-        cons += [cp.abs(du[i]) <= params.du_max, cp.abs(xi[i + 1, 2]) <= PAPER_PLANT.u_max,
+        cons += [cp.abs(du[i]) <= params.du_max, cp.abs(xi[i + 1, 2]) <= plant.u_max,
                  cp.abs(xi[i + 1, 0]) <= params.alpha_max + s[i, 0],
                  cp.abs(xi[i + 1, 1]) <= params.alpha_dot_max + s[i, 1]]
         if i + 1 < n_h:
             cost += params.q_alpha * cp.square(xi[i + 1, 0])
             cost += params.q_alpha_dot * cp.square(xi[i + 1, 1])
         cost += params.r_du * cp.square(du[i])
-    cost += params.f_alpha * cp.square(xi[n_h, 0]) + params.f_alpha_dot * cp.square(xi[n_h, 1])
+    if params.terminal == 'riccati':
+        cost += cp.quad_form(xi[n_h], cp.psd_wrap(lqr_delta_u(plant, params)[0]))
+    else:
+        cost += (params.f_alpha * cp.square(xi[n_h, 0])
+                 + params.f_alpha_dot * cp.square(xi[n_h, 1]))
     cost += params.soft_penalty * (cp.sum(s) + cp.sum_squares(s))
     prob = cp.Problem(cp.Minimize(cost), cons)
 
     def step(x, u_prev):
-        w = disturbance_accel(PAPER_PLANT)
-        a, b, e = augmented_model(PAPER_PLANT, params.ts, x, w, params.discretization)
+        w = disturbance_accel(plant)
+        a, b, e = augmented_model(plant, params.ts, x, w, params.discretization)
         ab.value, bb.value, eb.value = a, b, e
         xi0.value = np.array([x[0], x[1], u_prev])
         prob.solve(solver=cp.OSQP, warm_start=True, eps_abs=params.eps_abs,
@@ -100,30 +116,43 @@ def cvxpy_step_factory(params):
 
 
 def table_step(horizons, steps, cvx_steps):
-    print('## Full MPC step, paper scenario closed loop (paper settings, Ts = 10 ms)\n')
-    print(f'{steps} steps per horizon; cvxpy replayed on the first {cvx_steps} states.\n')
-    print('| N | ours p50 / p99 / max (us) | OSQP own update+solve p50 (us) | ours / OSQP own '
-          '| public-API step p50 (us) | cvxpy+OSQP p50 (us) | cvxpy / ours | max iter '
-          '| failed solves | max abs(du - du_cvxpy) |')
-    print('|---|---|---|---|---|---|---|---|---|---|')
-    for n_h in horizons:
-        params = MPC_PRESETS['paper'](PAPER_PLANT).replace(horizon=n_h)
-        wall, own, states, results = run_closed_loop(params, steps)
-        pub, _, _, _ = run_closed_loop(params, steps, public_api=True)
-        step = cvxpy_step_factory(params)
-        cvx, diff = [], 0.0
-        for (x, u_prev), res in zip(states[:cvx_steps], results[:cvx_steps]):
-            t0 = time.perf_counter()
-            du0 = step(x, u_prev)
-            cvx.append(time.perf_counter() - t0)
-            diff = max(diff, abs(du0 - (res.u - u_prev)))
-        cvx = cvx[1:]  # the first cvxpy call compiles the problem
-        failed = sum(r.status not in ('solved', 'solved_inaccurate') for r in results)
-        its = max(r.iterations for r in results)
-        print(f'| {n_h} | {pct(wall, 50):.0f} / {pct(wall, 99):.0f} / {wall.max() * 1e6:.0f} '
-              f'| {pct(own, 50):.0f} | {pct(wall, 50) / pct(own, 50):.2f} | {pct(pub, 50):.0f} '
-              f'| {pct(cvx, 50):.0f} | {pct(cvx, 50) / pct(wall, 50):.0f} | {its} | {failed} '
-              f'| {diff:.1e} |')
+    print('## Full MPC step in the closed loop, paper and physical (wrist_belt) sets\n')
+    print(f'{steps} steps per row; cvxpy (solver OSQP, same eps) replayed on the first '
+          f'{cvx_steps} states. paper: preset paper, Ts = 10 ms, x0 = [pi/3, -2]; wrist_belt: '
+          'preset recommended, Ts = 1 ms, x0 = [0.02, -2]. "solver own" is the backend\'s '
+          'update + solve calls (DAQP: timed around them; OSQP: its reported update, solve and '
+          'polish times); the full step adds linearisation, condensing / gathering and '
+          'extraction. "max |du - du_ref|": first move against DAQP in the same run.\n')
+    print('| set | solver | N | full step p50 / p99 / max (us) | solver own p50 / p99 (us) '
+          '| full / own (p50) | cvxpy+OSQP p50 (us) | cvxpy / ours | max iter '
+          '| not solved | max abs(du - du_daqp) |')
+    print('|---|---|---|---|---|---|---|---|---|---|---|')
+    for name in SETS:
+        for n_h in horizons:
+            ref = None
+            for solver in ('daqp', 'osqp'):
+                plant, params, x0 = set_params(name, horizon=n_h, solver=solver)
+                wall, own, states, results = run_closed_loop(params, steps, plant=plant, x0=x0)
+                if ref is None:
+                    ref = (states, results)
+                    step = cvxpy_step_factory(params, plant)
+                    cvx = []
+                    for x, u_prev in states[:cvx_steps]:
+                        t0 = time.perf_counter()
+                        step(x, u_prev)
+                        cvx.append(time.perf_counter() - t0)
+                    cvx = cvx[1:]  # the first cvxpy call compiles the problem
+                # Replay the reference run's states on this solver, warm, in order.
+                ctrl = MpcController(plant, params)
+                diff = max(abs(ctrl.compute(0.0, x, u).du - r.du)
+                           for (x, u), r in zip(*ref))
+                failed = sum(r.status != 'solved' for r in results)
+                its = max(r.iterations for r in results)
+                print(f'| {name} | {solver} | {n_h} | {pct(wall, 50):.0f} / {pct(wall, 99):.0f} '
+                      f'/ {wall.max() * 1e6:.0f} | {pct(own, 50):.0f} / {pct(own, 99):.0f} '
+                      f'| {pct(wall, 50) / pct(own, 50):.2f} | {pct(cvx, 50):.0f} '
+                      f'| {pct(cvx, 50) / pct(wall, 50):.0f} | {its} | {failed} '
+                      f'| {diff:.1e} |')
     print()
 
 
@@ -217,8 +246,11 @@ def main(argv=None):
         horizons, steps, cvx_steps, idle_steps = (5, 20), 200, 30, 50
     else:
         horizons, steps, cvx_steps, idle_steps = (5, 20, 50), 1000, 300, 500
+    import daqp  # noqa: F401
     import osqp
+    from importlib.metadata import version
     print(f'python {sys.version.split()[0]}, numpy {np.__version__}, osqp {osqp.__version__}, '
+          f'daqp {version("daqp")}, '
           f'cpus {os.cpu_count()}{", QUICK run" if args.quick else ""}\n')
     table_step(horizons, steps, cvx_steps)
     table_idle(horizons, idle_steps)

@@ -148,7 +148,7 @@ class MpcController:
         k = stage_models(self.plant, self.params, xi0, w, fresh, self._models)
         a, b, e = self._models
         self.qp.update(xi0, a[:k], b[:k], e[:k])
-        sol = self.qp.solve()
+        sol = self.last_solution = self.qp.solve()  # QpSolution (solver_time: benchmarks)
         if sol.status and math.isfinite(sol.du0):
             return self._from_solution(t_start, sol, u0, u_prev)
         return self._fallback(t_start, xi0, u0, u_prev, sol)
