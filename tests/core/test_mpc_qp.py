@@ -163,10 +163,11 @@ def test_constrained_qp_matches_clarabel(terminal, alpha_ref, load):
 
 def test_fast_path_equals_public_osqp_api():
     """compute() through OSQP's solver object equals the documented update()/solve() path."""
-    params = MpcParams(horizon=10, **TIGHT)
+    params = MpcParams(horizon=10, solver='osqp', **TIGHT)
     fast = MpcController(PAPER_PLANT, params)
     slow = MpcController(PAPER_PLANT, params)
-    slow._ext = None  # force the public OSQP API
+    assert fast.qp._ext is not None
+    slow.qp._ext = None  # force the public OSQP API
     x = np.array([1.0, -2.0])
     u = 0.0
     for k in range(30):
