@@ -51,6 +51,8 @@ class Scenario:
     reference: Reference = field(default_factory=Reference)  # setpoint, known load
     feed_forward_load: bool = False  # True: the controller's ref.load_torque follows the
     #                                   scenario's load step (a known load), else ref as given
+    input_delay_ticks: int = 0  # plant ticks from a control instant to its torque acting
+    #                             (a transport delay in the actuator path; belt_core.delay)
     name: str = 'paper'  # label for reports and result files
 
     def __post_init__(self):
@@ -78,8 +80,16 @@ class Scenario:
             raise ParameterError('reference', self.reference, 'a Reference')
         if not isinstance(self.feed_forward_load, bool):
             raise ParameterError('feed_forward_load', self.feed_forward_load, 'a bool')
+        d = self.input_delay_ticks
+        if isinstance(d, bool) or not isinstance(d, int) or d < 0:
+            raise ParameterError('input_delay_ticks', self.input_delay_ticks, 'an integer >= 0')
         if not isinstance(self.name, str) or not self.name:
             raise ParameterError('name', self.name, 'a non-empty string')
+
+    @property
+    def input_delay(self):
+        """The input delay, s."""
+        return self.input_delay_ticks * self.plant_dt
 
     @property
     def n_ticks(self):

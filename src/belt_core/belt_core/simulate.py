@@ -5,6 +5,7 @@ node in lockstep mode reproduces ``simulate`` sample by sample if it follows the
 ``simulate``'s docstring.
 """
 
+from collections import deque
 from dataclasses import dataclass
 from dataclasses import field
 import math
@@ -104,7 +105,12 @@ def simulate(scenario, controller=None, ctrl_ts=None):
             # recorded: u[k] = plant.u (applied on [t_k, t_k+1)), x[k+1] = plant.x
 
     So the command computed from the measurement at t_k acts from t_k on (no computation
-    delay) and is held for m plant ticks. Open loop: no control steps, u = 0 throughout. The
+    delay) and is held for m plant ticks. With ``scenario.input_delay_ticks`` = d > 0 the
+    actuator path delays every command by d ticks: the command of t_k acts from t_{k+d} on
+    (until the next one acts), and before the first one acts the plant holds u = 0; the
+    controller's ``u_prev`` is still plant.u, the torque applied over the last tick. d = 0 is
+    the loop above exactly. ``belt_core.delay.compensated(controller, plant, d, plant_dt,
+    substeps)`` gives a controller that predicts over the delay. Open loop: no control steps, u = 0 throughout. The
     final sample's u[K-1] repeats the last applied torque (the hold continues).
     """
     sc = scenario
@@ -136,6 +142,8 @@ def simulate(scenario, controller=None, ctrl_ts=None):
     if controller is not None:
         controller.reset(plant.u)
     u_hold = SAFE_TORQUE
+    delay = sc.input_delay_ticks
+    in_flight = deque()  # (tick from which it acts, u) of commands not acting yet
     j = 0
     for k in range(n_ticks):
         if controller is not None and k % m == 0:
@@ -145,7 +153,7 @@ def simulate(scenario, controller=None, ctrl_ts=None):
                 ref = Reference(alpha=sc.reference.alpha,
                                 load_torque=sc.disturbance.load_torque(tk))
             res = controller.compute(tk, y, plant.u, ref)
-            u_hold = res.u
+            in_flight.append((k + delay, res.u))
             t_ctrl[j] = tk
             x_meas[j] = y
             u_cmd[j] = res.u
@@ -156,6 +164,8 @@ def simulate(scenario, controller=None, ctrl_ts=None):
             iterations[j] = res.iterations
             slack[j] = res.slack
             j += 1
+        while in_flight and in_flight[0][0] <= k:
+            u_hold = in_flight.popleft()[1]
         plant.step(u_hold)
         u[k] = plant.u
         x[k + 1] = plant.x
