@@ -110,8 +110,9 @@ def simulate(scenario, controller=None, ctrl_ts=None):
     (until the next one acts), and before the first one acts the plant holds u = 0; the
     controller's ``u_prev`` is still plant.u, the torque applied over the last tick. d = 0 is
     the loop above exactly. ``belt_core.delay.compensated(controller, plant, d, plant_dt,
-    substeps)`` gives a controller that predicts over the delay. Open loop: no control steps, u = 0 throughout. The
-    final sample's u[K-1] repeats the last applied torque (the hold continues).
+    substeps)`` gives a controller that predicts over the delay. Open loop: no control steps,
+    u = 0 throughout. The final sample's u[K-1] repeats the last applied torque (the hold
+    continues).
     """
     sc = scenario
     n_ticks = sc.n_ticks

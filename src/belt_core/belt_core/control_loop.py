@@ -1,0 +1,286 @@
+"""The controller manager's loop without ROS: read -> update -> write, once per plant tick.
+
+This is what ``belt_control`` runs in its loop thread (the ros2_control arrangement: one
+process owns the joint and the controllers; no message crosses a transport inside a cycle).
+
+The joint is behind a small interface, so hardware I/O can replace the simulation::
+
+    joint.dt                      # s, the tick (the loop period)
+    joint.read() -> (t, y, u)     # sample instant (s), measured state, torque applied over
+                                  #  the tick that just ended (N*m)
+    joint.write(u) -> applied     # torque for the tick that starts now (the sim steps here);
+                                  #  returns the torque really applied (saturated, finite)
+    joint.t, joint.u              # current sample instant (s) and applied torque (N*m),
+                                  #  without taking a measurement
+    joint.reset(x0)               # back to a state (simulation only; hardware may refuse)
+
+``SimJoint`` is that interface over ``belt_core.plant.PlantSim`` (the class ``simulate`` uses).
+
+``ControlLoop.cycle()`` is one tick k: read; every controller whose control instant this is
+(``k % m == 0``, m = its ts / dt) and that is active or kept hot computes from the same sample
+with ``u_prev`` = the applied torque; the active controller's command becomes the held torque;
+the watchdog replaces a held command older than ``command_timeout`` (by stamp) with
+SAFE_TORQUE; write. With one controller, no swap and no noise on an inactive controller's
+extra instants this is ``belt_core.simulate``'s loop operation for operation, so a lockstep run
+reproduces it bit for bit.
+
+``skip(n)`` advances the joint n ticks without any controller update (the cycles a late loop
+missed): the actuator holds the last command until the watchdog's timeout, then the safe torque.
+
+A swap (``set_active``) takes effect at the next cycle: a hot controller's latest command is held
+at once (the plant node does the same with the latest command of the new controller); a cold one
+is reset to the applied torque and takes over at its next control instant, the old command held
+until then. Either way the torque does not jump at the swap.
+
+``Pacer`` gives absolute deadlines start + k*period: it sleeps to ``spin`` before a deadline,
+then busy-waits the rest (short, so a SCHED_FIFO thread never spins long). ``CycleStats``
+counts, per cycle, the start lateness, the work time and the overruns (count, worst, last).
+"""
+
+from dataclasses import dataclass
+import math
+import time
+from typing import Optional
+
+from belt_core.controller import Reference
+from belt_core.controller import SAFE_TORQUE
+from belt_core.plant import PlantSim
+
+import numpy as np
+
+SOURCE_SAFE = 'safe'  # the applied torque came from the watchdog
+SOURCE_NONE = 'none'  # open loop (no active controller)
+
+
+class SimJoint:
+    """The joint interface over a ``PlantSim``: read the sample, write the torque, step."""
+
+    def __init__(self, sim: PlantSim):
+        self.sim = sim
+        self.dt = sim.dt
+
+    def read(self):
+        return self.sim.t, self.sim.measure(), self.sim.u
+
+    def write(self, u):
+        self.sim.step(u)
+        return self.sim.u
+
+    @property
+    def t(self):
+        return self.sim.t
+
+    @property
+    def u(self):
+        return self.sim.u
+
+    def reset(self, x0):
+        self.sim.reset(np.asarray(x0, dtype=float), t0=self.sim.t)
+
+    @property
+    def state(self):
+        """True state (simulation only), [alpha, alpha_dot]."""
+        return self.sim.x
+
+
+@dataclass
+class Command:
+    """A controller's latest command."""
+
+    stamp: float  # s, sample instant it was computed from
+    u: float  # N*m
+
+
+@dataclass
+class Cycle:
+    """What one cycle did (for publishing)."""
+
+    tick: int  # k, the tick this cycle started at
+    t: float  # s, sample instant t_k
+    y: np.ndarray  # measured state at t_k
+    u_prev: float  # N*m, torque applied over the tick before t_k
+    results: dict  # controller name -> ControlResult (those that computed this cycle)
+    u: float  # N*m, torque written for [t_k, t_k+1) (after the actuator's saturation)
+    source: str  # controller name, SOURCE_SAFE or SOURCE_NONE
+
+
+class ControlLoop:
+    """Joint + controllers, one cycle per tick. Not thread-safe: one thread drives it."""
+
+    def __init__(self, joint, controllers, control_ticks, active, command_timeout=0.05,
+                 keep_hot=True, reference=Reference()):
+        if active not in controllers and active != SOURCE_NONE:
+            raise ValueError(f'active={active!r} is invalid: must be one of '
+                             f'{tuple(controllers) + (SOURCE_NONE,)}')
+        self.joint = joint
+        self.controllers = dict(controllers)
+        self.control_ticks = {n: int(control_ticks[n]) for n in self.controllers}
+        self.active = active
+        self.command_timeout = float(command_timeout)
+        self.keep_hot = bool(keep_hot)
+        self.reference = reference
+        self.tick = 0
+        self.commands = {n: None for n in self.controllers}
+        self.held: Optional[Command] = None
+        self.source = SOURCE_NONE
+        self.watchdog_tripped = False
+        self.watchdog_trips = 0
+        self.swaps = 0
+        self.skipped_ticks = 0
+        self._pending_active = None
+        u0 = joint.u
+        for ctrl in self.controllers.values():
+            ctrl.reset(u0)
+
+    def set_active(self, name):
+        """Swap at the start of the next cycle (name: a controller or 'none')."""
+        if name not in self.controllers and name != SOURCE_NONE:
+            raise ValueError(f'active={name!r} is invalid')
+        self._pending_active = name
+
+    def replace_controller(self, name, controller):
+        """A rebuilt controller (new tuning) takes over at the next cycle, reset to the applied
+        torque: bumpless like the controller nodes' rebuild."""
+        u_applied = self.joint.u
+        controller.reset(u_applied if math.isfinite(u_applied) else SAFE_TORQUE)
+        self.controllers[name] = controller
+
+    def _apply_swap(self, u_applied):
+        name, self._pending_active = self._pending_active, None
+        if name is None or name == self.active:
+            return
+        self.active = name
+        self.swaps += 1
+        if name == SOURCE_NONE:
+            return
+        if self.keep_hot and self.commands[name] is not None:
+            self.held = self.commands[name]
+        else:
+            self.controllers[name].reset(u_applied)
+
+    def _is_running(self, name):
+        return name == self.active or self.keep_hot
+
+    def _watchdog(self, t):
+        """The torque to write at sample instant t, and its source."""
+        if self.active == SOURCE_NONE:
+            return SAFE_TORQUE, SOURCE_NONE
+        held = self.held
+        if held is None or not 0.0 <= t - held.stamp <= self.command_timeout + 1e-12 \
+                or not math.isfinite(held.u):
+            if not self.watchdog_tripped:
+                self.watchdog_tripped = True
+                self.watchdog_trips += 1
+            return SAFE_TORQUE, SOURCE_SAFE
+        self.watchdog_tripped = False
+        return held.u, self.active
+
+    def cycle(self, compute=True):
+        """One tick: read -> update the due controllers -> write. Returns a ``Cycle``."""
+        if compute:
+            t, y, u_prev = self.joint.read()
+        else:  # a skipped cycle takes no measurement (the noise stream stays the same)
+            t, y, u_prev = self.joint.t, None, self.joint.u
+        u_prev_ok = u_prev if math.isfinite(u_prev) else SAFE_TORQUE
+        self._apply_swap(u_prev_ok)
+        results = {}
+        if compute:
+            k = self.tick
+            for name, ctrl in self.controllers.items():
+                if k % self.control_ticks[name] or not self._is_running(name):
+                    continue
+                res = ctrl.compute(t, y, u_prev_ok, self.reference)
+                results[name] = res
+                self.commands[name] = Command(t, res.u)
+                if name == self.active:
+                    self.held = self.commands[name]
+        u, self.source = self._watchdog(t)
+        applied = self.joint.write(u)
+        self.tick += 1
+        return Cycle(tick=self.tick - 1, t=t, y=y, u_prev=u_prev, results=results,
+                     u=float(applied), source=self.source)
+
+    def skip(self, n):
+        """Advance the joint n ticks with no controller update (missed cycles)."""
+        for _ in range(int(n)):
+            self.cycle(compute=False)
+            self.skipped_ticks += 1
+
+
+class Pacer:
+    """Absolute deadlines start + k*period: sleep, then a short spin to the deadline."""
+
+    def __init__(self, period, spin=2e-4, clock=time.monotonic, sleep=time.sleep):
+        self.period = float(period)
+        self.spin = float(spin)
+        self.clock = clock
+        self.sleep = sleep
+        self.start = None
+
+    def begin(self):
+        self.start = self.clock()
+        return self.start
+
+    def deadline(self, k):
+        return self.start + k * self.period
+
+    def wait(self, k):
+        """Wait for deadline k; return how late the wait ended, s (>= 0)."""
+        deadline = self.deadline(k)
+        rest = deadline - self.clock() - self.spin
+        if rest > 0.0:
+            self.sleep(rest)
+        now = self.clock()
+        while now < deadline:
+            now = self.clock()
+        return now - deadline
+
+    def due(self):
+        """Index of the latest deadline already passed."""
+        return int(math.floor((self.clock() - self.start) / self.period))
+
+
+class CycleStats:
+    """Per-cycle lateness, work time and overruns; windowed samples plus run totals."""
+
+    def __init__(self, period):
+        self.period = float(period)
+        self.cycles_total = 0
+        self.overruns_total = 0
+        self.overrun_worst = 0.0  # s, largest time a cycle ran past its period
+        self.overrun_last = 0.0  # s, the most recent overrun
+        self.overrun_last_tick = -1
+        self.skipped_total = 0
+        self.late_worst = 0.0  # s
+        self._late = []
+        self._work = []
+        self._overruns = 0
+
+    def add(self, tick, late, work):
+        """A cycle started ``late`` s after its deadline and worked ``work`` s."""
+        self.cycles_total += 1
+        self._late.append(late)
+        self._work.append(work)
+        self.late_worst = max(self.late_worst, late)
+        over = late + work - self.period
+        if over > 0.0:
+            self.overruns_total += 1
+            self._overruns += 1
+            self.overrun_last = over
+            self.overrun_last_tick = tick
+            self.overrun_worst = max(self.overrun_worst, over)
+
+    def add_skipped(self, n):
+        self.skipped_total += int(n)
+
+    def take(self):
+        """Window percentiles (lateness and work, s) and counts, then a new window."""
+        def pct(a):
+            if not a:
+                return (math.nan, math.nan, math.nan)
+            v = np.asarray(a)
+            return (float(np.percentile(v, 50)), float(np.percentile(v, 99)), float(v.max()))
+        out = {'late': pct(self._late), 'work': pct(self._work), 'overruns': self._overruns,
+               'cycles': len(self._late)}
+        self._late, self._work, self._overruns = [], [], 0
+        return out
