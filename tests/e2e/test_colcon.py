@@ -18,13 +18,14 @@ pytestmark = [pytest.mark.ros, pytest.mark.e2e]
 
 WORKSPACE = os.path.join(harness.REPO, 'ros2_ws')
 PACKAGES = ('belt_core', 'belt_mcap', 'belt_analysis', 'belt_ros', 'belt_plant_node',
-            'belt_mpc_node', 'belt_smc_node', 'belt_bag', 'belt_bringup')
+            'belt_mpc_node', 'belt_smc_node', 'belt_bag', 'belt_bringup', 'belt_control')
 # (package, executable, node name): started with --ros-args, must appear in the graph.
 NODE_EXECUTABLES = (
     ('belt_plant_node', 'belt_plant', 'belt_plant'),
     ('belt_mpc_node', 'belt_mpc', 'belt_mpc'),
     ('belt_smc_node', 'belt_smc', 'belt_smc'),
     ('belt_bag', 'belt_record', 'belt_record'),
+    ('belt_control', 'belt_control', 'belt_control'),
 )
 # Command-line tools: --help prints usage and exits 0.
 CLI_EXECUTABLES = (

@@ -1,0 +1,443 @@
+"""belt_control: the joint and both controllers in one process, one real-time loop thread.
+
+The ros2_control arrangement (docs/nodes.md, "Arrangements"): a dedicated thread runs
+``belt_core.control_loop.ControlLoop`` at absolute deadlines (``Pacer``: sleep to ``spin_margin``
+before the deadline, then a short spin), read -> update -> write in the same cycle, no message
+and no executor inside the cycle. The executor (in the main thread) only serves ROS I/O:
+parameters, the reset service, /diagnostics and controller rebuilds.
+
+The graph is the one of the separate nodes: the process hosts parameter nodes named
+``belt_plant``, ``belt_mpc`` and ``belt_smc`` with the very parameters, descriptors and
+validation of ``belt_plant``, ``belt_mpc`` and ``belt_smc`` (their classes' own tables and
+bridges), so ``ros2 param set /belt_plant active_controller smc`` swaps and ``ros2 param set
+/belt_mpc horizon 30`` retunes exactly as before, and ``belt_plant/reset`` resets. Every cycle
+publishes ``belt/joint_state``; every control step of a controller publishes its
+``torque_cmd`` and status (the controller node's own publishing code); /diagnostics carries the
+same statuses as the separate nodes plus ``belt_control: loop`` (overruns: count, worst, last;
+skipped ticks; cycle-start lateness and work time).
+
+Loop node parameters (``belt_control``): ``keep_hot`` (the inactive controller computes every
+step, so a swap takes its latest command; false: it is reset to the applied torque at the swap),
+``realtime_priority`` (0: normal scheduling; 1..99: SCHED_FIFO for the loop thread when the
+process may, else a warning), ``spin_margin`` (s of busy wait before a deadline),
+``switch_interval`` (s, ``sys.setswitchinterval``: how long another thread may hold the GIL
+before the loop thread gets it; docs/benchmarks_nodes.md measures it).
+
+Missed deadlines: a cycle that runs past its period is an overrun; the cycles whose deadlines
+passed meanwhile are skipped (the joint ticks on, holding the last command until the watchdog's
+``command_timeout``, then the safe torque), so the joint stays locked to wall time.
+
+Lockstep (``belt_plant`` ``lockstep: true``): no pacing; cycles run back to back on sim time
+(stamps k*dt, /clock published) until ``lockstep_duration``: the run equals
+``belt_core.simulate`` bit for bit.
+"""
+
+import math
+import os
+import sys
+import threading
+import time
+
+from belt_core import topics
+from belt_core.control_loop import ControlLoop
+from belt_core.control_loop import CycleStats
+from belt_core.control_loop import Pacer
+from belt_core.control_loop import SimJoint
+from belt_core.control_loop import SOURCE_NONE
+from belt_core.controller import SAFE_TORQUE
+from belt_core.model import ALPHA
+from belt_core.model import ALPHA_DOT
+from belt_core.params import ParameterError
+from belt_core.plant import PlantSim
+from belt_core.scenario import ticks_per
+from belt_mpc_node.mpc_node import MpcNode
+from belt_plant_node.plant_node import build_config as build_plant_config
+from belt_plant_node.plant_node import plant_specs
+from belt_ros import diagnostics
+from belt_ros import qos
+from belt_ros.params import ParameterBridge
+from belt_ros.params import ParamSpec
+from belt_ros.runtime import autostart
+from belt_ros.runtime import run_nodes
+from belt_smc_node.smc_node import SmcNode
+from builtin_interfaces.msg import Time
+from geometry_msgs.msg import WrenchStamped
+import numpy as np
+import rclpy
+from rclpy.lifecycle import LifecycleNode
+from rclpy.lifecycle import TransitionCallbackReturn
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_msgs.msg import String
+from std_srvs.srv import Trigger
+
+CONTROL_NODE = 'belt_control'
+REBUILD_PERIOD = 0.05  # s, how often the executor picks up accepted controller parameters
+
+
+def _hosted(cls):
+    """A controller node class whose loop is belt_control's: parameters, publishers, no timer."""
+
+    class Hosted(cls):
+        def __init__(self, **kwargs):
+            super().__init__(**kwargs)
+            self.destroy_timer(self.diag_timer)  # belt_control publishes its diagnostics
+            self.compute_stats = None
+
+        def on_configure(self, state):
+            if self.bridge.problem:
+                self.get_logger().error(f'configure failed: {self.bridge.problem}')
+                return TransitionCallbackReturn.FAILURE
+            cfg = self.bridge.config
+            self.bridge.take()
+            try:
+                self.controller = self._make_controller(cfg)
+            except Exception as exc:  # noqa: B902 - any build failure is a FAILURE
+                self.get_logger().error(f'configure failed: {exc}')
+                return TransitionCallbackReturn.FAILURE
+            self.cfg = cfg
+            self.stats = diagnostics.LoopStats(cfg.ts)
+            self.cmd_pub = self.create_lifecycle_publisher(
+                WrenchStamped, topics.torque_cmd(self.kind),
+                qos.copy_of(qos.COMMAND_QOS), qos_overriding_options=qos.publisher_options())
+            self.status_pub = self.create_lifecycle_publisher(
+                String, topics.controller_status(self.kind), qos.STATUS_QOS)
+            self.get_logger().info(f'configured {self.kind} preset={cfg.preset} at '
+                                   f'{cfg.rate_hz:g} Hz inside {CONTROL_NODE}')
+            return TransitionCallbackReturn.SUCCESS
+
+        def on_activate(self, state):
+            LifecycleNode.on_activate(self, state)
+            self._active = True
+            return TransitionCallbackReturn.SUCCESS
+
+        def on_deactivate(self, state):
+            self._active = False
+            return LifecycleNode.on_deactivate(self, state)
+
+    Hosted.__name__ = 'Hosted' + cls.__name__
+    return Hosted
+
+
+HostedMpc = _hosted(MpcNode)
+HostedSmc = _hosted(SmcNode)
+
+
+def control_specs():
+    """Parameters of the loop node itself."""
+    return [
+        ParamSpec('keep_hot', True, 'The inactive controller computes every step (swap takes '
+                  'its latest command); false: reset to the applied torque at the swap.',
+                  read_only=True),
+        ParamSpec('realtime_priority', 0, 'SCHED_FIFO priority of the loop thread (0: normal '
+                  'scheduling).', 0, 99, read_only=True),
+        ParamSpec('spin_margin', 0.0002, 'Busy wait before each deadline after the sleep, s.',
+                  0.0, 0.002, read_only=True),
+        ParamSpec('switch_interval', 0.0005, 'Python GIL switch interval (sys.'
+                  'setswitchinterval), s.', 1e-5, 0.1, read_only=True),
+    ]
+
+
+def _build_control(values):
+    return {s.name: values[s.name] for s in control_specs()}
+
+
+class ControlNode(Node):
+    """belt_control: owns the loop thread; the parameter nodes it hosts are built with it."""
+
+    def __init__(self, plant_host, hosts, **kwargs):
+        super().__init__(CONTROL_NODE, **kwargs)
+        self.bridge = ParameterBridge(self, control_specs(), _build_control)
+        self.opts = self.bridge.config
+        self.plant_host = plant_host
+        self.hosts = hosts  # kind -> hosted controller node
+        cfg = plant_host.bridge.config
+        self.pcfg = cfg
+        self.dt_ns = int(round(cfg.dt * 1e9))
+        self.sim = PlantSim(cfg.plant, np.array(cfg.x0), cfg.dt, cfg.substeps,
+                            cfg.disturbance, cfg.noise,
+                            rng=np.random.default_rng(cfg.noise_seed))
+        ctrls, ticks = {}, {}
+        for kind, host in hosts.items():
+            if host.controller is None:
+                raise ParameterError(host.get_name(), 'unconfigured',
+                                     'a controller that configures (see its log)')
+            ctrls[kind] = host.controller
+            ticks[kind] = ticks_per(host.cfg.ts, cfg.dt, f'{host.get_name()}.rate_hz',
+                                    'the plant period 1/rate_hz')
+        self.loop = ControlLoop(SimJoint(self.sim), ctrls, ticks, cfg.active_controller,
+                                command_timeout=cfg.command_timeout,
+                                keep_hot=self.opts['keep_hot'])
+        self.cycle_stats = CycleStats(cfg.dt)
+        self.plant_stats = diagnostics.LoopStats(cfg.dt)
+        self.received = {c: 0 for c in topics.CONTROLLERS}
+        self.resets = 0
+        self._reset_requested = False
+        self.rt_policy = 'SCHED_OTHER'
+        self.origin_ns = 0 if cfg.publish_clock else self.get_clock().now().nanoseconds
+        self.state_pub = self.create_publisher(JointState, topics.JOINT_STATE,
+                                               qos.copy_of(qos.STATE_QOS),
+                                               qos_overriding_options=qos.publisher_options())
+        self.clock_pub = (self.create_publisher(Clock, topics.CLOCK, qos.CLOCK_QOS)
+                          if cfg.publish_clock else None)
+        self.diag_pub = self.create_publisher(diagnostics.DiagnosticArray, topics.DIAGNOSTICS,
+                                              qos.DIAGNOSTICS_QOS)
+        self.reset_srv = plant_host.create_service(Trigger, topics.RESET_SERVICE,
+                                                   self._on_reset)
+        self.diag_timer = self.create_timer(cfg.diagnostics_period, self._publish_diagnostics)
+        self.rebuild_timer = self.create_timer(REBUILD_PERIOD, self._rebuild)
+        self._stop = threading.Event()
+        sys.setswitchinterval(self.opts['switch_interval'])
+        self.get_logger().info(
+            f'{CONTROL_NODE}: loop at {cfg.rate_hz:g} Hz, controllers '
+            + ', '.join(f'{k} every {m} ticks' for k, m in ticks.items())
+            + f', active={cfg.active_controller}, keep_hot={self.opts["keep_hot"]}, '
+            f'lockstep={cfg.lockstep}')
+        self.thread = threading.Thread(target=self._run, name='belt_control_loop',
+                                       daemon=True)
+        self.thread.start()
+
+    # -- executor side (ROS I/O) ----------------------------------------------------------
+
+    def _on_reset(self, request, response):
+        self._reset_requested = True
+        x0 = self.pcfg.x0
+        response.success = True
+        response.message = f'reset to alpha={x0[0]:g} rad, alpha_dot={x0[1]:g} rad/s'
+        self.get_logger().info(response.message)
+        return response
+
+    def _rebuild(self):
+        for host in self.hosts.values():
+            host._apply_pending()  # builds here, in the executor thread, not in the loop
+
+    def stop(self):
+        """Stop the loop thread (before any publisher goes away)."""
+        self._stop.set()
+        if self.thread.is_alive():
+            self.thread.join(timeout=2.0)
+
+    def destroy_node(self):
+        self.stop()
+        return super().destroy_node()
+
+    # -- the loop thread ------------------------------------------------------------------
+
+    def _set_realtime(self):
+        prio = self.opts['realtime_priority']
+        if prio <= 0:
+            return
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
+            self.rt_policy = f'SCHED_FIFO {prio}'
+        except (OSError, AttributeError) as exc:
+            self.get_logger().warn(f'realtime_priority={prio}: not allowed here ({exc}); '
+                                   'running with normal scheduling')
+
+    def _run(self):
+        try:
+            self._set_realtime()
+            if self.pcfg.lockstep:
+                self._run_lockstep()
+            else:
+                self._run_realtime()
+        except Exception as exc:  # noqa: B902 - a publish racing shutdown, or a real fault
+            if not self._stop.is_set() and rclpy.ok():
+                self.get_logger().error(f'loop thread stopped: {exc!r}')
+
+    def _run_realtime(self):
+        pacer = Pacer(self.pcfg.dt, spin=self.opts['spin_margin'])
+        self.origin_ns = self.get_clock().now().nanoseconds
+        pacer.begin()
+        k = 0
+        while not self._stop.is_set():
+            late = pacer.wait(k)
+            start = time.monotonic()
+            self._cycle()
+            self.cycle_stats.add(k, late, time.monotonic() - start)
+            k += 1
+            due = pacer.due()
+            if due >= k + 1:  # deadlines k .. due-1 passed during this cycle: skip them
+                self.loop.skip(due - k)
+                self.cycle_stats.add_skipped(due - k)
+                k = due
+
+    def _run_lockstep(self):
+        # Deterministic runs are for recording: start once someone listens to the state (the
+        # separate lockstep plant waits for its controller the same way).
+        while not self._stop.is_set() and self.state_pub.get_subscription_count() == 0:
+            self._stop.wait(0.05)
+        self._stop.wait(0.2)  # let the other topics of that subscriber match too
+        d = self.pcfg.lockstep_duration
+        end = round(d * 1e9) if d > 0.0 else None
+        while not self._stop.is_set():
+            if end is not None and self.loop.tick * self.dt_ns >= end:
+                self._publish_state(self.loop.tick, self.sim.x)  # the final state, again
+                self._stop.wait(0.1)
+                continue
+            start = time.monotonic()
+            self._cycle()
+            self.cycle_stats.add(self.loop.tick - 1, 0.0, time.monotonic() - start)
+            if self.clock_pub is not None:
+                self.clock_pub.publish(Clock(clock=_msg_time(self._stamp(self.loop.tick))))
+
+    def _stamp(self, tick):
+        return self.origin_ns + tick * self.dt_ns
+
+    def _take_changes(self):
+        cfg = self.plant_host.bridge.take()
+        if cfg is not None:
+            if cfg.active_controller != self.loop.active:
+                self.get_logger().info(f'active_controller {self.loop.active} -> '
+                                       f'{cfg.active_controller}')
+                self.loop.set_active(cfg.active_controller)
+            self.sim.disturbance = cfg.disturbance
+            self.sim.noise = cfg.noise
+            self.loop.command_timeout = cfg.command_timeout
+            self.pcfg = cfg
+        for kind, host in self.hosts.items():
+            if host.controller is not None and host.controller is not self.loop.controllers[kind]:
+                self.loop.replace_controller(kind, host.controller)
+        if self._reset_requested:
+            self._reset_requested = False
+            self.loop.joint.reset(self.pcfg.x0)
+            self.loop.held = None
+            self.resets += 1
+
+    def _cycle(self):
+        began = self.plant_stats.tick_start()
+        self._take_changes()
+        tick = self.loop.tick
+        stamp = self._stamp(tick)
+        c = self.loop.cycle()
+        # The sample of this cycle, as the plant node publishes it (effort: the torque applied
+        # over the tick that ended at the stamp).
+        self._publish_state(tick, c.y, c.u_prev)
+        now_ns = self.get_clock().now().nanoseconds
+        for kind, res in c.results.items():
+            host = self.hosts[kind]
+            if not host._active:
+                continue
+            u = res.u if math.isfinite(res.u) else SAFE_TORQUE
+            host._publish_command(stamp, u)
+            host.counts.add(res.status)
+            host.solve_times.add(res.solve_time)
+            host._publish_status(stamp, u, res.status, res, res.message, now_ns)
+            self.received[kind] += 1
+        self.plant_stats.tick_end(began)
+
+    def _publish_state(self, tick, y, effort=None):
+        msg = JointState()
+        msg.header.stamp = _msg_time(self._stamp(tick))
+        msg.name = [topics.JOINT_NAME]
+        msg.position = [float(y[ALPHA])]
+        msg.velocity = [float(y[ALPHA_DOT])]
+        msg.effort = [float(self.sim.u if effort is None else effort)]
+        self.state_pub.publish(msg)
+
+    # -- diagnostics ----------------------------------------------------------------------
+
+    def _publish_diagnostics(self):
+        cfg = self.pcfg
+        loop = self.loop
+        stamp = self.get_clock().now().to_msg()
+        statuses = []
+        level, message = diagnostics.OK, f'running, applying {loop.source}'
+        if loop.watchdog_tripped and loop.active != SOURCE_NONE:
+            level = diagnostics.ERROR
+            message = (f'watchdog: no fresh command from {loop.active}, applying safe '
+                       f'torque {SAFE_TORQUE:g} N*m')
+        values = dict(self.plant_stats.report())
+        values.update({
+            'active_controller': loop.active, 'applied_source': loop.source,
+            'applied_torque_nm': float(self.sim.u), 'watchdog_tripped': loop.watchdog_tripped,
+            'watchdog_trips_total': loop.watchdog_trips,
+            'command_timeout_s': loop.command_timeout, 'swaps_total': loop.swaps,
+            'resets_total': self.resets, 'sim_time_s': self.sim.t,
+            'alpha_rad': float(self.sim.x[ALPHA]),
+            'alpha_dot_rad_s': float(self.sim.x[ALPHA_DOT]), 'lockstep': cfg.lockstep,
+            'hosted_by': CONTROL_NODE})
+        values.update({f'commands_{c}': n for c, n in self.received.items()})
+        statuses.append(diagnostics.status(f'{topics.PLANT_NODE}: loop', level, message,
+                                           values, hardware_id=topics.JOINT_NAME))
+        for host in self.hosts.values():
+            statuses.append(self._controller_status(host))
+        statuses.append(self._loop_status())
+        self.diag_pub.publish(diagnostics.array(stamp, statuses))
+
+    def _controller_status(self, host):
+        p50, p99, pmax = host.solve_times.take()
+        window = host.counts.take()
+        values = {'lifecycle_state': 'active' if host._active else 'inactive',
+                  'solve_time_p50_ms': p50 * 1e3, 'solve_time_p99_ms': p99 * 1e3,
+                  'solve_time_max_ms': pmax * 1e3, 'rebuilds_total': host.rebuilds,
+                  'preset': host.cfg.preset, 'hosted_by': CONTROL_NODE,
+                  'rate_nominal_hz': host.cfg.rate_hz}
+        values.update({f'status_{k}': v for k, v in window.items()})
+        values.update({f'status_total_{k}': v for k, v in host.counts.total.items()})
+        level = diagnostics.ERROR if host.bridge.problem else diagnostics.OK
+        message = host.bridge.problem or ('active' if host._active else 'inactive')
+        return diagnostics.status(f'{host.node_name}: control loop', level, message, values,
+                                  hardware_id=topics.JOINT_NAME)
+
+    def _loop_status(self):
+        s = self.cycle_stats
+        w = s.take()
+        values = {
+            'cycles_total': s.cycles_total, 'overruns_total': s.overruns_total,
+            'overrun_worst_ms': s.overrun_worst * 1e3, 'overrun_last_ms': s.overrun_last * 1e3,
+            'overrun_last_tick': s.overrun_last_tick, 'skipped_ticks_total': s.skipped_total,
+            'overruns': w['overruns'], 'cycles': w['cycles'],
+            'late_p50_ms': w['late'][0] * 1e3, 'late_p99_ms': w['late'][1] * 1e3,
+            'late_max_ms': w['late'][2] * 1e3, 'late_worst_ms': s.late_worst * 1e3,
+            'work_p50_ms': w['work'][0] * 1e3, 'work_p99_ms': w['work'][1] * 1e3,
+            'work_max_ms': w['work'][2] * 1e3, 'scheduling': self.rt_policy,
+            'keep_hot': self.opts['keep_hot'], 'switch_interval_s': sys.getswitchinterval(),
+            'loop_thread_alive': self.thread.is_alive()}
+        level, message = diagnostics.OK, 'running'
+        if not self.thread.is_alive() and not self._stop.is_set():
+            level, message = diagnostics.ERROR, 'loop thread stopped'
+        elif w['overruns']:
+            level, message = diagnostics.WARN, f'{w["overruns"]} overruns in the last window'
+        return diagnostics.status(f'{CONTROL_NODE}: loop', level, message, values,
+                                  hardware_id=topics.JOINT_NAME)
+
+
+def _msg_time(ns):
+    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+class PlantHost(Node):
+    """``belt_plant``'s parameters (the plant node's own table and validation), no loop."""
+
+    def __init__(self, **kwargs):
+        super().__init__(topics.PLANT_NODE, **kwargs)
+        self.bridge = ParameterBridge(self, plant_specs(), build_plant_config)
+
+
+def build_nodes(**kwargs):
+    """The hosted parameter nodes and the loop node, configured; (nodes, executor kind).
+
+    ``kwargs`` go to every node (e.g. ``context``, ``parameter_overrides``)."""
+    plant = PlantHost(**kwargs)
+    hosts = {}
+    nodes = [plant]
+    for cls in (HostedMpc, HostedSmc):
+        host = cls(**kwargs)
+        nodes.append(host)
+        if host.bridge.problem:
+            raise ParameterError(host.get_name(), host.bridge.problem, 'valid parameters')
+        autostart(host)
+        hosts[host.kind] = host
+    control = ControlNode(plant, hosts, **kwargs)
+    nodes.append(control)
+    return nodes, plant.get_parameter('executor').value
+
+
+def main(args=None):
+    return run_nodes(CONTROL_NODE, build_nodes, args)
+
+
+if __name__ == '__main__':
+    sys.exit(main())

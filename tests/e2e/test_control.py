@@ -1,0 +1,153 @@
+"""belt_control (the controller manager) as a process on real DDS, and in-process (tier 2).
+
+Lockstep equals ``belt_core.simulate`` bit for bit; a live swap through ``belt_plant``'s
+``active_controller`` is bumpless; an injected slow controller is counted as overruns and, when
+it blocks longer than the command timeout, trips the watchdog (the joint gets the safe torque).
+"""
+
+import time
+
+from belt_bringup.probe import Probe
+from belt_control.control_node import build_nodes
+from belt_core import topics
+from belt_core.controller import SAFE_TORQUE
+from belt_core.controllers import make_controller
+from belt_core.scenario import PAPER_SCENARIO
+from belt_core.simulate import simulate
+import numpy as np
+import pytest
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.parameter import Parameter
+
+pytestmark = [pytest.mark.ros, pytest.mark.e2e]
+
+
+@pytest.fixture
+def probe(rclpy_context):
+    p = Probe(rclpy_context, name='belt_test_probe')
+    yield p
+    p.close()
+
+
+def presets_file(tmp_path, extra=''):
+    path = tmp_path / 'control.yaml'
+    path.write_text('belt_mpc:\n  ros__parameters:\n    preset: recommended\n'
+                    'belt_smc:\n  ros__parameters:\n    preset: tuned\n' + extra)
+    return str(path)
+
+
+def test_lockstep_reproduces_simulate_bit_for_bit(procs, probe):
+    duration = 2.0
+    procs.start(['belt_control', '--ros-args', '-p', 'lockstep:=true',
+                 '-p', 'active_controller:=mpc', '-p', f'lockstep_duration:={duration}'])
+    end_ns = int(duration * 1e9)
+    probe.spin_until(lambda: probe.states and probe.states[-1][0] >= end_ns, 60.0,
+                     f'lockstep run to {duration} s')
+    ref = simulate(PAPER_SCENARIO.replace(duration=duration),
+                   make_controller('mpc', 'paper', PAPER_SCENARIO.plant))
+    got = {s[0]: s for s in probe.states}
+    ks = sorted(k // 1_000_000 for k in got)
+    assert len(ks) > 100, f'only {len(ks)} states received'
+    x_node = np.array([[got[k * 1_000_000][1], got[k * 1_000_000][2]] for k in ks])
+    # The same PlantSim and controller objects in the same order of operations (the SMC kept
+    # hot beside it reads the same noise-free sample): identical floats.
+    np.testing.assert_array_equal(x_node, ref.x[ks])
+    effort = np.array([got[k * 1_000_000][3] for k in ks if k > 0])
+    np.testing.assert_array_equal(effort, ref.u[[k - 1 for k in ks if k > 0]])
+
+
+def test_live_swap_is_bumpless_and_both_controllers_publish(procs, probe, tmp_path):
+    procs.start(['belt_control', '--ros-args', '--params-file', presets_file(tmp_path)])
+    probe.wait_graph()
+    probe.wait_commands(topics.CONTROLLERS)
+    for old, new in (('mpc', 'smc'), ('smc', 'mpc')):
+        assert all(r.successful for r in probe.set_params(topics.PLANT_NODE,
+                                                          active_controller=old))
+        probe.reset_plant()
+        probe.spin_for(0.3)  # mid-transient: the laws ask for different torques
+        t_req = time.time()
+        res = probe.set_params(topics.PLANT_NODE, active_controller=new)
+        t_resp = time.time()
+        assert res[0].successful
+        probe.spin_for(0.3)
+        new_cmds = {c[1] for c in probe.commands[new]}
+        old_cmds = {c[1] for c in probe.commands[old]}
+        after = [s for s in probe.states if s[0] * 1e-9 >= t_resp + 0.002]
+        before = [s for s in probe.states if s[0] * 1e-9 < t_req]
+        # From the cycle after the parameter answer on, the new controller's torque (the
+        # effort of a state is the torque of the tick before it: one tick of slack).
+        assert all(s[3] in new_cmds for s in after[1:50]), f'{old}->{new}: not {new}'
+        assert before[-1][3] in old_cmds
+        seq = [s for s in probe.states if s[0] * 1e-9 >= t_req - 0.05]
+        k = next((i for i, s in enumerate(seq) if i > 0 and s[3] in new_cmds
+                  and s[3] not in old_cmds), None)
+        jump = 0.0 if k is None else abs(seq[k][3] - seq[k - 1][3])
+        # Both laws regulate the same sample and the hot controller's command of it is
+        # applied: the jump is the laws' disagreement, below the torque limit (as the
+        # separate nodes' test asserts; README: 0.47 N*m at most there).
+        assert jump < 5.0, f'torque jump at the swap {jump:.3f} N*m'
+        if k is not None:  # the joint ticked on across the swap: consecutive stamps
+            assert seq[k][0] - seq[k - 1][0] == 1_000_000
+    probe.spin_until(lambda: probe.diag_value('belt_plant: loop', 'active_controller')
+                     == 'mpc', 5.0, 'diagnostics after the swaps')
+    assert int(probe.diag_value('belt_plant: loop', 'swaps_total')) >= 2
+    probe.spin_for(2.0)
+    assert abs(probe.states[-1][1]) < 0.05  # the MPC settled the reset transient (1.1 s)
+
+
+class Slow:
+    """A controller that blocks ``delay`` s in every step (an injected overrun)."""
+
+    def __init__(self, inner, delay):
+        self.inner = inner
+        self.delay = delay
+        self.name = inner.name
+        self.params = inner.params
+
+    def reset(self, u_applied=0.0):
+        self.inner.reset(u_applied)
+
+    def compute(self, t, x, u_prev, ref):
+        time.sleep(self.delay)
+        return self.inner.compute(t, x, u_prev, ref)
+
+
+def run_in_process(rclpy_context, seconds, slow_delay):
+    nodes, _ = build_nodes(context=rclpy_context, parameter_overrides=[
+        Parameter('active_controller', value='smc'), Parameter('preset', value='paper')])
+    control = nodes[-1]
+    ex = SingleThreadedExecutor(context=rclpy_context)
+    for n in nodes:
+        ex.add_node(n)
+    try:
+        smc = nodes[2]
+        smc.controller = Slow(smc.controller, slow_delay)  # taken over at the next cycle
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            ex.spin_once(timeout_sec=0.01)
+        control.stop()
+        return control
+    finally:
+        ex.shutdown()
+        for n in reversed(nodes):
+            n.destroy_node()
+
+
+def test_slow_controller_is_counted_as_overruns(rclpy_context):
+    # 3 ms per SMC step on a 1 ms loop: every SMC step (100 Hz) overruns by >= 2 ms and the
+    # ticks it blocked are skipped; the 50 ms command timeout is never reached.
+    control = run_in_process(rclpy_context, 1.5, 0.003)
+    stats = control.cycle_stats
+    assert stats.overruns_total >= 50, stats.overruns_total
+    assert stats.overrun_worst >= 0.002 and stats.overrun_last >= 0.002
+    assert stats.skipped_total >= 2 * 50
+    assert control.loop.watchdog_trips == 0
+
+
+def test_controller_blocking_past_the_timeout_trips_the_watchdog(rclpy_context):
+    # 80 ms per SMC step against the 50 ms command timeout: during each skipped stretch the
+    # held command ages past the timeout and the joint gets the safe torque.
+    control = run_in_process(rclpy_context, 1.5, 0.08)
+    assert control.loop.watchdog_trips >= 2
+    assert control.cycle_stats.skipped_total >= 50
+    assert SAFE_TORQUE == 0.0 and control.loop.source in ('smc', 'safe')
