@@ -86,8 +86,10 @@ def test_live_swap_is_bumpless_and_both_controllers_publish(procs, probe, tmp_pa
         # applied: the jump is the laws' disagreement, below the torque limit (as the
         # separate nodes' test asserts; README: 0.47 N*m at most there).
         assert jump < 5.0, f'torque jump at the swap {jump:.3f} N*m'
-        if k is not None:  # the joint ticked on across the swap: consecutive stamps
-            assert seq[k][0] - seq[k - 1][0] == 1_000_000
+        if k is not None:  # the joint ticked on across the swap (the depth-1 probe may miss
+            # a sample, and skipped ticks of a late loop are not published: the 20 ms bound of
+            # the separate nodes' test)
+            assert (seq[k][0] - seq[k - 1][0]) * 1e-9 < 0.02
     probe.spin_until(lambda: probe.diag_value('belt_plant: loop', 'active_controller')
                      == 'mpc', 5.0, 'diagnostics after the swaps')
     assert int(probe.diag_value('belt_plant: loop', 'swaps_total')) >= 2
