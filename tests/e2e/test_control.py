@@ -97,6 +97,26 @@ def test_live_swap_is_bumpless_and_both_controllers_publish(procs, probe, tmp_pa
     assert abs(probe.states[-1][1]) < 0.05  # the MPC settled the reset transient (1.1 s)
 
 
+def test_phase_locked_controller_computes_once_per_control_instant(procs, probe):
+    # Separate processes: the 1 kHz plant drives the 100 Hz SMC. Every command carries the
+    # stamp of the state it was computed from: one per 10 ms control period, never two.
+    procs.start(['belt_plant', '--ros-args', '-p', 'active_controller:=smc'])
+    procs.start(['belt_smc', '--ros-args', '-p', 'preset:=tuned'])
+    probe.wait_commands(['smc'], n=50)
+    probe.spin_for(2.0)
+    stamps = [c[0] for c in probe.commands['smc'][5:]]
+    buckets = [s // 10_000_000 for s in stamps]
+    assert len(stamps) > 100
+    assert len(set(buckets)) == len(buckets), 'two computations in one control period'
+    # Each period's computation is from its first state: the same phase in every period (the
+    # depth-1 subscription may drop that state under load: then the next one, a tick later).
+    offsets = [s % 10_000_000 for s in stamps]
+    first = min(offsets)
+    share = sum(o == first for o in offsets) / len(offsets)
+    print(f'phase-locked: {share:.1%} of the computations from the first state of the period')
+    assert share > 0.5
+
+
 class Slow:
     """A controller that blocks ``delay`` s in every step (an injected overrun)."""
 

@@ -9,6 +9,9 @@ Lifecycle (rclpy.lifecycle, demos lifecycle_py/talker.py):
   config (parameters rejected at startup, or a controller that cannot be built) logs the
   reason and returns FAILURE.
 - activate: lifecycle publishers on, then the fixed-rate timer (``rate_hz``; ts = 1/rate_hz).
+  Phase-locked (``phase_locked``, default true): the controller computes when the first state
+  of each control period (stamp // ts) arrives, so a command never waits for a free-running
+  tick; the timer then only acts when no state started a period for 1.5 periods.
 - deactivate: timer off, one SAFE_TORQUE command, publishers off.
 - cleanup / shutdown: destroy what configure made.
 ``autostart`` (default true) configures and activates in ``main()`` so ``ros2 run`` works.
@@ -34,6 +37,7 @@ from dataclasses import dataclass
 from dataclasses import fields
 import json
 import math
+import struct
 import time
 
 from belt_core import controllers
@@ -73,6 +77,20 @@ from std_msgs.msg import String
 
 STATUS_NO_STATE = 'no_state'  # node-level statuses (the core's are in belt_core.controller)
 STATUS_STALE_STATE = 'stale_state'
+# Phase-locked: the timer computes only when no state started a control period for this many
+# periods (the plant stopped or the link broke); then the stale-state rules give the safe torque.
+WATCHDOG_PERIODS = 1.5
+
+
+def _cdr_stamp_ns(data):
+    """header.stamp of a serialized JointState in ns (CDR: 4-byte encapsulation, sec, nanosec),
+    without deserializing it; None when the bytes cannot be one."""
+    if len(data) < 12 or data[0] != 0 or data[1] not in (0, 1):
+        return None
+    sec, nsec = struct.unpack_from('<iI' if data[1] == 1 else '>iI', data, 4)
+    if sec < 0 or nsec >= 1_000_000_000:
+        return None
+    return sec * 1_000_000_000 + nsec
 
 
 @dataclass(frozen=True)
@@ -88,6 +106,7 @@ class ControllerConfig:
     preset: str
     params: object  # MpcParams | SmcParams, with ts = 1/rate_hz
     diagnostics_period: float  # s
+    phase_locked: bool = True
 
     @property
     def ts(self):
@@ -135,6 +154,8 @@ class ControllerNode(LifecycleNode):
         self.status_pub = None
         self.state_sub = None
         self._last_stamp = None
+        self._last_bucket = None  # control period (stamp // period) of the last computation
+        self._last_compute = -math.inf  # monotonic s of the last phase-locked computation
         self._last_cmd = None
         self._active = False
         self.counts = diagnostics.StatusCounts()
@@ -205,6 +226,9 @@ class ControllerNode(LifecycleNode):
             ParamSpec('executor', DEFAULT_EXECUTOR, 'rclpy executor of main(): events '
                       '(rclpy.experimental.EventsExecutor) or single_threaded.',
                       read_only=True, choices=EXECUTORS),
+            ParamSpec('phase_locked', True, 'Real time: compute when the first state of each '
+                      'control period arrives (the timer only covers a missing state); false: '
+                      'compute on the free-running timer.', read_only=True),
             ParamSpec('lockstep', False, 'Compute on the arrival of a state at a control '
                       'instant instead of on the timer (with a lockstep plant).',
                       read_only=True),
@@ -231,6 +255,7 @@ class ControllerNode(LifecycleNode):
         return ControllerConfig(plant=plant, plant_set=values['plant_set'], rate_hz=rate,
                                 state_timeout=float(values['state_timeout']),
                                 lockstep=bool(values['lockstep']), reference=ref,
+                                phase_locked=bool(values['phase_locked']),
                                 preset=values['preset'], params=params,
                                 diagnostics_period=float(values['diagnostics_period']))
 
@@ -356,6 +381,17 @@ class ControllerNode(LifecycleNode):
 
     def _on_state_raw(self, data):
         self._raw_state = data
+        if not self._active or not self.cfg.phase_locked:
+            return
+        stamp = _cdr_stamp_ns(data)
+        if stamp is None:  # not a plausible JointState: the watchdog timer decodes and judges
+            return
+        bucket = stamp // self.period_ns
+        if bucket != self._last_bucket:  # the first state of a new control period: compute
+            self._last_bucket = bucket
+            self._last_compute = time.monotonic()
+            self._take_raw_state()
+            self._tick()
 
     def _take_raw_state(self):
         data, self._raw_state = self._raw_state, None
@@ -363,7 +399,17 @@ class ControllerNode(LifecycleNode):
             self._on_state(deserialize_message(data, JointState))
 
     def _on_timer(self):
-        self._take_raw_state()
+        if self.cfg.phase_locked:
+            if time.monotonic() - self._last_compute < WATCHDOG_PERIODS * self.cfg.ts:
+                return  # states arrive and drive the computation; the timer only watches
+            self._take_raw_state()
+            st = self.state
+            if st is not None and st.stamp_ns // self.period_ns == self._last_bucket and \
+                    (self.get_clock().now().nanoseconds - st.stamp_ns) * 1e-9 \
+                    <= self.cfg.state_timeout:
+                return  # late states, none stale yet: no second computation from the same one
+        else:
+            self._take_raw_state()
         self._tick()
 
     def _apply_pending(self):
