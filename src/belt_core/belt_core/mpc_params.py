@@ -163,5 +163,19 @@ def adaptive_preset(plant):
     return recommended_preset(plant).replace(schedule='adaptive', near_horizon=5)
 
 
+def wrist_belt_preset(plant):
+    """The physical belt (model.md 6.2: a 69.5 Hz torsion mode) at Ts = 1 ms (docs/results.md).
+
+    Horizon in time: 20 ms, about 1.4 periods of the mode, with the Riccati terminal cost-to-go
+    beyond it. Weights and bounds in the belt's units: the energy-like stage cost of
+    ``recommended`` normalised to 1 mrad (q_alpha = 1/(1e-3 rad)^2), r_du = 1/(0.5 N*m)^2 per
+    1 ms step, soft bounds 50 mrad and omega0 * 50 mrad/s, a delta-u bound of the full torque.
+    """
+    q_alpha = 1e6
+    return MpcParams(ts=0.001, horizon=20, terminal='riccati', q_alpha=q_alpha,
+                     q_alpha_dot=q_alpha / plant.omega0_sq, r_du=4.0, alpha_max=0.05,
+                     alpha_dot_max=0.05 * math.sqrt(plant.omega0_sq), du_max=plant.u_max)
+
+
 MPC_PRESETS = {'paper': paper_preset, 'recommended': recommended_preset,
-               'adaptive': adaptive_preset}
+               'adaptive': adaptive_preset, 'wrist_belt': wrist_belt_preset}

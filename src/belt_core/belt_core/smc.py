@@ -109,9 +109,17 @@ def _tuned_preset(plant):
     return SmcParams(lambda_=TUNED_LAMBDA, eta=TUNED_ETA, phi=TUNED_PHI, ts=0.01)
 
 
+def _wrist_belt_preset(plant):
+    """The physical belt at Ts = 1 ms (docs/results.md): surface slope 200 1/s (about half the
+    mode's 437 rad/s), reaching rate 200 rad/s^2 (2 N*m of switching torque at b = 100), layer
+    0.5 rad/s (eta*ts/phi = 0.4 < 1: no sign flips inside the layer)."""
+    return SmcParams(lambda_=200.0, eta=200.0, phi=0.5, ts=0.001)
+
+
 SMC_PRESETS = {
     'paper': _paper_preset,
     'tuned': _tuned_preset,
+    'wrist_belt': _wrist_belt_preset,
 }
 """Preset name -> fn(plant: PlantParams) -> SmcParams (same shape as mpc.MPC_PRESETS)."""
 

@@ -1,0 +1,51 @@
+"""The physical belt at Ts = 1 ms, headless: the wrist_belt presets, with and without an input
+delay and its compensation (the table of docs/results.md, "The physical belt at 1 kHz").
+
+    python bench/wrist_belt_results.py
+
+Scenario: the wrist_belt set (69.5 Hz torsion mode), a 3 mrad torsion at rest, a 1 N*m
+load-torque step at 0.1 s, 0.3 s. Deterministic (no noise).
+"""
+
+from belt_analysis.metrics import metrics_of
+from belt_core.controllers import make_controller
+from belt_core.delay import compensated
+from belt_core.disturbance import Disturbance
+from belt_core.params import WRIST_BELT
+from belt_core.scenario import Scenario
+from belt_core.simulate import simulate
+import numpy as np
+
+PLANT = WRIST_BELT.to_plant()
+SCENARIO = Scenario(plant=PLANT, x0=(0.003, 0.0), duration=0.3,
+                    disturbance=Disturbance(load_step_torque=1.0, load_step_time=0.1),
+                    name='wrist_belt_1khz')
+
+
+def row(label, res):
+    m = metrics_of(res)
+    st = res.solve_time
+    p50 = f'{np.median(st) * 1e3:.3f}' if st.size else '-'
+    print(f'| {label} | {m.iae * 1e3:.4f} | '
+          f'{abs(res.x[res.t <= 0.1, 0][-1]) * 1e3:.4f} | {m.final_abs_alpha * 1e3:.4f} | '
+          f'{m.tv_u:.2f} | {p50} |')
+
+
+def main():
+    print('| controller (delay) | IAE [mrad*s] | abs(alpha) at 0.1 s [mrad] | '
+          'abs(alpha(T)) [mrad] | TV(u) [N*m] | step p50 [ms] |')
+    print('|---|---|---|---|---|---|')
+    row('open loop', simulate(SCENARIO))
+    for kind in ('mpc', 'smc'):
+        for d in (0, 1, 2):
+            sc = SCENARIO.replace(input_delay_ticks=d)
+            row(f'{kind} wrist_belt ({d} ms)',
+                simulate(sc, make_controller(kind, 'wrist_belt', PLANT)))
+            if d:
+                ctrl = compensated(make_controller(kind, 'wrist_belt', PLANT), PLANT, d,
+                                   sc.plant_dt, sc.substeps)
+                row(f'{kind} wrist_belt ({d} ms, compensated)', simulate(sc, ctrl))
+
+
+if __name__ == '__main__':
+    main()
