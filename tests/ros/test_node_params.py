@@ -7,6 +7,7 @@ cleanup, FAILURE on a bad config, safe torque for missing or non-finite state).
 
 import json
 import math
+import time
 
 from belt_core import topics
 from belt_core.params import PAPER_PLANT
@@ -138,6 +139,7 @@ def test_controller_lifecycle_and_safe_outputs(rclpy_context, executor):
                                                  for s in statuses[n:]), 10.0, 'invalid')
         assert all(math.isfinite(u) for u in cmds) and cmds[-1] == 0.0
         n = len(statuses)
+        time.sleep(0.011)  # phase-locked: one computation per 10 ms period, so a new period
         publish(0.5)
         harness.spin_until(executor, lambda: any(s['status'] == 'ok' for s in statuses[n:]),
                            10.0, 'a computed command')

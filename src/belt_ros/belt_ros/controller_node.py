@@ -407,7 +407,9 @@ class ControllerNode(LifecycleNode):
             if st is not None and st.stamp_ns // self.period_ns == self._last_bucket and \
                     (self.get_clock().now().nanoseconds - st.stamp_ns) * 1e-9 \
                     <= self.cfg.state_timeout:
-                return  # late states, none stale yet: no second computation from the same one
+                # This period was computed already and its state is not stale: one computation
+                # per control period; a stale one gets the safe torque from _tick.
+                return
         else:
             self._take_raw_state()
         self._tick()
