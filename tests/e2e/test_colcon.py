@@ -27,13 +27,21 @@ NODE_EXECUTABLES = (
     ('belt_bag', 'belt_record', 'belt_record'),
     ('belt_control', 'belt_control', 'belt_control'),
 )
-# Command-line tools: --help prints usage and exits 0.
+# Every executable (tools and nodes): --help prints usage and exits 0, starting nothing.
 CLI_EXECUTABLES = (
     ('belt_analysis', 'belt_sim'),
     ('belt_analysis', 'belt_report'),
     ('belt_analysis', 'belt_sweep'),
     ('belt_bag', 'belt_bag_eval'),
     ('belt_bringup', 'belt_demo'),
+    ('belt_bringup', 'belt_faults'),
+    ('belt_bringup', 'belt_soak'),
+    ('belt_bringup', 'belt_composed'),
+    ('belt_plant_node', 'belt_plant'),
+    ('belt_mpc_node', 'belt_mpc'),
+    ('belt_smc_node', 'belt_smc'),
+    ('belt_bag', 'belt_record'),
+    ('belt_bag', 'belt_replay'),
 )
 
 
@@ -144,3 +152,15 @@ def test_replay_resolves_and_reports_a_missing_bag(colcon_install, tmp_path):
                           env=env, capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2
     assert 'no such file' in proc.stderr and 'Traceback' not in proc.stderr
+
+
+def test_help_is_checked_for_every_console_script():
+    import glob
+    import re
+    declared = set()
+    for setup in glob.glob(os.path.join(harness.REPO, 'src', '*', 'setup.py')):
+        package = os.path.basename(os.path.dirname(setup))
+        with open(setup) as f:
+            for exe in re.findall(r"'(\w+) = [\w.]+:main'", f.read()):
+                declared.add((package, exe))
+    assert declared and declared == set(CLI_EXECUTABLES), declared ^ set(CLI_EXECUTABLES)

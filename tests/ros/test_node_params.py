@@ -11,13 +11,15 @@ import time
 
 from belt_core import topics
 from belt_core.params import PAPER_PLANT
+from belt_core.params import ParameterError
+from belt_mpc_node.mpc_node import MpcNode
+from belt_plant_node import plant_node
 from belt_core.smc import SMC_PRESETS
 from belt_plant_node.plant_node import PlantNode
 from belt_smc_node.smc_node import SmcNode
 from geometry_msgs.msg import WrenchStamped
 import harness
 import pytest
-from rclpy.exceptions import InvalidParameterValueException
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.lifecycle import TransitionCallbackReturn
 from rclpy.node import Node
@@ -65,9 +67,41 @@ def test_plant_rejects_bad_values_with_reason_and_keeps_old(rclpy_context):
 
 def test_plant_rejects_bad_yaml_at_startup(rclpy_context):
     # k2^2 >= 3 k3 omega0^2: non-monotone stiffness; the core's message names k2.
-    with pytest.raises(InvalidParameterValueException, match='k2'):
+    # The whole set is checked once every parameter is declared, so the error names k2 (not
+    # the parameter rclpy happened to be declaring, issue #13).
+    with pytest.raises(ParameterError, match='k2=40.0'):
         PlantNode(context=rclpy_context, parameter_overrides=[
             Parameter('k2', value=40.0), Parameter('k3', value=1.0)])
+
+
+def test_bad_choice_names_its_own_parameter(rclpy_context):
+    # Before: "Invalid parameter value (paper) for parameter plant_set" (declared first).
+    with pytest.raises(ParameterError, match="active_controller='bogus'") as info:
+        PlantNode(context=rclpy_context, parameter_overrides=[
+            Parameter('active_controller', value='bogus')])
+    assert 'plant_set' not in str(info.value)
+
+
+@pytest.mark.parametrize('make,usage', [
+    (PlantNode, plant_node.usage), (MpcNode, MpcNode.usage), (SmcNode, SmcNode.usage)])
+def test_help_lists_every_declared_parameter(rclpy_context, make, usage):
+    """--help is generated from the specs: every parameter the node declares, with the
+    description ros2 param describe shows, and nothing it does not declare."""
+    node = make(context=rclpy_context)
+    try:
+        text = usage()
+        rclpy_own = ('use_sim_time', 'start_type_description_service')  # rclpy declares them
+        own = {n for n in node._parameters if n not in rclpy_own and not n.startswith('qos_')}
+        listed = {line.split()[0] for line in text.splitlines()
+                  if line.startswith('  ') and not line.startswith('   ') and ' (' in line
+                  and not line.lstrip().startswith(('publishes', 'subscribes', 'service'))}
+        assert listed == own, listed ^ own
+        for name in own:
+            desc = node.describe_parameter(name).description
+            assert desc in text, name
+        assert 'docs/nodes.md' in text
+    finally:
+        node.destroy_node()
 
 
 def test_plant_builds_wrist_belt_set(rclpy_context):

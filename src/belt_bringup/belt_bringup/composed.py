@@ -25,6 +25,7 @@ from belt_mpc_node.mpc_node import MpcNode
 from belt_plant_node.plant_node import PlantNode
 from belt_ros.runtime import autostart
 from belt_ros.runtime import run_nodes
+from belt_ros.usage import ROS_ARGS_USAGE
 from belt_smc_node.smc_node import SmcNode
 
 CONTROLLER_CLASSES = (MpcNode, SmcNode)
@@ -49,7 +50,19 @@ def main(args=None):
         plant.get_logger().info(f'belt_composed: {", ".join(n.get_name() for n in nodes)} '
                                 f'in one process on one {kind} executor')
         return nodes, kind
-    return run_nodes('belt_composed', build, args)
+    return run_nodes('belt_composed', build, args, usage=usage)
+
+
+def usage():
+    """``--help``: the three nodes' help texts under one usage line."""
+    from belt_plant_node import plant_node
+    head = ('usage: belt_composed [-h] ' + ROS_ARGS_USAGE + '\n\n'
+            'belt_plant, belt_mpc and belt_smc in one process on one executor (the executor '
+            "is belt_plant's executor parameter).\nA -p NAME:=VALUE reaches all three nodes; "
+            'give one node a value with -p NODE:NAME:=VALUE (e.g. -p belt_mpc:preset:='
+            'recommended).\n')
+    parts = [plant_node.usage()] + [cls.usage() for cls in CONTROLLER_CLASSES]
+    return head + ''.join('\n==== ' + p.split('\n', 1)[1].lstrip('\n') for p in parts)
 
 
 if __name__ == '__main__':

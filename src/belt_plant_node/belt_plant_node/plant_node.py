@@ -60,6 +60,7 @@ from belt_ros.params import spec_from_field
 from belt_ros.runtime import DEFAULT_EXECUTOR
 from belt_ros.runtime import EXECUTORS
 from belt_ros.runtime import run_nodes
+from belt_ros.usage import node_usage
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import WrenchStamped
 import numpy as np
@@ -446,11 +447,29 @@ class PlantNode(Node):
         self.diag_pub.publish(diagnostics.array(self.get_clock().now().to_msg(), [st]))
 
 
+def usage():
+    """``--help`` text, generated from plant_specs() (belt_ros.usage)."""
+    specs = plant_specs()
+    n_model = len(model_specs())
+    return node_usage(
+        topics.PLANT_NODE, 'belt_plant: the belt joint simulated in real time (or in '
+        "lockstep), applying the active controller's torque.",
+        [('Model (read-only):', specs[:n_model]), ('Node:', specs[n_model:])],
+        [f'publishes  {topics.JOINT_STATE} (sensor_msgs/msg/JointState: position = alpha '
+         'rad, velocity = alpha_dot rad/s, effort = applied torque N*m)',
+         f'subscribes {", ".join(topics.torque_cmd(c) for c in topics.CONTROLLERS)} '
+         '(geometry_msgs/msg/WrenchStamped, torque.z in N*m)',
+         f'publishes  {topics.CLOCK} (rosgraph_msgs/msg/Clock; publish_clock or lockstep)',
+         f'publishes  {topics.DIAGNOSTICS} (diagnostic_msgs/msg/DiagnosticArray)',
+         f'service    {topics.RESET_SERVICE} (std_srvs/srv/Trigger: back to the initial '
+         'state)'])
+
+
 def main(args=None):
     def build():
         node = PlantNode()
         return [node], node.get_parameter('executor').value
-    return run_nodes(topics.PLANT_NODE, build, args)
+    return run_nodes(topics.PLANT_NODE, build, args, usage=usage)
 
 
 if __name__ == '__main__':

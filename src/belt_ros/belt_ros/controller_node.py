@@ -53,6 +53,7 @@ from belt_core.params import PAPER_PLANT
 from belt_core.params import PlantParams
 from belt_ros import diagnostics
 from belt_ros import qos
+from belt_ros import usage
 from belt_ros.params import build_plant_params
 from belt_ros.params import check_choices
 from belt_ros.params import field_values
@@ -196,15 +197,20 @@ class ControllerNode(LifecycleNode):
             plant = build_plant_params(values)
         except ValueError:
             plant = PAPER_PLANT
+        return self.tuning_specs(preset, plant)
+
+    @classmethod
+    def tuning_specs(cls, preset, plant):
+        """Specs of the tuning fields, defaults from ``preset`` (the default one if unknown)."""
         try:
-            base = controllers.make_params(self.kind, preset, plant)
+            base = controllers.make_params(cls.kind, preset, plant)
         except (ValueError, TypeError):
-            base = controllers.make_params(self.kind, self.default_preset, plant)
+            base = controllers.make_params(cls.kind, cls.default_preset, plant)
         specs = []
         for f in fields(base):
             if f.name == 'ts':
                 continue  # ts = 1/rate_hz
-            row = self.tuning_table.get(f.name, (f'{self.kind} parameter {f.name}.',))
+            row = cls.tuning_table.get(f.name, (f'{cls.kind} parameter {f.name}.',))
             desc = row[0]
             if len(row) > 1 and isinstance(row[1], tuple):  # (description, allowed strings)
                 specs.append(spec_from_field(base, f.name, desc, choices=row[1]))
@@ -217,8 +223,13 @@ class ControllerNode(LifecycleNode):
         return specs
 
     def _specs(self):
-        return model_specs() + [
-            ParamSpec('rate_hz', float(self.default_rate_hz), 'Control rate, Hz (the '
+        return model_specs() + self.node_specs() + self._tuning_specs
+
+    @classmethod
+    def node_specs(cls):
+        """The controller-node parameters that are not model or tuning values."""
+        return [
+            ParamSpec('rate_hz', float(cls.default_rate_hz), 'Control rate, Hz (the '
                       'controller sample time ts = 1/rate_hz).', 0.1, 10000.0,
                       read_only=True),
             ParamSpec('autostart', True, 'Configure and activate at start (ros2 run).',
@@ -237,10 +248,29 @@ class ControllerNode(LifecycleNode):
             ParamSpec('reference_alpha', 0.0, 'Torsion setpoint alpha_ref, rad.'),
             ParamSpec('diagnostics_period', 1.0, 'Period of /diagnostics, s.', 0.05, 60.0,
                       read_only=True),
-            ParamSpec('preset', self.default_preset, 'Tuning preset; setting it rewrites every '
+            ParamSpec('preset', cls.default_preset, 'Tuning preset; setting it rewrites every '
                       'tuning parameter to the preset values.',
-                      choices=tuple(controllers.presets(self.kind))),
-        ] + self._tuning_specs
+                      choices=tuple(controllers.presets(cls.kind))),
+        ]
+
+    @classmethod
+    def usage(cls):
+        """``--help`` text, generated from the declared specs (belt_ros.usage)."""
+        name = cls.node_name
+        return usage.node_usage(
+            name, f'{name}: the {cls.kind.upper()} controller as a lifecycle node '
+            f'(autostart configures and activates it).',
+            [('Model (read-only; shared with belt_plant):', model_specs()),
+             ('Node:', cls.node_specs()),
+             (f'Tuning (defaults of preset {cls.default_preset!r}; setting preset rewrites '
+              'them all):', cls.tuning_specs(cls.default_preset, PAPER_PLANT))],
+            [f'subscribes {topics.JOINT_STATE} (sensor_msgs/msg/JointState)',
+             f'publishes  {topics.torque_cmd(cls.kind)} (geometry_msgs/msg/WrenchStamped, '
+             'torque.z in N*m)',
+             f'publishes  {topics.controller_status(cls.kind)} (std_msgs/msg/String, JSON)',
+             f'publishes  {topics.DIAGNOSTICS} (diagnostic_msgs/msg/DiagnosticArray)',
+             f'services   {name}/change_state, {name}/get_state, ... (lifecycle: '
+             f'ros2 lifecycle set /{name} deactivate)'])
 
     def _build_config(self, values):
         check_choices(values, [s for s in self._specs() if s.choices])
@@ -540,4 +570,4 @@ def run(node_cls, args=None):
         node = node_cls()
         autostart(node)
         return [node], node.executor_kind
-    return run_nodes(node_cls.node_name, build, args)
+    return run_nodes(node_cls.node_name, build, args, usage=node_cls.usage)

@@ -5,8 +5,11 @@ description with the unit, a range, read_only for structural values) and hands t
 ``ParameterBridge`` together with a ``build(values) -> config`` function that constructs the
 core dataclasses (and so runs their validation). The bridge
 
-1. registers ONE on-set callback *before* declaring, so YAML overrides are checked too: it
-   builds a candidate config from the current values plus the incoming ones and returns
+1. registers ONE on-set callback *before* declaring; once every parameter is declared (rclpy
+   checked each override's type and range, naming it), the whole configured set is built once,
+   so a bad YAML or ``-p`` value fails start-up with the core's message naming the field (not
+   the parameter that happened to be declared at the time). Live changes: the callback builds
+   a candidate config from the current values plus the incoming ones and returns
    ``SetParametersResult(successful=False, reason=<ParameterError message>)`` when the core
    rejects it (the message names the field and the valid range). Unknown names are never
    rejected (QoS override parameters, use_sim_time, ... belong to others);
@@ -257,14 +260,17 @@ class ParameterBridge:
         return list(params) + [Parameter(n, value=v) for n, v in extra if n not in given]
 
     def _on_set(self, params):
+        if self._declaring:
+            # Declaring one parameter at a time: a cross-parameter rule broken by an override
+            # of ANOTHER parameter must not be reported as this one's fault (rclpy names the
+            # parameter being declared). rclpy has checked type and range already; the whole
+            # set is built once all are declared, and that error names the field itself.
+            return SetParametersResult(successful=True)
         if not any(p.name in self._names for p in params):
             return SetParametersResult(successful=True)
         try:
             self.candidate(params)
         except ValueError as exc:
-            if self._declaring and not self._strict_declare:
-                self.problem = str(exc)
-                return SetParametersResult(successful=True)
             return SetParametersResult(successful=False, reason=str(exc))
         return SetParametersResult(successful=True)
 

@@ -9,6 +9,8 @@ with one line ``<prog>: error: ...`` on stderr and exit code 2, never a tracebac
 import sys
 
 from belt_core.params import ParameterError
+from belt_ros.usage import print_help
+from belt_ros.usage import wants_help
 import rclpy
 from rclpy._rclpy_pybind11 import RCLError
 from rclpy.exceptions import ParameterException
@@ -74,8 +76,15 @@ def init_rclpy(prog, args=None):
     return True
 
 
-def run_nodes(prog, build, args=None):
-    """Init, ``build() -> (nodes, executor kind)``, spin, shut down; return the exit code."""
+def run_nodes(prog, build, args=None, usage=None):
+    """Init, ``build() -> (nodes, executor kind)``, spin, shut down; return the exit code.
+
+    ``usage() -> str``: printed (exit 0, nothing started) when the program's own arguments,
+    not the ``--ros-args`` ones, hold ``-h`` or ``--help`` (``belt_ros.usage``).
+    """
+    if usage is not None and wants_help(args):
+        print_help(usage())
+        return 0
     if not init_rclpy(prog, args):
         return EXIT_BAD_CONFIG
     nodes = []
