@@ -17,6 +17,7 @@ import sys
 import threading
 import time
 
+from belt_bag import cli
 from belt_mcap import bagio
 from belt_core import topics as names
 from rcl_interfaces.msg import ParameterDescriptor
@@ -289,12 +290,16 @@ class Recorder(Node):
 
 
 def main(args=None):
-    if not init_rclpy('belt_record', args):
+    try:
+        flags = cli.record_overrides(args, PARAMS)
+    except cli.Exit as exc:
+        return exc.emit()
+    if not init_rclpy('belt_record', cli.ros_args(args)):
         return EXIT_BAD_CONFIG
     node = None
     code = 0
     try:
-        node = Recorder()
+        node = Recorder(parameter_overrides=cli.as_parameters(flags))
     except bagio.BagError as exc:
         sys.stderr.write(f'belt_record: error: {exc}\n')
         rclpy.try_shutdown()

@@ -16,6 +16,7 @@ import sys
 import time
 
 from belt_bag.record_node import message_class
+from belt_bag import cli
 from belt_mcap import bagio
 from belt_core import topics as names
 from rcl_interfaces.msg import ParameterDescriptor
@@ -192,13 +193,17 @@ class Replayer(Node):
 
 
 def main(args=None):
-    if not init_rclpy('belt_replay', args):
+    try:
+        flags = cli.replay_overrides(args, PARAMS)
+    except cli.Exit as exc:
+        return exc.emit()
+    if not init_rclpy('belt_replay', cli.ros_args(args)):
         return EXIT_BAD_CONFIG
     node = None
     code = 0
     try:
         try:
-            node = Replayer()
+            node = Replayer(parameter_overrides=cli.as_parameters(flags))
         except STARTUP_ERRORS as exc:
             sys.stderr.write(f'belt_replay: error: invalid parameters: {one_line(exc)}\n')
             return EXIT_BAD_CONFIG
