@@ -1,0 +1,160 @@
+"""What ``ros2 launch belt_bringup belt_demo.launch.py ARG:=VALUE ...`` starts (no launch import).
+
+The launch files (launch/belt_demo.launch.py, launch/belt_wrist.launch.py) only declare the
+arguments below and turn ``plan(values)`` into launch_ros ``Node`` actions; everything else is
+here, in plain Python, so the tests check it without launch installed (the CI machines cannot
+get it).
+
+Why the overrides are a node-qualified YAML file and not a ``{dict}``: launch_ros writes a
+``parameters=[file, {dict}]`` dictionary under ``/**`` (or under the full node name when the
+node's name and namespace are both given), and a value under a file's node-named section wins
+over ``/**`` whatever the order; in the one-process arrangement a ``/**`` dictionary would also
+reach all three nodes (``preset`` differs between belt_mpc and belt_smc). So every argument that
+is given becomes a value under the FULL node name (``/<namespace>/belt_mpc``) in one small YAML
+file passed after ``params_file``: a later value under the same node name wins, and the full
+name still matches under a namespace (a file's ``belt_mpc:`` section does not match
+``/ns/belt_mpc``; that is why config/*.yaml keep their values under ``/**``, docs/nodes.md).
+
+An argument left empty keeps the value of ``params_file`` (or the node's default).
+"""
+
+from dataclasses import dataclass
+import os
+import tempfile
+
+from belt_core import controllers
+from belt_core import topics
+
+ARRANGEMENTS = ('nodes', 'composed')
+# 'control': belt_control (issue #10, a controller-manager node) is wired in by adding its
+# name here and one branch in processes(); the overrides below apply to it unchanged.
+BOOLS = {'true': True, 'false': False}
+ACTIVE = tuple(topics.CONTROLLERS) + (topics.OPEN_LOOP,)
+
+# (name, default, description); params_file's default is the launch file's (a package path).
+ARGUMENTS = (
+    ('params_file', None, 'ROS 2 parameter YAML for every node.'),
+    ('arrangement', 'nodes', 'nodes: belt_plant, belt_mpc, belt_smc as three processes; '
+     'composed: all three in one process (belt_composed).'),
+    ('namespace', '', 'Namespace of every node and topic (e.g. joint1: /joint1/belt/joint_state, '
+     '/joint1/belt_plant); empty: the root namespace.'),
+    ('active_controller', '', 'Controller the plant applies: ' + ', '.join(ACTIVE)
+     + '; empty: from params_file.'),
+    ('mpc_preset', '', 'belt_mpc preset: ' + ', '.join(controllers.presets('mpc'))
+     + '; empty: from params_file.'),
+    ('smc_preset', '', 'belt_smc preset: ' + ', '.join(controllers.presets('smc'))
+     + '; empty: from params_file.'),
+    ('lockstep', '', 'true: the whole graph in deterministic lockstep (the plant and both '
+     'controllers; controllers on the /clock of the plant); empty: from params_file.'),
+    ('use_sim_time', '', 'true/false: the controllers follow /clock; empty: true in lockstep, '
+     'else from params_file.'),
+    ('record', 'false', 'true: also run belt_record (every topic) into bag_output.'),
+    ('bag_output', '', 'Bag directory belt_record creates (must not exist); empty: '
+     'bags/belt_<date>_<time> in the working directory.'),
+    ('log_level', 'info', 'Log level of every node (debug, info, warn, error).'),
+)
+ARGUMENT_NAMES = tuple(a[0] for a in ARGUMENTS)
+
+
+class LaunchArgumentError(ValueError):
+    """A launch argument with a value the nodes would not accept; names the argument."""
+
+
+@dataclass(frozen=True)
+class Process:
+    """One process to start: what launch_ros ``Node(...)`` gets."""
+
+    package: str
+    executable: str
+    name: str = None  # node-name remap; None: the process names its nodes itself
+    arguments: tuple = ()  # program arguments (before --ros-args)
+    params_files: tuple = ()  # --params-file, in this order
+
+
+def _choice(values, name, choices):
+    value = values.get(name, '')
+    if value and value not in choices:
+        raise LaunchArgumentError(f'launch argument {name}:={value!r}: must be one of '
+                                  f'{", ".join(choices)} (or empty)')
+    return value
+
+
+def _bool(values, name, allow_empty=True):
+    value = values.get(name, '').strip().lower()
+    if value == '' and allow_empty:
+        return None
+    if value not in BOOLS:
+        raise LaunchArgumentError(f'launch argument {name}:={values.get(name)!r}: must be true '
+                                  'or false' + (' (or empty)' if allow_empty else ''))
+    return BOOLS[value]
+
+
+def full_name(namespace, node):
+    """``/<namespace>/<node>`` as rcl resolves it (the key that matches under a namespace)."""
+    ns = namespace.strip('/')
+    return f'/{ns}/{node}' if ns else f'/{node}'
+
+
+def overrides(values):
+    """{node name: {parameter: value}} for the arguments that are given (validated)."""
+    active = _choice(values, 'active_controller', ACTIVE)
+    mpc = _choice(values, 'mpc_preset', tuple(controllers.presets('mpc')))
+    smc = _choice(values, 'smc_preset', tuple(controllers.presets('smc')))
+    lockstep = _bool(values, 'lockstep')
+    sim_time = _bool(values, 'use_sim_time')
+    if sim_time is None and lockstep:
+        sim_time = True  # the lockstep plant's /clock is the controllers' time
+    if lockstep and sim_time is False:
+        raise LaunchArgumentError('launch arguments lockstep:=true use_sim_time:=false: a '
+                                  'lockstep graph runs on the sim time of the plant')
+    out = {topics.PLANT_NODE: {}, topics.MPC_NODE: {}, topics.SMC_NODE: {}}
+    if active:
+        out[topics.PLANT_NODE]['active_controller'] = active
+    if mpc:
+        out[topics.MPC_NODE]['preset'] = mpc
+    if smc:
+        out[topics.SMC_NODE]['preset'] = smc
+    if lockstep is not None:
+        for node in out:
+            out[node]['lockstep'] = lockstep
+    if sim_time is not None:
+        for node in (topics.MPC_NODE, topics.SMC_NODE):
+            out[node]['use_sim_time'] = sim_time
+    return {node: params for node, params in out.items() if params}
+
+
+def override_document(values, namespace=''):
+    """The override YAML as a dict: ``{'/ns/node': {'ros__parameters': {...}}}``."""
+    return {full_name(namespace, node): {'ros__parameters': params}
+            for node, params in overrides(values).items()}
+
+
+def write_overrides(values, namespace='', directory=None):
+    """Write the override YAML (None if no argument is given); return its path."""
+    doc = override_document(values, namespace)
+    if not doc:
+        return None
+    import yaml
+    fd, path = tempfile.mkstemp(prefix='belt_launch_', suffix='.yaml', dir=directory)
+    with os.fdopen(fd, 'w') as f:
+        yaml.safe_dump(doc, f, default_flow_style=False)
+    return path
+
+
+def processes(values, override_file=None):
+    """The processes of one launch, in start order (validates every argument)."""
+    arrangement = _choice(values, 'arrangement', ARRANGEMENTS) or 'nodes'
+    record = _bool(values, 'record', allow_empty=False) if values.get('record') else False
+    overrides(values)  # validate before anything starts
+    files = tuple(f for f in (values.get('params_file'), override_file) if f)
+    out = []
+    if record:
+        out.append(Process('belt_bag', 'belt_record', topics.RECORD_NODE,
+                           ('-o', values['bag_output']) if values.get('bag_output') else ()))
+    if arrangement == 'composed':
+        out.append(Process('belt_bringup', 'belt_composed', None, (), files))
+    else:
+        out += [Process('belt_plant_node', 'belt_plant', topics.PLANT_NODE, (), files),
+                Process('belt_mpc_node', 'belt_mpc', topics.MPC_NODE, (), files),
+                Process('belt_smc_node', 'belt_smc', topics.SMC_NODE, (), files)]
+    return out
