@@ -1,5 +1,7 @@
 # The wrist_belt physical set (docs/model.md 6.2): coefficients computed from pulley and belt
-# data (model.md section 2). Load after paper.yaml; overrides only what differs.
+# data (model.md section 2). Load after paper.yaml; overrides only what differs (alone, the
+# nodes' defaults fill in the rest: launch/belt_wrist.launch.py loads it that way).
+# Values under /** (docs/nodes.md, "Parameter precedence"): -p and launch arguments win.
 # Damping convention: physical (d = +1).
 /**:
   ros__parameters:
