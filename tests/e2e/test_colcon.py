@@ -37,6 +37,7 @@ CLI_EXECUTABLES = (
     ('belt_bringup', 'belt_faults'),
     ('belt_bringup', 'belt_soak'),
     ('belt_bringup', 'belt_composed'),
+    ('belt_control', 'belt_control'),
     ('belt_plant_node', 'belt_plant'),
     ('belt_mpc_node', 'belt_mpc'),
     ('belt_smc_node', 'belt_smc'),

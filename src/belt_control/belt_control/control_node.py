@@ -59,6 +59,7 @@ from belt_ros.params import ParameterBridge
 from belt_ros.params import ParamSpec
 from belt_ros.runtime import autostart
 from belt_ros.runtime import run_nodes
+from belt_ros.usage import node_usage
 from belt_smc_node.smc_node import SmcNode
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import WrenchStamped
@@ -435,8 +436,20 @@ def build_nodes(**kwargs):
     return nodes, plant.get_parameter('executor').value
 
 
+def usage():
+    """``--help``: the loop's parameters, then those of the hosted nodes (belt_ros.usage)."""
+    from belt_plant_node import plant_node
+    own = node_usage(CONTROL_NODE, 'belt_control: the joint and both controllers in one '
+                     'process, one loop thread at absolute deadlines; hosts belt_plant, belt_mpc '
+                     'and belt_smc (their parameters below; -p NODE:NAME:=VALUE for one of '
+                     'them).', [('Loop:', control_specs())],
+                     ['the topics and services of belt_plant, belt_mpc and belt_smc'])
+    parts = [plant_node.usage(), MpcNode.usage(), SmcNode.usage()]
+    return own + ''.join('\n==== ' + p.split('\n', 1)[1].lstrip('\n') for p in parts)
+
+
 def main(args=None):
-    return run_nodes(CONTROL_NODE, build_nodes, args)
+    return run_nodes(CONTROL_NODE, build_nodes, args, usage=usage)
 
 
 if __name__ == '__main__':
