@@ -16,6 +16,7 @@
   <exec_depend>belt_mpc_node</exec_depend>
   <exec_depend>belt_smc_node</exec_depend>
   <exec_depend>belt_bag</exec_depend>
+  <exec_depend>belt_control</exec_depend>
   <exec_depend>launch</exec_depend>
   <exec_depend>launch_ros</exec_depend>
   <exec_depend>ament_index_python</exec_depend>

@@ -147,6 +147,30 @@ def test_launch_lockstep_composed_is_the_whole_graph(procs, probe, tmp_path):
     assert probe.states[0][0] < 60 * 10**9, 'stamps are wall-clock time, not sim time'
 
 
+def test_launch_wrist_belt_control_arrangement(procs, probe):
+    """belt_wrist.launch.py's defaults: wrist_belt.yaml, then wrist_belt_1khz.yaml, run by
+    belt_control; the hosted nodes carry the physical set, 1 kHz and the wrist_belt presets,
+    and an argument (smc_preset) still wins over both files."""
+    values = {'params_file': os.path.join(CONFIG, 'wrist_belt.yaml'),
+              'extra_params_file': os.path.join(CONFIG, 'wrist_belt_1khz.yaml'),
+              'arrangement': 'control', 'namespace': '', 'mpc_preset': '',
+              'smc_preset': 'paper', 'active_controller': '', 'lockstep': '',
+              'use_sim_time': '', 'record': 'false'}
+    override = launch_plan.write_overrides(values, '/')
+    try:
+        (proc,) = launch_plan.processes(values, override)
+        assert proc.executable == 'belt_control'
+        procs.start(launch_ros_argv(proc, ''))
+        assert params_when_up(probe, 'belt_plant', 'plant_set', 'rate_hz') == {
+            'plant_set': 'wrist_belt', 'rate_hz': 1000.0}
+        assert params_when_up(probe, 'belt_mpc', 'preset', 'rate_hz') == {
+            'preset': 'wrist_belt', 'rate_hz': 1000.0}
+        assert params_when_up(probe, 'belt_smc', 'preset') == {'preset': 'paper'}
+        probe.spin_until(lambda: len(probe.states) > 100, 60.0, 'joint states')
+    finally:
+        os.remove(override)
+
+
 @pytest.mark.parametrize('argv,named', [
     (['belt_plant', '--ros-args', '-p', 'active_controller:=bogus'], "active_controller='bogus'"),
     (['belt_plant', '--ros-args', '-p', 'active_controller:=--help'],

@@ -31,14 +31,24 @@ def _nodes(context):
             for p in launch_plan.processes(values, override_file)]
 
 
-def generate(default_params_file):
-    """LaunchDescription: the arguments of launch_plan.ARGUMENTS, then the nodes."""
+def _config(name):
+    return PathJoinSubstitution([FindPackageShare('belt_bringup'), 'config', name])
+
+
+def generate(default_params_file, defaults=None):
+    """LaunchDescription: the arguments of launch_plan.ARGUMENTS, then the nodes.
+
+    ``defaults`` changes the default of other arguments ({name: value}); a value ending in
+    ``.yaml`` is a file of belt_bringup's config/.
+    """
+    defaults = dict(defaults or {}, params_file=default_params_file)
     args = []
     for name, default, description in launch_plan.ARGUMENTS:
-        if name == 'params_file':
-            default = PathJoinSubstitution([FindPackageShare('belt_bringup'), 'config',
-                                            default_params_file])
-            description += f' Default: config/{default_params_file} of belt_bringup.'
+        if name in defaults:
+            default = defaults[name]
+            if default.endswith('.yaml'):
+                description += f' Default: config/{default} of belt_bringup.'
+                default = _config(default)
         args.append(DeclareLaunchArgument(name, default_value=default,
                                           description=description))
     return LaunchDescription(args + [OpaqueFunction(function=_nodes)])

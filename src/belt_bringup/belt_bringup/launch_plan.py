@@ -25,17 +25,18 @@ import tempfile
 from belt_core import controllers
 from belt_core import topics
 
-ARRANGEMENTS = ('nodes', 'composed')
-# 'control': belt_control (issue #10, a controller-manager node) is wired in by adding its
-# name here and one branch in processes(); the overrides below apply to it unchanged.
+ARRANGEMENTS = ('nodes', 'composed', 'control')
 BOOLS = {'true': True, 'false': False}
 ACTIVE = tuple(topics.CONTROLLERS) + (topics.OPEN_LOOP,)
 
 # (name, default, description); params_file's default is the launch file's (a package path).
 ARGUMENTS = (
     ('params_file', None, 'ROS 2 parameter YAML for every node.'),
+    ('extra_params_file', '', 'A second parameter YAML loaded after params_file (e.g. '
+     'config/wrist_belt_1khz.yaml); empty: none.'),
     ('arrangement', 'nodes', 'nodes: belt_plant, belt_mpc, belt_smc as three processes; '
-     'composed: all three in one process (belt_composed).'),
+     'composed: all three in one process (belt_composed); control: one controller-manager '
+     'process that owns the loop (belt_control, for 1 kHz; docs/nodes.md, Arrangements).'),
     ('namespace', '', 'Namespace of every node and topic (e.g. joint1: /joint1/belt/joint_state, '
      '/joint1/belt_plant); empty: the root namespace.'),
     ('active_controller', '', 'Controller the plant applies: ' + ', '.join(ACTIVE)
@@ -146,13 +147,16 @@ def processes(values, override_file=None):
     arrangement = _choice(values, 'arrangement', ARRANGEMENTS) or 'nodes'
     record = _bool(values, 'record', allow_empty=False) if values.get('record') else False
     overrides(values)  # validate before anything starts
-    files = tuple(f for f in (values.get('params_file'), override_file) if f)
+    files = tuple(f for f in (values.get('params_file'), values.get('extra_params_file'),
+                              override_file) if f)
     out = []
     if record:
         out.append(Process('belt_bag', 'belt_record', topics.RECORD_NODE,
                            ('-o', values['bag_output']) if values.get('bag_output') else ()))
     if arrangement == 'composed':
         out.append(Process('belt_bringup', 'belt_composed', None, (), files))
+    elif arrangement == 'control':
+        out.append(Process('belt_control', 'belt_control', None, (), files))
     else:
         out += [Process('belt_plant_node', 'belt_plant', topics.PLANT_NODE, (), files),
                 Process('belt_mpc_node', 'belt_mpc', topics.MPC_NODE, (), files),
