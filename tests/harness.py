@@ -7,6 +7,8 @@ here is stopped by its PID (SIGINT, then SIGKILL of its process group after a gr
 
 import itertools
 import os
+import re
+import subprocess
 import sys
 import time
 
@@ -64,3 +66,37 @@ def spin_until(executor, predicate, timeout, what='condition'):
             raise AssertionError(f'timed out after {timeout:.1f} s waiting for {what}')
         executor.spin_once(timeout_sec=0.02)
     return True
+
+
+# Test platforms (tools/platforms.sh) and their requirement files, for the static checks.
+def platform_names():
+    """The platforms tools/test runs, in order (the first is the default)."""
+    script = 'source tools/platforms.sh && echo "${BELT_PLATFORMS[@]}"'
+    return subprocess.run(['bash', '-c', script], cwd=REPO, capture_output=True, text=True,
+                          timeout=30, check=True).stdout.split()
+
+
+def platform(name):
+    """(Python 'X.Y', lock path, constraints path or None) of a platform."""
+    script = ('source tools/platforms.sh && belt_platform "$1" && '
+              'echo "$plat_python $plat_lock ${plat_constraints:--}"')
+    py, lock, cons = subprocess.run(['bash', '-c', script, 'bash', name], cwd=REPO,
+                                    capture_output=True, text=True, timeout=30,
+                                    check=True).stdout.split()
+    return py, os.path.join(REPO, lock), None if cons == '-' else os.path.join(REPO, cons)
+
+
+def normalised(name):
+    """A distribution name in its PEP 503 normal form."""
+    return re.sub(r'[-_.]+', '-', name).lower()
+
+
+def requirements(path):
+    """[(normalised name, version or None)] of a requirements, constraints or lock file."""
+    out = []
+    for line in open(path):
+        line = line.split('#', 1)[0].strip()
+        if line:
+            m = re.match(r'([A-Za-z0-9_.-]+)(?:\[[^\]]*\])?\s*(?:==\s*(\S+))?', line)
+            out.append((normalised(m.group(1)), m.group(2)))
+    return out
