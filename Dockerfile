@@ -13,12 +13,14 @@ RUN apt-get update \
  && rm -rf /var/lib/apt/lists/*
 
 WORKDIR /ws
-# Every other pin is the pip-only setup's: requirements.lock, less numpy, is the constraints file.
-COPY requirements.lock requirements.docker.in /ws/
-RUN grep -v '^numpy==' /ws/requirements.lock > /ws/constraints.txt \
- && pip3 install --no-cache-dir --break-system-packages \
-      -c /ws/constraints.txt -r /ws/requirements.docker.in \
- && python3 -c 'import numpy, sensor_msgs.msg; assert numpy.__version__.startswith("1.")'
+# The pins are those of the py312-np1 test platform (Python 3.12 + numpy 1.26, tools/test runs
+# the whole suite on it): requirements-py312.lock is the constraints file as it is, and the
+# build stops unless Ubuntu's numpy is the version that lock pins.
+COPY requirements-py312.lock requirements.docker.in /ws/
+RUN pip3 install --no-cache-dir --break-system-packages \
+      -c /ws/requirements-py312.lock -r /ws/requirements.docker.in \
+ && test "$(python3 -c 'import numpy, sensor_msgs.msg; print(numpy.__version__)')" \
+      = "$(sed -n 's/^numpy==//p' /ws/requirements-py312.lock)"
 
 COPY src /ws/src
 COPY config /ws/config
