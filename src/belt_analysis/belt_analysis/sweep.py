@@ -34,6 +34,7 @@ import dataclasses
 import itertools
 import json
 import math
+import multiprocessing
 import os
 import sys
 import time
@@ -272,7 +273,11 @@ def run_sweep(points, workers=None, curves=False, progress=None):
                 arrays[p['point']] = arr
             prog.update()
     else:
-        with ProcessPoolExecutor(max_workers=min(workers, len(points))) as pool:
+        # Workers come from a fork server, not a fork of this process: the caller may have
+        # threads (BLAS, rclpy, a test runner), and a fork of a multi-threaded process can
+        # deadlock in the child (Python 3.12 warns about it; 3.14 makes forkserver the default).
+        ctx = multiprocessing.get_context('forkserver')
+        with ProcessPoolExecutor(max_workers=min(workers, len(points)), mp_context=ctx) as pool:
             futs = {pool.submit(run_point, p, curves): p for p in points}
             for fut in as_completed(futs):
                 row, arr = fut.result()
