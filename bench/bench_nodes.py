@@ -205,8 +205,10 @@ def run_one(arrangement, executor, rate, seconds, warmup, mpc_preset, log_root):
             probe.spin_until(lambda: all(len(probe.commands[c]) > 20 for c in CONTROLLERS)
                              and all(node_windows(probe, n) for n in NODES), 40.0, 'the loop')
         except TimeoutError:
-            out['error'] = (f'no loop within 40 s (commands '
-                            f'{ {c: len(probe.commands[c]) for c in CONTROLLERS} }, diagnostics '
+            # The dict is built outside the f-string: Python 3.12 tokenises f-strings, and
+            # pycodestyle then flags the `{ {` spacing a dict literal inside one needs.
+            counts = {c: len(probe.commands[c]) for c in CONTROLLERS}
+            out['error'] = (f'no loop within 40 s (commands {counts}, diagnostics '
                             f'from {[n for n in NODES if node_windows(probe, n)]})')
             return out
         probe.spin_for(warmup)
