@@ -22,6 +22,7 @@ setup(
             'belt_sim = belt_analysis.cli:main',
             'belt_report = belt_analysis.report:main',
             'belt_sweep = belt_analysis.sweep:main',
+            'belt_identify = belt_analysis.identify:main',
         ],
     },
 )
