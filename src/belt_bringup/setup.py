@@ -28,6 +28,8 @@ setup(
             'belt_composed = belt_bringup.composed:main',
             'belt_faults = belt_bringup.faults:main',
             'belt_soak = belt_bringup.soak:main',
+            'belt_excite = belt_bringup.excite:main',
+            'belt_excitation = belt_bringup.excite:node_main',
         ],
     },
 )

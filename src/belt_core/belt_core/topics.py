@@ -11,8 +11,11 @@ SMC_NODE = 'belt_smc'
 RECORD_NODE = 'belt_record'
 REPLAY_NODE = 'belt_replay'
 
-CONTROLLERS = ('mpc', 'smc')  # names usable as the plant's active_controller
+CONTROLLERS = ('mpc', 'smc')  # the feedback controllers (nodes belt_mpc, belt_smc)
+EXCITATION = 'excite'  # the designed identification input (node belt_excite, docs/identify.md)
+COMMAND_SOURCES = CONTROLLERS + (EXCITATION,)  # names usable as the plant's active_controller
 OPEN_LOOP = 'none'
+EXCITE_NODE = 'belt_excite'
 
 JOINT_STATE = 'belt/joint_state'  # sensor_msgs/msg/JointState: alpha, alpha_dot, applied torque
 JOINT_NAME = 'belt_torsion'  # JointState.name[0]

@@ -7,9 +7,10 @@ Thin shell around ``belt_core.plant.PlantSim`` (the class ``belt_core.simulate``
   ``belt/joint_state``: position = alpha (rad), velocity = alpha_dot (rad/s), effort = the
   torque actually applied over the tick that ended at the stamp (N*m), stamped at the sample
   instant;
-- it listens to ``belt/<c>/torque_cmd`` of every controller c (``WrenchStamped``, torque.z)
-  and applies the one named by ``active_controller`` (``mpc`` | ``smc`` | ``none``); a change
-  takes effect at the next tick;
+- it listens to ``belt/<c>/torque_cmd`` of every command source c (``WrenchStamped``,
+  torque.z) and applies the one named by ``active_controller`` (``mpc`` | ``smc`` | ``excite``
+  (the identification input of belt_excite) | ``none``); a change takes effect at the next
+  tick;
 - watchdog: an active command whose stamp is older than ``command_timeout`` (or none at all)
   is replaced by SAFE_TORQUE; /diagnostics says so; fresh commands restore control by
   themselves.
@@ -69,7 +70,7 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
-ACTIVE_CHOICES = tuple(topics.CONTROLLERS) + (topics.OPEN_LOOP,)
+ACTIVE_CHOICES = tuple(topics.COMMAND_SOURCES) + (topics.OPEN_LOOP,)
 MAX_CATCH_UP = 50  # ticks stepped in one timer callback before the plant resyncs to wall time
 LOCKSTEP_BUDGET = 500  # ticks advanced per callback in lockstep before yielding the executor
 LOCKSTEP_REPUBLISH = 0.1  # s (wall), republish period of the awaited state in lockstep
@@ -206,8 +207,8 @@ class PlantNode(Node):
                             rng=np.random.default_rng(cfg.noise_seed))
         self.ticks = 0  # plant ticks since start (never reset: time is monotonic)
         self.origin_ns = 0 if cfg.publish_clock else self.get_clock().now().nanoseconds
-        self.commands = {c: None for c in topics.CONTROLLERS}
-        self.received = {c: 0 for c in topics.CONTROLLERS}
+        self.commands = {c: None for c in topics.COMMAND_SOURCES}
+        self.received = {c: 0 for c in topics.COMMAND_SOURCES}
         self.active = cfg.active_controller
         self.source = 'safe'  # what the last tick applied: a controller name or 'safe'
         self.watchdog_tripped = False
@@ -227,7 +228,7 @@ class PlantNode(Node):
             self.create_subscription(WrenchStamped, topics.torque_cmd(c),
                                      lambda msg, c=c: self._on_command(c, msg),
                                      qos.COMMAND_QOS)
-            for c in topics.CONTROLLERS]
+            for c in topics.COMMAND_SOURCES]
         self.reset_srv = self.create_service(Trigger, topics.RESET_SERVICE, self._on_reset)
         self.stats = diagnostics.LoopStats(cfg.dt)
         self.diag_timer = self.create_timer(cfg.diagnostics_period, self._publish_diagnostics)

@@ -1,0 +1,379 @@
+"""belt_excite: excite the joint with a designed input, record it, identify the model.
+
+Two executables (docs/identify.md):
+
+- ``belt_excitation``: the node ``belt_excite``, a thin shell around
+  ``belt_core.excitation.ExcitationController``. On every ``belt/joint_state`` sample whose stamp
+  is a control instant (a multiple of ``ts`` after the first stamp it saw) it publishes the
+  scheduled torque on ``belt/excite/torque_cmd``, stamped with that state's stamp, the way a
+  controller does; the plant applies it when ``active_controller`` is ``excite`` (in real time
+  or in lockstep). The torque depends on the stamp only; a stamp before the first one is
+  rejected (counted, logged with a throttle), so no message can make it send anything but the
+  schedule, and |u| <= min(amplitude, u_max).
+- ``belt_excite``: the experiment. It starts ``belt_record``, ``belt_plant`` (lockstep, so the
+  run is deterministic and the bag has every tick) and ``belt_excitation`` through the project's
+  launcher (belt_bringup.launcher), waits for the lockstep run to reach ``--duration``, stops
+  everything by PID, then identifies the bag (belt_analysis.identify) and writes
+  ``identified.yaml`` (loadable by every node after paper.yaml), ``fit.png`` and ``fit.md``.
+
+    belt_excite [--set paper|wrist_belt] [--duration 10] [--alpha-std 0] [--alpha-dot-std 0]
+                [--out out/excite] [--no-identify] ...
+"""
+
+import argparse
+from dataclasses import dataclass
+from dataclasses import fields
+import os
+import random
+import sys
+import time
+
+from belt_core import topics
+from belt_core.excitation import ExcitationController
+from belt_core.excitation import ExcitationParams
+
+EXIT_FAILED = 1
+
+# Per parameter set: the parameter files, the free-decay start, the schedule, the command rate,
+# the load gain b_load (for the YAML; not identifiable) and u_max.
+SETS = {
+    'paper': {
+        'files': ('paper.yaml',), 'alpha0': 1.0, 'rate_hz': 100.0, 'b_load': 1.0,
+        'excite': {'amplitude': 4.0, 'f_min': 0.1, 'f_max': 3.0, 'tones': 20}},
+    'wrist_belt': {
+        # 0.05 rad = 5 mm belt stretch: where k' and k add 5 % each (model.md 6.2); a torque
+        # of 5 N*m alone twists the belt by 2.6 mrad only, too little to see them.
+        'files': ('paper.yaml', 'wrist_belt.yaml'), 'alpha0': 0.05, 'rate_hz': 1000.0,
+        'b_load': 10.0, 'excite': {'amplitude': 4.0, 'f_min': 5.0, 'f_max': 150.0,
+                                   'tones': 30}},
+}
+
+
+# --------------------------------------------------------------------------- the node
+
+@dataclass(frozen=True)
+class ExciteConfig:
+    """What belt_excite runs with."""
+
+    plant: object  # PlantParams (u_max bounds the torque)
+    excitation: ExcitationParams
+    pace: float  # stamp seconds per wall second at most (0: as fast as the plant goes)
+
+
+def excite_specs():
+    """Parameters of the node: the model (for u_max) and every ExcitationParams field."""
+    from belt_ros.params import model_specs
+    from belt_ros.params import spec_from_field
+    q = ExcitationParams()
+    text = {
+        'signal': ('Excitation signal: multisine (Schroeder phases) or chirp (linear).', None,
+                   None),
+        'amplitude': ('Peak torque of the excitation, N*m.', 0.0, None),
+        'f_min': ('Lowest tone / chirp start, Hz.', 0.0, None),
+        'f_max': ('Highest tone / chirp end, Hz (<= 1/(2 ts)).', 0.0, None),
+        'tones': ('Multisine: number of tones over [f_min, f_max].', 1, 1000),
+        'decay_time': ('Zero input at the start (free decay), s.', 0.0, None),
+        'excite_time': ('Length of the excitation phase, s.', 0.0, None),
+        'ts': ('Command period (control instants), s.', 0.0, None),
+    }
+    from belt_ros.params import ParamSpec
+    specs = model_specs()
+    for f in fields(ExcitationParams):
+        desc, low, high = text[f.name]
+        specs.append(spec_from_field(q, f.name, desc, low, high, read_only=True))
+    specs.append(ParamSpec('pace', 0.0, 'Hold each command until the wall clock since the '
+                           'first state reaches stamp/pace (a lockstep plant then runs at pace '
+                           'x real time, which a recorder can follow); 0.0: no pacing.', 0.0,
+                           1000.0, read_only=True))
+    return specs
+
+
+def build_excite_config(values):
+    """ExciteConfig from a parameter dict (raises ParameterError naming the field)."""
+    from belt_ros.params import build_plant_params
+    plant = build_plant_params(values)
+    exc = ExcitationParams(**{f.name: values[f.name] for f in fields(ExcitationParams)})
+    from belt_core.params import check_nonnegative
+    return ExciteConfig(plant=plant, excitation=exc,
+                        pace=check_nonnegative('pace', values['pace']))
+
+
+def make_node_class():
+    """The rclpy node class (built lazily: this module's driver part needs no rclpy)."""
+    from belt_ros import qos
+    from belt_ros.params import ParameterBridge
+    from geometry_msgs.msg import WrenchStamped
+    from rclpy.node import Node
+    from sensor_msgs.msg import JointState
+
+    class ExcitationNode(Node):
+        """belt_excite: the schedule published as the 'excite' command source."""
+
+        def __init__(self, **kwargs):
+            super().__init__(topics.EXCITE_NODE, **kwargs)
+            self.bridge = ParameterBridge(self, excite_specs(), build_excite_config)
+            cfg = self.bridge.config
+            self.ctrl = ExcitationController(cfg.plant, cfg.excitation)
+            self.period_ns = int(round(cfg.excitation.ts * 1e9))
+            self.t0_ns = None
+            self.t0_wall = None
+            self.pace = cfg.pace
+            self.pending = None  # (due monotonic s, message) held back by pacing
+            self.sent = 0
+            self.rejected = 0
+            self.last_u = 0.0
+            self.pub = self.create_publisher(
+                WrenchStamped, topics.torque_cmd(topics.EXCITATION),
+                qos.copy_of(qos.COMMAND_QOS), qos_overriding_options=qos.publisher_options())
+            self.sub = self.create_subscription(JointState, topics.JOINT_STATE, self._on_state,
+                                                qos.STATE_QOS)
+            if self.pace > 0.0:
+                self.timer = self.create_timer(0.001, self._flush)
+            q = cfg.excitation
+            self.get_logger().info(
+                f'belt_excite: {q.signal} |u| <= {q.amplitude:g} N*m over {q.f_min:g}-'
+                f'{q.f_max:g} Hz, free decay {q.decay_time:g} s, excitation {q.excite_time:g} s,'
+                f' ts {q.ts * 1e3:g} ms, u_max {cfg.plant.u_max:g} N*m')
+
+        def _on_state(self, msg):
+            ns = int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
+            if self.t0_ns is None:
+                self.t0_ns = ns
+                self.t0_wall = time.monotonic()
+            rel = ns - self.t0_ns
+            if rel < 0:
+                self.rejected += 1
+                self.get_logger().warn(
+                    f'state stamped {rel * 1e-9:.3f} s before the first one ignored '
+                    f'({self.rejected} so far)', throttle_duration_sec=1.0)
+                return
+            if rel % self.period_ns:
+                return  # not a control instant
+            res = self.ctrl.compute(rel * 1e-9, None, self.last_u)
+            self.last_u = res.u
+            out = WrenchStamped()
+            out.header.stamp = msg.header.stamp
+            out.header.frame_id = topics.JOINT_NAME
+            out.wrench.torque.z = float(res.u)
+            if self.pace > 0.0:
+                self.pending = (self.t0_wall + rel * 1e-9 / self.pace, out)
+                self._flush()
+                return
+            self.pub.publish(out)
+            self.sent += 1
+
+        def _flush(self):
+            if self.pending is not None and time.monotonic() >= self.pending[0]:
+                self.pub.publish(self.pending[1])
+                self.pending = None
+                self.sent += 1
+
+    return ExcitationNode
+
+
+def node_main(args=None):
+    """Entry point of belt_excitation (the node)."""
+    from belt_ros.runtime import run_nodes
+
+    def build():
+        return [make_node_class()()], 'single_threaded'
+    return run_nodes(topics.EXCITE_NODE, build, args)
+
+
+# --------------------------------------------------------------------------- the experiment
+
+def parse_args(argv):
+    ap = argparse.ArgumentParser(prog='belt_excite', description=(
+        'Excite the simulated joint with a designed input, record it and identify the model.'))
+    ap.add_argument('--set', choices=tuple(SETS), default='paper',
+                    help='parameter set of the plant (config/<set>.yaml)')
+    ap.add_argument('--params-file', action='append', default=None,
+                    help="plant parameter YAML(s) instead of the set's (repeatable)")
+    ap.add_argument('--duration', type=float, default=10.0, help='run length, s (default 10)')
+    ap.add_argument('--alpha0', type=float, default=None,
+                    help='initial twist of the free decay, rad (default per set)')
+    ap.add_argument('--signal', choices=('multisine', 'chirp'), default='multisine')
+    ap.add_argument('--amplitude', type=float, default=None, help='peak torque, N*m')
+    ap.add_argument('--f-min', type=float, default=None, help='Hz')
+    ap.add_argument('--f-max', type=float, default=None, help='Hz')
+    ap.add_argument('--tones', type=int, default=None)
+    ap.add_argument('--rate-hz', type=float, default=None,
+                    help='command rate (control instants of the lockstep plant), Hz')
+    ap.add_argument('--alpha-std', type=float, default=0.0,
+                    help='plant measurement noise on alpha, rad')
+    ap.add_argument('--alpha-dot-std', type=float, default=0.0,
+                    help='plant measurement noise on alpha_dot, rad/s')
+    ap.add_argument('--noise-seed', type=int, default=0)
+    ap.add_argument('--pace', type=float, default=1.0,
+                    help='simulated s per wall s at most (default 1: the recorder keeps every '
+                         'tick; 0: as fast as the lockstep goes)')
+    ap.add_argument('--out', default=os.path.join('out', 'excite'), help='output directory')
+    ap.add_argument('--domain-id', type=int, default=None, help='ROS_DOMAIN_ID (default random)')
+    ap.add_argument('--timeout', type=float, default=None,
+                    help='wall seconds allowed for the run (default 60 + 6 per simulated s)')
+    ap.add_argument('--no-identify', action='store_true', help='record only')
+    return ap.parse_args(argv)
+
+
+def schedule_of(args):
+    """(ExcitationParams, rate_hz) for the command line (raises ValueError if invalid)."""
+    s = SETS[args.set]
+    rate = args.rate_hz or s['rate_hz']
+    kw = dict(s['excite'])
+    for k in ('amplitude', 'f_min', 'f_max', 'tones'):
+        v = getattr(args, k)
+        if v is not None:
+            kw[k] = v
+    # 20 % free decay, 60 % excitation, 20 % free decay after it.
+    return ExcitationParams(signal=args.signal, decay_time=0.2 * args.duration,
+                            excite_time=0.6 * args.duration, ts=1.0 / rate, **kw), rate
+
+
+def overrides_yaml(args, exc, rate):
+    """A YAML loaded after the set's files: node-named sections win over theirs."""
+    import yaml
+    s = SETS[args.set]
+    alpha0 = s['alpha0'] if args.alpha0 is None else args.alpha0
+    plant = {
+        'lockstep': True, 'control_rate_hz': float(rate),
+        'lockstep_duration': float(args.duration), 'active_controller': topics.EXCITATION,
+        'initial_alpha': float(alpha0), 'initial_alpha_dot': 0.0,
+        'alpha_std': float(args.alpha_std), 'alpha_dot_std': float(args.alpha_dot_std),
+        'noise_seed': int(args.noise_seed),
+        # Lockstep publishes the ticks between two control instants in a burst: a deep
+        # publisher history keeps the recorder from missing any (it subscribes reliably).
+        'qos_overrides': {'/' + topics.JOINT_STATE: {'publisher': {
+            'history': 'keep_last', 'depth': 100}}},
+    }
+    excite = {k: (float(v) if isinstance(v, float) else v) for k, v in exc.as_dict().items()}
+    excite['pace'] = float(args.pace)
+    return yaml.safe_dump({topics.PLANT_NODE: {'ros__parameters': plant},
+                           topics.EXCITE_NODE: {'ros__parameters': excite}}, sort_keys=False)
+
+
+class _Watcher:
+    """The experiment's own rclpy node: is the recorder subscribed, how far has the plant run."""
+
+    def __init__(self, domain_id):
+        import rclpy
+        from rclpy.context import Context
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.node import Node
+        from belt_ros import qos
+        from sensor_msgs.msg import JointState
+        self.rclpy = rclpy
+        os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+        self.ctx = Context()
+        rclpy.init(context=self.ctx, domain_id=domain_id)
+        self.node = Node('belt_excite_watch', context=self.ctx)
+        self.executor = SingleThreadedExecutor(context=self.ctx)
+        self.executor.add_node(self.node)
+        self.last_stamp = -1.0
+        self.node.create_subscription(JointState, topics.JOINT_STATE, self._on_state,
+                                      qos.STATE_QOS)
+
+    def _on_state(self, msg):
+        self.last_stamp = max(self.last_stamp, msg.header.stamp.sec
+                              + 1e-9 * msg.header.stamp.nanosec)
+
+    def wait(self, predicate, children, timeout, what):
+        deadline = time.monotonic() + timeout
+        while not predicate():
+            dead = [c.name for c in children if not c.alive()]
+            if dead:
+                raise RuntimeError(f'{", ".join(dead)} exited while waiting for {what}')
+            if time.monotonic() > deadline:
+                raise RuntimeError(f'timed out after {timeout:.0f} s waiting for {what}')
+            self.executor.spin_once(timeout_sec=0.05)
+
+    def recorder_subscribed(self):
+        return any(i.node_name == topics.RECORD_NODE for i in
+                   self.node.get_subscriptions_info_by_topic('/' + topics.JOINT_STATE))
+
+    def close(self):
+        self.executor.shutdown()
+        self.node.destroy_node()
+        self.rclpy.try_shutdown(context=self.ctx)
+
+
+def run_experiment(args, out_dir):
+    """Record the excited lockstep run; return the bag path (raises RuntimeError)."""
+    from belt_bringup.demo import config_dir
+    from belt_bringup.launcher import ros_environ
+    from belt_bringup.launcher import Supervisor
+    exc, rate = schedule_of(args)
+    files = args.params_file or [os.path.join(config_dir(), f) for f in SETS[args.set]['files']]
+    for path in files:
+        if not os.path.isfile(path):
+            raise FileNotFoundError(f'--params-file {path} does not exist')
+    over = os.path.join(out_dir, 'excite_params.yaml')
+    with open(over, 'w', encoding='utf-8') as f:
+        f.write(overrides_yaml(args, exc, rate))
+    domain_id = args.domain_id if args.domain_id is not None else random.randint(1, 100)
+    log_dir = os.path.join(out_dir, 'logs')
+    bag = os.path.join(out_dir, 'excite.mcap')
+    if os.path.exists(bag):
+        os.remove(bag)
+    ros_args = ['--ros-args']
+    for path in list(files) + [over]:
+        ros_args += ['--params-file', path]
+    sup = Supervisor(ros_environ(domain_id, log_dir), log_dir)
+    slow = max(1.0, 1.0 / args.pace) if args.pace > 0.0 else 1.0
+    timeout = args.timeout or 60.0 + 6.0 * args.duration * slow
+    print(f'belt_excite: domain {domain_id}, {exc.signal} {exc.f_min:g}-{exc.f_max:g} Hz '
+          f'|u| <= {exc.amplitude:g} N*m at {rate:g} Hz, {args.duration:g} s lockstep, '
+          f'parameters {" + ".join(os.path.basename(p) for p in files + [over])}', flush=True)
+    watch = None
+    t_start = time.monotonic()
+    try:
+        recorder = sup.start(['belt_record', '--ros-args', '-p', f'output:={bag}', '-p',
+                              f'topics:=["/{topics.JOINT_STATE}", "{topics.DIAGNOSTICS}"]'])
+        plant = sup.start(['belt_plant', *ros_args])
+        watch = _Watcher(domain_id)
+        watch.wait(watch.recorder_subscribed, [recorder, plant], 60.0,
+                   'the recorder to subscribe to the joint state')
+        # The lockstep plant waits for the first command: nothing is lost before this point.
+        node = sup.start(['belt_excitation', *ros_args])
+        children = [recorder, plant, node]
+        watch.wait(lambda: watch.last_stamp >= args.duration - 1e-9, children, timeout,
+                   f'the lockstep run to reach {args.duration:g} s')
+        settle = time.monotonic() + 0.5  # the recorder takes the last samples meanwhile
+        while time.monotonic() < settle:
+            watch.executor.spin_once(timeout_sec=0.05)
+    finally:
+        if watch is not None:
+            watch.close()
+        codes = sup.stop_all()
+    bad = {k: v for k, v in codes.items() if v != 0}
+    for name in bad:
+        print(f'belt_excite: {name} exited with {bad[name]}; log tail:\n'
+              + next(c for c in sup.procs if c.name == name).tail(), file=sys.stderr)
+    if bad:
+        raise RuntimeError(f'processes failed: {bad}')
+    print(f'belt_excite: recorded {bag} in {time.monotonic() - t_start:.1f} s (wall)',
+          flush=True)
+    return bag
+
+
+def main(argv=None):
+    """Entry point of belt_excite: 0 with the identified YAML written, 1 with one line why."""
+    args = parse_args(sys.argv[1:] if argv is None else argv)
+    out_dir = os.path.abspath(args.out)
+    try:
+        if not args.duration > 0.0:
+            raise ValueError(f'--duration {args.duration}: must be > 0')
+        schedule_of(args)  # validates the schedule before anything starts
+        os.makedirs(out_dir, exist_ok=True)
+        bag = run_experiment(args, out_dir)
+    except (ValueError, OSError, RuntimeError) as exc:
+        print(f'belt_excite: error: {exc}', file=sys.stderr)
+        return EXIT_FAILED
+    if args.no_identify:
+        return 0
+    from belt_analysis import identify
+    s = SETS[args.set]
+    return identify.main([bag, '--out', out_dir, '--b-load', repr(s['b_load'])])
+
+
+if __name__ == '__main__':
+    sys.exit(main())
