@@ -14,9 +14,10 @@ Grid keys (the Cartesian product of every ``--grid`` is run for every controller
   cell is empty and duplicate runs are dropped). The MPC's model always uses the plant's
   coefficients (so ``mu`` changes the plant and the MPC together, model.md 9.21).
 
-Presets (``--list`` prints them): ``paper-mu`` (the paper's Figs. 8-10: MPC over mu = 0.5, 2.5,
-6, paper and recommended presets, with time-series curves), ``ts``, ``horizon``, ``weights``,
-``smc-gains``. ``--grid`` options add to or replace a preset's keys.
+``--preset robustness`` runs the Monte-Carlo mismatch study of ``belt_analysis.robustness``
+(its own options). Presets (``--list`` prints them): ``paper-mu`` (the paper's Figs. 8-10:
+MPC over mu = 0.5, 2.5, 6, paper and recommended presets, with time-series curves), ``ts``,
+``horizon``, ``weights``, ``smc-gains``. ``--grid`` options add to or replace a preset's keys.
 
 Output in ``--out``: ``sweep.csv`` (one row per point: parameters then every
 ``metrics.Metrics`` field, then solver statistics and wall time), ``sweep.json`` (the spec),
@@ -81,6 +82,9 @@ PRESETS = {
         'controllers': 'smc:paper', 'grid': {'lambda_': '0.5,2,8', 'eta': '2,8,16'},
         'curves': False},
 }
+
+
+ROBUSTNESS = 'robustness'  # Monte-Carlo study with its own options (belt_analysis.robustness)
 
 
 class SweepError(ValueError):
@@ -378,13 +382,30 @@ def build_parser():
     return ap
 
 
+def _robustness_argv(argv):
+    """The other arguments when ``--preset robustness`` is given (its own study), else None."""
+    for i, a in enumerate(argv):
+        if a == '--preset' and i + 1 < len(argv) and argv[i + 1] == ROBUSTNESS:
+            return argv[:i] + argv[i + 2:]
+        if a == f'--preset={ROBUSTNESS}':
+            return argv[:i] + argv[i + 1:]
+    return None
+
+
 def main(argv=None):
     """Entry point of the belt_sweep console script."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    rest = _robustness_argv(argv)
+    if rest is not None:
+        from belt_analysis import robustness
+        return robustness.main(rest)
     args = build_parser().parse_args(argv)
     if args.list:
         for name, p in PRESETS.items():
             grid = ' '.join(f'--grid {k}={v}' for k, v in p['grid'].items())
             print(f'{name:10s} {p["doc"]}\n{"":10s} --controllers {p["controllers"]} {grid}')
+        print(f'{ROBUSTNESS:10s} Monte Carlo over plant-vs-model mismatch, delay, load step '
+              'and noise\n{"":10s} (its own options: belt_sweep --preset robustness --help)')
         return 0
     try:
         preset = PRESETS.get(args.preset, {})
