@@ -26,12 +26,14 @@ NODE_EXECUTABLES = (
     ('belt_smc_node', 'belt_smc', 'belt_smc'),
     ('belt_bag', 'belt_record', 'belt_record'),
     ('belt_control', 'belt_control', 'belt_control'),
+    ('belt_bringup', 'belt_excitation', 'belt_excite'),
 )
 # Every executable (tools and nodes): --help prints usage and exits 0, starting nothing.
 CLI_EXECUTABLES = (
     ('belt_analysis', 'belt_sim'),
     ('belt_analysis', 'belt_report'),
     ('belt_analysis', 'belt_sweep'),
+    ('belt_analysis', 'belt_identify'),
     ('belt_bag', 'belt_bag_eval'),
     ('belt_bringup', 'belt_demo'),
     ('belt_bringup', 'belt_faults'),
@@ -43,6 +45,8 @@ CLI_EXECUTABLES = (
     ('belt_smc_node', 'belt_smc'),
     ('belt_bag', 'belt_record'),
     ('belt_bag', 'belt_replay'),
+    ('belt_bringup', 'belt_excite'),
+    ('belt_bringup', 'belt_excitation'),
 )
 
 

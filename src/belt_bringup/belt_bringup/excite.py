@@ -171,13 +171,30 @@ def make_node_class():
     return ExcitationNode
 
 
+def node_usage():
+    """``--help`` text of belt_excitation (belt_ros.usage)."""
+    from belt_ros.params import model_specs
+    from belt_ros.usage import node_usage as usage_text
+    specs = excite_specs()
+    n_model = len(model_specs())
+    return usage_text(
+        'belt_excitation', f'belt_excitation (node {topics.EXCITE_NODE}): the designed '
+        "identification input, published as the plant's command source "
+        f'{topics.EXCITATION!r} (docs/identify.md).',
+        [('Model (read-only; u_max bounds the torque):', specs[:n_model]),
+         ('Schedule (read-only):', specs[n_model:])],
+        [f'subscribes {topics.JOINT_STATE} (sensor_msgs/msg/JointState: the stamps)',
+         f'publishes  {topics.torque_cmd(topics.EXCITATION)} (geometry_msgs/msg/WrenchStamped, '
+         'torque.z in N*m, stamped with the state it answers)'])
+
+
 def node_main(args=None):
     """Entry point of belt_excitation (the node)."""
     from belt_ros.runtime import run_nodes
 
     def build():
         return [make_node_class()()], 'single_threaded'
-    return run_nodes(topics.EXCITE_NODE, build, args)
+    return run_nodes(topics.EXCITE_NODE, build, args, usage=node_usage)
 
 
 # --------------------------------------------------------------------------- the experiment

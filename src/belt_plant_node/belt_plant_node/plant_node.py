@@ -458,7 +458,7 @@ def usage():
         [('Model (read-only):', specs[:n_model]), ('Node:', specs[n_model:])],
         [f'publishes  {topics.JOINT_STATE} (sensor_msgs/msg/JointState: position = alpha '
          'rad, velocity = alpha_dot rad/s, effort = applied torque N*m)',
-         f'subscribes {", ".join(topics.torque_cmd(c) for c in topics.CONTROLLERS)} '
+         f'subscribes {", ".join(topics.torque_cmd(c) for c in topics.COMMAND_SOURCES)} '
          '(geometry_msgs/msg/WrenchStamped, torque.z in N*m)',
          f'publishes  {topics.CLOCK} (rosgraph_msgs/msg/Clock; publish_clock or lockstep)',
          f'publishes  {topics.DIAGNOSTICS} (diagnostic_msgs/msg/DiagnosticArray)',
