@@ -91,3 +91,15 @@ def test_cli_through_belt_sweep(tmp_path, capsys):
     assert (out / 'box_iae.png').stat().st_size > 1000
     assert sweep.main(['--preset', 'robustness', '--controllers', 'mpc:nope']) == 2
     assert 'preset must be one of' in capsys.readouterr().err
+
+
+def test_delay_compensated_variants_plug_in():
+    """'+dc' wraps the preset in belt_core.delay.compensated, told the drawn delay."""
+    assert 'smc:tuned+dc' in rb.default_controllers(STUDY)
+    assert 'mpc:wrist_belt' not in rb.default_controllers(STUDY)  # made for the other set
+    d0 = rb.draw(TINY, 0, 0, 0.3, 0)  # no delay: the compensator is the controller itself
+    a, b = rb.run_one(('smc:tuned', TINY, d0)), rb.run_one(('smc:tuned+dc', TINY, d0))
+    assert a['iae'] == b['iae'] and a['tv_u'] == b['tv_u']
+    d3 = dict(d0, delay_ticks=3)
+    plain, comp = rb.run_one(('smc:tuned', TINY, d3)), rb.run_one(('smc:tuned+dc', TINY, d3))
+    assert not plain['error'] and not comp['error'] and plain['iae'] != comp['iae']

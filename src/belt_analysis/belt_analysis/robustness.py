@@ -47,6 +47,7 @@ METRIC_LABELS = {
     'peak_abs_u': 'peak |u| [N*m]', 'tv_u': 'TV(u) [N*m]',
     'constraint_excess': 'constraint excess', 'load_offset': 'offset after load [rad]'}
 COMPENSATED = '+dc'
+SET_PRESETS = ('wrist_belt',)  # presets designed for one parameter set only
 
 
 @dataclass(frozen=True)
@@ -71,20 +72,22 @@ SETS = {
     # model.md 7: the paper scenario (its 10 s judge the transient, as in the paper), then a
     # 1 N*m load at 10 s (static twist ~0.04 rad), 6 s more.
     'paper': StudySet('paper', (math.pi / 3.0, -2.0), 16.0, 10.0, 1.0, 0.01, (1e-3, 1e-2)),
-    # model.md 6.2: small twists, Ts = 1 ms (14 samples per period). No physical presets yet:
-    # the paper-tuned presets run at ts = 1 ms. 2 mrad start, judged over 1 s; 0.5 N*m load
-    # at 1 s (static twist 26 urad), 0.5 s more.
+    # model.md 6.2: small twists, Ts = 1 ms (14 samples per period): every preset runs at
+    # ts = 1 ms (the paper-tuned ones too). 2 mrad start, judged over 1 s; 0.5 N*m load at
+    # 1 s (static twist 26 urad), 0.5 s more.
     'wrist_belt': StudySet('wrist_belt', (2e-3, 0.0), 1.5, 1.0, 0.5, 0.001, (1e-5, 1e-3)),
 }
 
 
-def default_controllers():
-    """'open' and every kind:preset the factory knows (plus +dc variants when available)."""
+def default_controllers(study):
+    """'open' and every kind:preset the factory knows (plus +dc variants when available); a
+    preset made for another parameter set (``wrist_belt`` on the paper set) is left out."""
     from belt_core.controllers import CONTROLLER_KINDS
     from belt_core.controllers import presets
     out = ['open']
+    others = [n for n in SET_PRESETS if n != study.name]
     for kind in CONTROLLER_KINDS:
-        out += [f'{kind}:{p}' for p in presets(kind)]
+        out += [f'{kind}:{p}' for p in presets(kind) if p not in others]
     if _compensator() is not None:
         out += [c + COMPENSATED for c in out if c != 'open']
     return out
@@ -312,9 +315,9 @@ def main(argv=None):
             raise ValueError('--draws >= 1, --seed >= 0 and --max-delay >= 0 are required')
         if not 0.0 <= args.spread < 1.0:
             raise ValueError(f'--spread {args.spread}: must be in [0, 1)')
-        controllers = (parse_controllers(args.controllers) if args.controllers
-                       else default_controllers())
         study = SETS[args.set]
+        controllers = (parse_controllers(args.controllers) if args.controllers
+                       else default_controllers(study))
         out = os.path.join(args.out, study.name)
         os.makedirs(out, exist_ok=True)
         tasks = tasks_of(study, controllers, args.draws, args.seed, args.spread, args.max_delay)
