@@ -60,6 +60,9 @@ def test_live_swap_is_bumpless_and_both_controllers_publish(procs, probe, tmp_pa
     procs.start(['belt_control', '--ros-args', '--params-file', presets_file(tmp_path)])
     probe.wait_graph()
     probe.wait_commands(topics.CONTROLLERS)
+    # the excitation source belongs to belt_plant + belt_excite: refused here with a reason
+    res = probe.set_params(topics.PLANT_NODE, active_controller=topics.EXCITATION)
+    assert not res[0].successful and 'hosts no excitation' in res[0].reason
     for old, new in (('mpc', 'smc'), ('smc', 'mpc')):
         assert all(r.successful for r in probe.set_params(topics.PLANT_NODE,
                                                           active_controller=old))

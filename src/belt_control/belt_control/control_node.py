@@ -409,12 +409,24 @@ def _msg_time(ns):
     return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
 
 
+def build_hosted_plant_config(values):
+    """The plant node's config, less the sources this loop does not host (the excitation of
+    belt_excite runs against belt_plant only): rejected like any bad value."""
+    cfg = build_plant_config(values)
+    hosted = tuple(topics.CONTROLLERS) + (topics.OPEN_LOOP,)
+    if cfg.active_controller not in hosted:
+        raise ParameterError('active_controller', cfg.active_controller,
+                             'one of ' + ', '.join(hosted) + ' (belt_control hosts no '
+                             'excitation source; run belt_excite against belt_plant)')
+    return cfg
+
+
 class PlantHost(Node):
     """``belt_plant``'s parameters (the plant node's own table and validation), no loop."""
 
     def __init__(self, **kwargs):
         super().__init__(topics.PLANT_NODE, **kwargs)
-        self.bridge = ParameterBridge(self, plant_specs(), build_plant_config)
+        self.bridge = ParameterBridge(self, plant_specs(), build_hosted_plant_config)
 
 
 def build_nodes(**kwargs):
