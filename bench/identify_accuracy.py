@@ -16,7 +16,7 @@ import time
 import numpy as np
 
 BASE_NOISE = {'paper': (1e-3, 1e-2), 'wrist_belt': (1e-5, 1e-2)}
-CASES = [(10.0, 0.0), (10.0, 1.0), (10.0, 3.0), (10.0, 10.0), (2.5, 1.0), (5.0, 1.0)]
+CASES = [(10.0, 0.0), (10.0, 1.0), (10.0, 3.0), (10.0, 10.0), (3.0, 1.0), (5.0, 1.0)]
 
 
 def one(which, duration, k, seed):
@@ -50,14 +50,26 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     ap.add_argument('--set', choices=('paper', 'wrist_belt', 'both'), default='both')
     ap.add_argument('--seed', type=int, default=1)
+    ap.add_argument('--cases', default=None,
+                    help='DURATION:NOISE_FACTOR,... (default: the table of docs/identify.md)')
+    ap.add_argument('--no-header', action='store_true')
     args = ap.parse_args(argv)
+    cases = CASES if not args.cases else [tuple(float(v) for v in c.split(':'))
+                                          for c in args.cases.split(',')]
     sets = ('paper', 'wrist_belt') if args.set == 'both' else (args.set,)
-    print('| set | duration [s] | noise alpha / alpha_dot | worst error (coefficient) | '
-          'omega0_sq | mu | k2 | k3 | b | max abs(err)/ci95 | fit CPU [s] |')
-    print('|---|---|---|---|---|---|---|---|---|---|---|')
+    from belt_analysis.identify import IdentificationError
+    if not args.no_header:
+        print('| set | duration [s] | noise alpha / alpha_dot | worst error (coefficient) | '
+              'omega0_sq | mu | k2 | k3 | b | max abs(err)/ci95 | fit CPU [s] |')
+        print('|---|---|---|---|---|---|---|---|---|---|---|')
     for which in sets:
-        for duration, k in CASES:
-            noise, err, worst, z, cpu = one(which, duration, k, args.seed)
+        for duration, k in cases:
+            try:
+                noise, err, worst, z, cpu = one(which, duration, k, args.seed)
+            except IdentificationError as exc:
+                print(f'| {which} | {duration:g} | x{k:g} | refused: {exc} |' + ' |' * 7,
+                      flush=True)
+                continue
             cells = ' | '.join(f'{100 * err[n]:.2g} %' for n in
                                ('omega0_sq', 'mu', 'k2', 'k3', 'b'))
             print(f'| {which} | {duration:g} | {noise[0]:.2g} rad / {noise[1]:.2g} rad/s | '
