@@ -41,7 +41,7 @@ def test_excite_record_identify_and_load(ros_env, domain_id, procs, tmp_path):
                          os.path.join(CONFIG, 'paper.yaml'), '--params-file',
                          str(out / 'identified.yaml')])
     wait_for(lambda: 'belt_plant: plant_set=paper' in plant.output()[1], 60.0,
-             'the plant start-up line')
+             what='the plant start-up line')
     line = next(ln for ln in plant.output()[1].splitlines() if 'belt_plant: plant_set' in ln)
     assert f'omega0_sq={par["omega0_sq"]:g} 1/s^2' in line and f'k3={par["k3"]:g}' in line
     assert plant.stop() == 0
