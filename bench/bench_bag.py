@@ -4,8 +4,10 @@
 
 Publishes the demo's traffic from this process (1 kHz JointState, 2 x 100 Hz WrenchStamped,
 1 Hz DiagnosticArray) and 10x that, records it with belt_record (zstd and uncompressed), and
-replays the bag with belt_replay. Prints Markdown tables. Timings depend on the machine's load
-(shared 2-core machines: indicative only); no assertion is made.
+replays the bag with belt_replay. Prints Markdown tables. ``--executors`` instead records the
+demo x1 load (zstd) once per recorder executor and prints the CPU ratio events /
+single_threaded. Timings depend on the machine's load (shared 2-core machines: indicative
+only); no assertion is made.
 """
 
 import argparse
@@ -81,12 +83,13 @@ def publish(scale, seconds, env):
     return n, time.monotonic() - t0 - 1.0
 
 
-def run_record(scale, seconds, compression, tmp):
+def run_record(scale, seconds, compression, tmp, executor='events'):
     env = harness.ros_environ(harness.next_domain_id(), os.path.join(tmp, 'log'))
-    out = os.path.join(tmp, f'bag_{scale}_{compression}')
+    out = os.path.join(tmp, f'bag_{scale}_{compression}_{executor}')
     rec = subprocess.Popen(
         [os.path.join(harness.VENV_BIN, 'belt_record'), '--ros-args', '-p', f'output:={out}',
-         '-p', 'regex:=^/belt/|^/diagnostics$', '-p', f'compression:={compression}'],
+         '-p', 'regex:=^/belt/|^/diagnostics$', '-p', f'compression:={compression}',
+         '-p', f'executor:={executor}'],
         env=env, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
         start_new_session=True)
     time.sleep(1.5)
@@ -103,7 +106,8 @@ def run_record(scale, seconds, compression, tmp):
     size = sum(os.path.getsize(os.path.join(out, f)) for f in os.listdir(out))
     data = sum(len(m.data) for m in __import__('belt_mcap.bagio', fromlist=['x']).BagReader(
         out).messages())
-    return dict(scale=scale, compression=compression, sent=int(sent), recorded=recorded,
+    return dict(scale=scale, compression=compression, executor=executor, sent=int(sent),
+                recorded=recorded,
                 dropped=dropped, wall=wall, cpu=(cpu1 - cpu0) / wall, size=size, data=data,
                 out=out, env=env)
 
@@ -121,12 +125,24 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument('--seconds', type=float, default=10.0)
     ap.add_argument('--publish', type=int, default=0, help=argparse.SUPPRESS)
+    ap.add_argument('--executors', action='store_true',
+                    help='compare the recorder executors at the demo load')
     args = ap.parse_args()
     if args.publish:
         n, wall = publish(args.publish, args.seconds, os.environ)
         print(n, wall)
         return
     tmp = tempfile.mkdtemp(prefix='bench_bag_')
+    if args.executors:
+        runs = [run_record(1, args.seconds, 'zstd', tmp, ex)
+                for ex in ('single_threaded', 'events')]
+        print('| recorder executor | published | recorded | dropped | recorder CPU (% of a '
+              'core) | CPU ratio |')
+        print('| --- | --- | --- | --- | --- | --- |')
+        for r in runs:
+            print(f'| {r["executor"]} | {r["sent"]} | {r["recorded"]} | {r["dropped"]} | '
+                  f'{100 * r["cpu"]:.0f} | {r["cpu"] / runs[0]["cpu"]:.2f} |')
+        return
     runs = [run_record(1, args.seconds, 'zstd', tmp), run_record(1, args.seconds, 'none', tmp),
             run_record(10, args.seconds, 'zstd', tmp)]
     print('| load | compression | published | recorded | dropped | msgs/s | MB/s (CDR) '

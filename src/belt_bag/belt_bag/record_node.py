@@ -7,6 +7,17 @@ callback only queues the bytes; a writer thread owns the :class:`belt_mcap.bagio
 finished (summary, indexes, metadata) and counts per topic are logged. SIGKILL: everything up to
 the last written chunk survives (at most ``chunk_duration`` s or ``chunk_size`` bytes lost).
 
+Executor: the EventsExecutor by default (``executor`` parameter), like the nodes. Its rclpy
+7.1 build cannot call a subscription callback that takes the message info (every message
+raises ``SystemError: null argument to internal routine`` in spin_once): that, not the late
+creation of the subscriptions, is why an earlier attempt recorded nothing. On it the callback
+takes the bytes only, so publication-sequence gaps are counted only on ``single_threaded``
+(DDS ``message_lost`` events and backlog drops are counted on both).
+
+A topic seen with several types (a stray publisher of another type) is re-checked at every
+graph poll: one of the project's topics is recorded with the type the project's nodes publish
+(``belt_mcap.baglog.EXPECTED_TYPES``), any other topic once a single type is left.
+
     belt_record --ros-args -p output:=bags/run1 -p topics:="['/belt/joint_state']"
 """
 
@@ -19,16 +30,22 @@ import time
 
 from belt_bag import cli
 from belt_mcap import bagio
+from belt_mcap.baglog import EXPECTED_TYPES
 from belt_core import topics as names
 from rcl_interfaces.msg import ParameterDescriptor
+from belt_ros.guard import GuardedNode
+from belt_ros.runtime import DEFAULT_EXECUTOR
+from belt_ros.runtime import EXECUTORS
 from belt_ros.runtime import EXIT_BAD_CONFIG
 from belt_ros.runtime import init_rclpy
+from belt_ros.runtime import make_executor
 from belt_ros.runtime import one_line
+from belt_ros.runtime import spin_executor
 from belt_ros.runtime import STARTUP_ERRORS
 import rclpy
+from rclpy._rclpy_pybind11 import RCLError
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.executors import ExternalShutdownException
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy
 from rclpy.qos import HistoryPolicy
@@ -54,6 +71,8 @@ PARAMS = {
     'split_duration': (0.0, 's per file before a new file starts (0 = no split)'),
     'queue_depth': (1000, 'KEEP_LAST depth of each subscription'),
     'max_backlog': (200000, 'messages queued for the writer before new ones are dropped'),
+    'executor': (DEFAULT_EXECUTOR, 'rclpy executor: events (rclpy.experimental.EventsExecutor) '
+                                   'or single_threaded (also counts publication-sequence gaps)'),
 }
 
 
@@ -115,7 +134,15 @@ class _Stats:
         self.single_pub = False
 
 
-class Recorder(Node):
+def pick_type(topic, types):
+    """The type to record ``topic`` with, or None while it is ambiguous."""
+    if len(types) == 1:
+        return types[0]
+    expected = EXPECTED_TYPES.get(topic)
+    return expected if expected in types else None
+
+
+class Recorder(GuardedNode, Node):
     """Subscribes to the selected topics and hands serialized messages to a writer thread."""
 
     def __init__(self, **kwargs):
@@ -124,7 +151,11 @@ class Recorder(Node):
             self.declare_parameter(name, default, ParameterDescriptor(
                 description=desc, read_only=True))
         p = {name: self.get_parameter(name).value for name in PARAMS}
+        if p['executor'] not in EXECUTORS:
+            raise bagio.BagError(f"parameter 'executor' = {p['executor']!r}: must be one of "
+                                 f'{", ".join(EXECUTORS)}')
         self.cfg = p
+        self._with_info = p['executor'] == 'single_threaded'
         self._wanted = {self._resolve(t) for t in p['topics'] if t}
         try:
             self._regex = re.compile(p['regex']) if p['regex'] else None
@@ -139,6 +170,7 @@ class Recorder(Node):
         self.stats = {}
         self._subs = {}
         self._skipped = set()
+        self._ambiguous = {}  # topic -> the type list last warned about
         self._queue = collections.deque()
         self._stop = threading.Event()
         self._error = None
@@ -150,6 +182,7 @@ class Recorder(Node):
         self._discover()
         self.create_timer(p['discovery_period'], self._discover)
         self.create_timer(0.2, self._check_writer)
+        self.guard_existing()
 
     def _check_writer(self):
         """A failed write (disk full, file gone) stops the recorder at once, loudly."""
@@ -182,11 +215,15 @@ class Recorder(Node):
             pubs = self.get_publishers_info_by_topic(topic)
             if not pubs:
                 continue  # subscribers only: wait until someone publishes
-            if len(types) != 1:
-                self.get_logger().warn(f'not recording {topic}: several types {types}')
-                self._skipped.add(topic)
+            msgtype = pick_type(topic, types)
+            if len(types) != 1 and self._ambiguous.get(topic) != types:
+                self._ambiguous[topic] = types
+                self.get_logger().warn(
+                    f'{topic} has several types {types}: ' + (
+                        f'recording {msgtype} (what the beltdrive nodes publish)' if msgtype
+                        else 'not recording it while they last (checked at every poll)'))
+            if msgtype is None:
                 continue
-            msgtype = types[0]
             try:
                 cls = message_class(msgtype)
             except (ImportError, AttributeError, bagio.BagError) as exc:
@@ -215,19 +252,25 @@ class Recorder(Node):
         clock = self.get_clock()
         limit = self.cfg['max_backlog']
 
-        def callback(data, info):
-            now = clock.now().nanoseconds
+        def callback(data):
+            if len(queue) >= limit:
+                stats.received += 1
+                stats.dropped += 1
+                return
             stats.received += 1
+            queue.append((topic, data, clock.now().nanoseconds))
+
+        if not self._with_info:
+            return callback
+
+        def callback_with_info(data, info):
             seq = info.get('publication_sequence_number') if stats.single_pub else None
             if seq:
                 if stats.last_seq is not None and seq > stats.last_seq + 1:
                     stats.gaps += seq - stats.last_seq - 1
                 stats.last_seq = seq
-            if len(queue) >= limit:
-                stats.dropped += 1
-                return
-            queue.append((topic, data, now))
-        return callback
+            callback(data)
+        return callback_with_info
 
     @staticmethod
     def _make_lost(stats):
@@ -308,12 +351,15 @@ def main(args=None):
         sys.stderr.write(f'belt_record: error: invalid parameters: {one_line(exc)}\n')
         rclpy.try_shutdown()
         return EXIT_BAD_CONFIG
-    executor = SingleThreadedExecutor()
+    executor = make_executor(node.cfg['executor'])
     executor.add_node(node)
     try:
-        executor.spin()
+        spin_executor(executor)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except RCLError:
+        if rclpy.ok():  # e.g. 'failed to initialize wait set' racing a SIGTERM: not an error
+            raise
     finally:
         # The summary is the result of the run; printed, because the context (and /rosout)
         # is already down when a signal stopped the spin.

@@ -28,6 +28,15 @@ loop of ``belt_core.simulate.simulate``, so a lockstep run reproduces it. Contro
 lockstep compute on the arrival of a state whose stamp is one of their control instants
 instead of on their timer. While waiting, the plant republishes the state every 0.1 s (wall)
 so a controller that starts late still gets it; sim time does not advance meanwhile.
+
+Hostile input (``belt_ros.guard``): every callback runs guarded. A command that does not
+deserialize, carries an invalid stamp or a non-finite torque, is stamped after the current
+sample (it cannot come from a state of this plant) or before the command already held, is
+dropped on arrival, counted on /diagnostics and logged (throttled); the held command stays. A
+swap to a controller that sent nothing for ``SWAP_FRESHNESS`` s (inactive, finalized, dead) is
+refused with the reason. ``use_sim_time`` is refused at start-up and live: the plant is the
+time source (``publish_clock``), it cannot follow one. Another publisher on the state topic (a
+second plant) is an ERROR on /diagnostics.
 """
 
 from dataclasses import dataclass
@@ -50,6 +59,8 @@ from belt_core.scenario import PAPER_X0
 from belt_core.scenario import ticks_per
 from belt_ros import diagnostics
 from belt_ros import qos
+from belt_ros.guard import GuardedNode
+from belt_ros.guard import Rejected
 from belt_ros.params import build_plant_params
 from belt_ros.params import check_choices
 from belt_ros.params import field_values
@@ -74,6 +85,12 @@ ACTIVE_CHOICES = tuple(topics.COMMAND_SOURCES) + (topics.OPEN_LOOP,)
 MAX_CATCH_UP = 50  # ticks stepped in one timer callback before the plant resyncs to wall time
 LOCKSTEP_BUDGET = 500  # ticks advanced per callback in lockstep before yielding the executor
 LOCKSTEP_REPUBLISH = 0.1  # s (wall), republish period of the awaited state in lockstep
+# A swap is refused to a controller whose newest command is older than this (plant time) or
+# absent: it is inactive, finalized or dead. Looser than command_timeout on purpose: a live
+# controller's command can be a few periods late on a loaded machine.
+SWAP_FRESHNESS = 1.0  # s
+SIM_TIME_REASON = ('use_sim_time must stay false on belt_plant: it is the time source '
+                   '(publish_clock / lockstep publish /clock), it cannot follow one')
 
 
 @dataclass(frozen=True)
@@ -193,11 +210,14 @@ class _Command:
     received: float  # monotonic s
 
 
-class PlantNode(Node):
+class PlantNode(GuardedNode, Node):
     """The plant simulator node."""
 
     def __init__(self, **kwargs):
         super().__init__(topics.PLANT_NODE, **kwargs)
+        if self.get_parameter('use_sim_time').value:
+            raise ParameterError('use_sim_time', True, 'false on belt_plant (it is the time '
+                                 'source: use publish_clock)')
         self.bridge = ParameterBridge(self, plant_specs(), build_config)
         self.cfg = self.bridge.config
         cfg = self.cfg
@@ -232,6 +252,9 @@ class PlantNode(Node):
         self.reset_srv = self.create_service(Trigger, topics.RESET_SERVICE, self._on_reset)
         self.stats = diagnostics.LoopStats(cfg.dt)
         self.diag_timer = self.create_timer(cfg.diagnostics_period, self._publish_diagnostics)
+        self.add_on_set_parameters_callback(self._check_swap)
+        self.reject_live_sim_time(SIM_TIME_REASON)
+        self.guard_existing()
 
         self.get_logger().info(
             f'belt_plant: {model_summary(cfg.plant, cfg.plant_set)}; rate {cfg.rate_hz:g} Hz, '
@@ -265,9 +288,23 @@ class PlantNode(Node):
     # -- inputs ---------------------------------------------------------------------------
 
     def _on_command(self, controller, msg):
-        stamp_ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
-        self.commands[controller] = _Command(stamp_ns, float(msg.wrench.torque.z),
-                                             time.monotonic())
+        stamp = msg.header.stamp
+        if stamp.sec < 0 or stamp.nanosec >= 1_000_000_000:
+            raise Rejected('bad_stamp', f'{controller} command stamp sec={stamp.sec} '
+                           f'nanosec={stamp.nanosec}')
+        stamp_ns = stamp.sec * 1_000_000_000 + stamp.nanosec
+        u = float(msg.wrench.torque.z)
+        if not math.isfinite(u):
+            raise Rejected('non_finite_command', f'{controller} command torque {u}')
+        now_ns = self.stamp_ns()
+        if stamp_ns > now_ns:
+            raise Rejected('future_command', f'{controller} command stamped '
+                           f'{(stamp_ns - now_ns) * 1e-9:.3f} s after the current sample')
+        held = self.commands[controller]
+        if held is not None and stamp_ns < held.stamp_ns:
+            raise Rejected('out_of_order_command', f'{controller} command stamped '
+                           f'{(held.stamp_ns - stamp_ns) * 1e-9:.3f} s before the one held')
+        self.commands[controller] = _Command(stamp_ns, u, time.monotonic())
         self.received[controller] += 1
         if self.cfg.lockstep and controller == self.active:
             self._lockstep_advance()
@@ -282,6 +319,24 @@ class PlantNode(Node):
         response.message = f'reset to alpha={x0[0]:g} rad, alpha_dot={x0[1]:g} rad/s'
         self.get_logger().info(response.message)
         return response
+
+    def _check_swap(self, params):
+        """Refuse a live swap to a controller that is not sending commands."""
+        from rcl_interfaces.msg import SetParametersResult
+        for p in params:
+            if p.name != 'active_controller' or p.value not in topics.CONTROLLERS \
+                    or p.value == self.active:
+                continue
+            cmd = self.commands[p.value]
+            age = None if cmd is None else (self.stamp_ns() - cmd.stamp_ns) * 1e-9
+            if age is None or age > SWAP_FRESHNESS:
+                why = ('no command received from it yet' if age is None else
+                       f'its newest command is {age:.2f} s old')
+                reason = (f'active_controller={p.value!r} refused: {why} (inactive, '
+                          f'finalized or not running?); {self.active} stays active')
+                self.guard.reject('swap_refused', reason)
+                return SetParametersResult(successful=False, reason=reason)
+        return SetParametersResult(successful=True)
 
     def _apply_pending(self):
         cfg = self.bridge.take()
@@ -313,13 +368,17 @@ class PlantNode(Node):
                        'non-finite command' if not math.isfinite(cmd.u) else
                        'command stamped in the future' if cmd.stamp_ns > stamp_ns else
                        f'command {(stamp_ns - cmd.stamp_ns) * 1e-9:.3f} s old')
-                self.get_logger().warn(
-                    f'watchdog: {why} from {self.active} (timeout '
-                    f'{self.cfg.command_timeout:g} s): applying safe torque {SAFE_TORQUE:g} N*m')
+                # Throttled: under load the watchdog can trip and clear many times a second;
+                # every trip is counted (watchdog_trips_total), one line per period is logged.
+                self.guard.log('watchdog_trip', 'warning',
+                               f'watchdog: {why} from {self.active} (timeout '
+                               f'{self.cfg.command_timeout:g} s): applying safe torque '
+                               f'{SAFE_TORQUE:g} N*m (trip {self.watchdog_trips})')
             return SAFE_TORQUE, 'safe'
         if self.watchdog_tripped:
             self.watchdog_tripped = False
-            self.get_logger().info(f'watchdog: commands from {self.active} are fresh again')
+            self.guard.log('watchdog_clear', 'info',
+                           f'watchdog: commands from {self.active} are fresh again')
         return cmd.u, self.active
 
     # -- real time ------------------------------------------------------------------------
@@ -416,7 +475,17 @@ class PlantNode(Node):
         cfg = self.cfg
         level = diagnostics.OK
         message = f'running, applying {self.source}'
-        if cfg.lockstep and self._waiting_since is not None:
+        rejected = self.guard.take_window()
+        publishers = self.other_publishers(topics.JOINT_STATE)
+        cmd_publishers = {c: self.other_publishers(topics.torque_cmd(c))
+                          for c in topics.CONTROLLERS}
+        if publishers > 1:
+            self.guard.log('duplicate_state', 'error',
+                           f'{publishers} publishers on {topics.JOINT_STATE}: another plant '
+                           '(same name?) or a stray publisher; controllers mix the streams')
+            level = diagnostics.ERROR
+            message = f'{publishers} publishers on {topics.JOINT_STATE} (expected this plant only)'
+        elif cfg.lockstep and self._waiting_since is not None:
             level = diagnostics.WARN
             message = (f'lockstep: waiting {time.monotonic() - self._waiting_since:.1f} s for '
                        f'the {self.active} command at t={self.sim.t:.3f} s')
@@ -424,6 +493,14 @@ class PlantNode(Node):
             level = diagnostics.ERROR
             message = (f'watchdog: no fresh command from {self.active}, applying safe '
                        f'torque {SAFE_TORQUE:g} N*m')
+        elif rejected:
+            level = diagnostics.WARN
+            message = f'running, applying {self.source}; rejected input ' + ', '.join(
+                f'{k} x{v}' for k, v in sorted(rejected.items()))
+        elif any(n > 1 for n in cmd_publishers.values()):
+            level = diagnostics.WARN
+            message = f'running, applying {self.source}; several publishers on a command ' \
+                f'topic: {cmd_publishers}'
         cmd = {f'commands_{c}': n for c, n in self.received.items()}
         values = dict(loop)
         values.update({
@@ -441,8 +518,11 @@ class PlantNode(Node):
             'damping': f'{cfg.plant.damping} (d={cfg.plant.d:+.0f})',
             'model': model_summary(cfg.plant, cfg.plant_set),
             'lockstep': cfg.lockstep,
+            'state_publishers': publishers,
         })
         values.update(cmd)
+        values.update({f'command_publishers_{c}': n for c, n in cmd_publishers.items()})
+        values.update(self.guard.values())
         st = diagnostics.status(f'{topics.PLANT_NODE}: loop', level, message, values,
                                 hardware_id=topics.JOINT_NAME)
         self.diag_pub.publish(diagnostics.array(self.get_clock().now().to_msg(), [st]))

@@ -13,7 +13,8 @@ Lifecycle (rclpy.lifecycle, demos lifecycle_py/talker.py):
   of each control period (stamp // ts) arrives, so a command never waits for a free-running
   tick; the timer then only acts when no state started a period for 1.5 periods.
 - deactivate: timer off, one SAFE_TORQUE command, publishers off.
-- cleanup / shutdown: destroy what configure made.
+- cleanup: destroy what configure made. shutdown: the same, after (from active) the safe
+  torque and a log line, as deactivate does.
 ``autostart`` (default true) configures and activates in ``main()`` so ``ros2 run`` works.
 
 Each tick: the latest state (JointState: alpha, alpha_dot, effort = the applied torque);
@@ -31,6 +32,14 @@ rewrites every tuning parameter to that preset's values (unless given in the sam
 Lockstep (``lockstep: true``, used with a lockstep plant and use_sim_time): no timer; the
 node computes when a state arrives whose stamp is one of its control instants (a multiple of
 1/rate_hz), once per stamp (a republished state gets the same command again).
+
+Hostile input (``belt_ros.guard``): every callback runs guarded. A state that does not
+deserialize, has no joint ``belt_torsion``, arrays whose lengths do not match the names, an
+invalid stamp, or (not in lockstep) a stamp more than ``state_timeout`` ahead of the node clock
+is rejected on arrival, counted on /diagnostics and logged (throttled); the previous state
+stays, so a stream of rejected states goes stale and gives the safe torque. A lifecycle
+transition that is not available from the present state is rejected the same way. More than
+one publisher on the state topic (a second plant) is an ERROR on /diagnostics.
 """
 
 from dataclasses import dataclass
@@ -54,6 +63,8 @@ from belt_core.params import PlantParams
 from belt_ros import diagnostics
 from belt_ros import qos
 from belt_ros import usage
+from belt_ros.guard import GuardedNode
+from belt_ros.guard import Rejected
 from belt_ros.params import build_plant_params
 from belt_ros.params import check_choices
 from belt_ros.params import field_values
@@ -134,7 +145,26 @@ def ros_value(value, spec):
     return value
 
 
-class ControllerNode(LifecycleNode):
+def parse_joint_state(msg):
+    """(stamp_ns, x, effort) of the ``belt_torsion`` joint; Rejected if malformed."""
+    names = list(msg.name)
+    if topics.JOINT_NAME not in names:
+        raise Rejected('malformed_state', f'no joint {topics.JOINT_NAME!r} in name '
+                       f'{names[:4]}{"..." if len(names) > 4 else ""}')
+    for field in ('position', 'velocity', 'effort'):
+        n = len(getattr(msg, field))
+        if n != len(names):
+            raise Rejected('malformed_state', f'{field} has {n} entries for {len(names)} '
+                           'joint names')
+    stamp = msg.header.stamp
+    if stamp.sec < 0 or stamp.nanosec >= 1_000_000_000:
+        raise Rejected('bad_stamp', f'stamp sec={stamp.sec} nanosec={stamp.nanosec}')
+    i = names.index(topics.JOINT_NAME)
+    x = np.array([msg.position[i], msg.velocity[i]], dtype=float)
+    return stamp.sec * 1_000_000_000 + stamp.nanosec, x, float(msg.effort[i])
+
+
+class ControllerNode(GuardedNode, LifecycleNode):
     """Lifecycle shell around one belt_core controller. Subclasses set the class attributes."""
 
     kind = ''  # 'mpc' | 'smc'
@@ -176,6 +206,28 @@ class ControllerNode(LifecycleNode):
         if self.bridge.problem:
             self.get_logger().error(f'invalid parameters: {self.bridge.problem} '
                                     '(configure will fail until fixed)')
+        self.reject_live_sim_time('use_sim_time is read-only at runtime: the state stamps and '
+                                  'the staleness check would mix two time bases; restart the '
+                                  'node with it')
+        change = self._service_change_state
+        change.callback = self._check_transition(change.callback)
+        self.guard_existing()
+
+    def _check_transition(self, handler):
+        """Reject a ChangeState whose transition is not available now (rclpy would raise)."""
+        def on_change_state(request, response):
+            t = request.transition
+            available = self._state_machine.available_transitions
+            if t.label:
+                ok = any(a[1] == t.label for a in available)
+            else:
+                ok = any(a[0] == t.id for a in available)
+            if not ok:
+                raise Rejected('invalid_transition', f'transition id={t.id} '
+                               f'label={t.label!r} is not available from '
+                               f'{self._state_machine.current_state[1]}')
+            return handler(request, response)
+        return on_change_state
 
     # -- parameters -----------------------------------------------------------------------
 
@@ -369,7 +421,17 @@ class ControllerNode(LifecycleNode):
         return TransitionCallbackReturn.SUCCESS
 
     def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        if self._active:  # shutdown from active: stop as deactivate does
+            self._stop_timer()
+            self._active = False
+            self._take_raw_state()
+            stamp = self.state.stamp_ns if self.state is not None else \
+                self.get_clock().now().nanoseconds
+            self._publish_command(stamp, SAFE_TORQUE)
+            self.get_logger().info(f'{self.kind} shutting down from active: sent safe torque '
+                                   f'{SAFE_TORQUE:g} N*m')
         self._destroy()
+        self.get_logger().info(f'{self.kind} finalized')
         return TransitionCallbackReturn.SUCCESS
 
     def _stop_timer(self):
@@ -395,13 +457,17 @@ class ControllerNode(LifecycleNode):
 
     def _on_state(self, msg):
         try:
-            i = list(msg.name).index(topics.JOINT_NAME) if msg.name else 0
-            x = np.array([msg.position[i], msg.velocity[i]], dtype=float)
-            effort = float(msg.effort[i])
-        except (ValueError, IndexError):
-            x = np.array([math.nan, math.nan])
-            effort = math.nan
-        stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+            stamp, x, effort = parse_joint_state(msg)
+            cfg = getattr(self, 'cfg', None)
+            if cfg is not None and not cfg.lockstep:
+                ahead = stamp - self.get_clock().now().nanoseconds
+                if ahead > cfg.state_timeout * 1e9:
+                    raise Rejected('future_stamp', f'state stamped {ahead * 1e-9:.3f} s '
+                                   f'ahead of the node clock (tolerance state_timeout = '
+                                   f'{cfg.state_timeout:g} s)')
+        except Rejected as r:  # the old state stays (and goes stale)
+            self.guard.reject(r.key, r.why)
+            return
         self.state = _State(stamp, x, effort, time.monotonic())
         if self._active and self.cfg.lockstep and stamp % self.period_ns == 0:
             if stamp == self._last_stamp and self._last_cmd is not None:
@@ -425,8 +491,15 @@ class ControllerNode(LifecycleNode):
 
     def _take_raw_state(self):
         data, self._raw_state = self._raw_state, None
-        if data is not None:
-            self._on_state(deserialize_message(data, JointState))
+        if data is None:
+            return
+        try:
+            msg = deserialize_message(data, JointState)
+        except Exception as exc:  # noqa: B902 - RMWError; the old state stays
+            self.guard.reject('malformed', f'{len(data)} bytes on {topics.JOINT_STATE} that '
+                              f'do not deserialize as JointState ({type(exc).__name__})')
+            return
+        self._on_state(msg)
 
     def _on_timer(self):
         if self.cfg.phase_locked:
@@ -471,7 +544,7 @@ class ControllerNode(LifecycleNode):
         if st is None:
             stamp, res, status = now_ns, None, STATUS_NO_STATE
             why = 'no state received yet'
-        elif not self.cfg.lockstep and (now_ns - st.stamp_ns) * 1e-9 > self.cfg.state_timeout:
+        elif not self.cfg.lockstep and abs(now_ns - st.stamp_ns) * 1e-9 > self.cfg.state_timeout:
             stamp, res, status = st.stamp_ns, None, STATUS_STALE_STATE
             why = (f'state is {(now_ns - st.stamp_ns) * 1e-9:.3f} s old (timeout '
                    f'{self.cfg.state_timeout:g} s)')
@@ -535,7 +608,15 @@ class ControllerNode(LifecycleNode):
         fallbacks = sum(total.get(s, 0) for s in (STATUS_FALLBACK_SHIFTED, STATUS_FALLBACK_SAFE))
         level = diagnostics.OK
         message = label
-        if self.bridge.problem:
+        rejected = self.guard.take_window()
+        publishers = self.other_publishers(topics.JOINT_STATE)
+        if publishers > 1:
+            self.guard.log('duplicate_state', 'error',
+                           f'{publishers} publishers on {topics.JOINT_STATE}: a second plant or '
+                           'a stray publisher; states from all of them are mixed')
+            level, message = diagnostics.ERROR, f'{label}: {publishers} publishers on ' \
+                f'{topics.JOINT_STATE} (expected one plant)'
+        elif self.bridge.problem:
             level, message = diagnostics.ERROR, f'{label}: invalid parameters: ' \
                 f'{self.bridge.problem}'
         elif self._active and (window.get(STATUS_NO_STATE) or window.get(STATUS_STALE_STATE)
@@ -544,6 +625,9 @@ class ControllerNode(LifecycleNode):
         elif self._active and (window.get(STATUS_FALLBACK_SHIFTED)
                                or window.get(STATUS_FALLBACK_SAFE)):
             level, message = diagnostics.WARN, f'{label}: solver fallbacks'
+        elif rejected:
+            level, message = diagnostics.WARN, f'{label}: rejected input ' + ', '.join(
+                f'{k} x{v}' for k, v in sorted(rejected.items()))
         values = dict(loop)
         values.update({
             'lifecycle_state': label,
@@ -553,7 +637,9 @@ class ControllerNode(LifecycleNode):
             'fallbacks_total': fallbacks,
             'safe_commands_total': self.safe_commands,
             'rebuilds_total': self.rebuilds,
+            'state_publishers': publishers,
         })
+        values.update(self.guard.values())
         values.update({f'status_{k}': v for k, v in window.items()})
         values.update({f'status_total_{k}': v for k, v in total.items()})
         if getattr(self, 'cfg', None) is not None:
