@@ -24,6 +24,7 @@ graph poll: one of the project's topics is recorded with the type the project's 
 import collections
 import importlib
 import re
+import signal
 import sys
 import threading
 import time
@@ -135,11 +136,15 @@ class _Stats:
 
 
 def pick_type(topic, types):
-    """The type to record ``topic`` with, or None while it is ambiguous."""
-    if len(types) == 1:
-        return types[0]
+    """The type to record ``topic`` with, or None (not yet: ambiguous or foreign).
+
+    A topic of the beltdrive graph is recorded only with the type its nodes publish, whatever
+    else appears on it; any other topic once it has a single type.
+    """
     expected = EXPECTED_TYPES.get(topic)
-    return expected if expected in types else None
+    if expected is not None:
+        return expected if expected in types else None
+    return types[0] if len(types) == 1 else None
 
 
 class Recorder(GuardedNode, Node):
@@ -216,12 +221,15 @@ class Recorder(GuardedNode, Node):
             if not pubs:
                 continue  # subscribers only: wait until someone publishes
             msgtype = pick_type(topic, types)
-            if len(types) != 1 and self._ambiguous.get(topic) != types:
+            if (len(types) != 1 or msgtype is None) and self._ambiguous.get(topic) != types:
                 self._ambiguous[topic] = types
                 self.get_logger().warn(
-                    f'{topic} has several types {types}: ' + (
+                    f'{topic} has type(s) {types}: ' + (
                         f'recording {msgtype} (what the beltdrive nodes publish)' if msgtype
-                        else 'not recording it while they last (checked at every poll)'))
+                        else 'not recording it until it has '
+                        + (f'{EXPECTED_TYPES[topic]} (what the beltdrive nodes publish)'
+                           if topic in EXPECTED_TYPES else 'a single type')
+                        + ' (checked at every poll)'))
             if msgtype is None:
                 continue
             try:
@@ -361,6 +369,10 @@ def main(args=None):
         if rclpy.ok():  # e.g. 'failed to initialize wait set' racing a SIGTERM: not an error
             raise
     finally:
+        # A second SIGINT/SIGTERM (a supervisor's or an impatient user's) must not cut the
+        # bag short while it is being finished; SIGKILL still ends it (docs/bags.md).
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
         # The summary is the result of the run; printed, because the context (and /rosout)
         # is already down when a signal stopped the spin.
         lines = node.finish()

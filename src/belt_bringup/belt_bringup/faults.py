@@ -32,6 +32,7 @@ import time
 from belt_bringup.launcher import ros_environ
 from belt_bringup.launcher import Supervisor
 from belt_bringup.probe import Probe
+from belt_core import topics
 from belt_core.mpc_params import MpcParams
 
 SAFE_TORQUE = 0.0  # N*m, belt_core.controller.SAFE_TORQUE (kept here: no rclpy at import)
@@ -261,8 +262,8 @@ def case_controller_slowed(env, bursts=5, stop_s=0.15, run_s=0.35):
     r = Result(f'active controller slowed past its deadline ({bursts} SIGSTOP bursts of '
                f'{stop_s * 1e3:.0f} ms every {(stop_s + run_s) * 1e3:.0f} ms)',
                'each late stretch: safe torque within command_timeout; control back after '
-               'each; every trip counted on /diagnostics')
-    _, ctrl = start_loop(env.procs)
+               'each; every trip counted on /diagnostics, the log throttled')
+    plant, ctrl = start_loop(env.procs)
     p.wait_commands(['smc'])
     p.spin_until(lambda: PLANT_LOOP in p.diag, 10.0, 'plant diagnostics')
     trips0 = int(p.diag_value(PLANT_LOOP, 'watchdog_trips_total', 0))
@@ -290,12 +291,16 @@ def case_controller_slowed(env, bursts=5, stop_s=0.15, run_s=0.35):
     r.check('every burst detected', len(detects) == bursts)
     r.check('control back after every burst', len(recovers) == bursts)
     r.check(f'>= {bursts} watchdog trips counted', trips >= bursts)
+    # belt_ros.guard.LOG_PERIOD = 2 s: at most one trip and one clear line per 2 s (+ the first).
+    lines = _lines(plant, 'watchdog:')
+    bound = 2 * (int((time.time() - t_begin) / 2.0) + 2)
+    r.check(f'watchdog log throttled (<= {bound} lines)', len(lines) <= bound)
     r.check('controller alive', ctrl.alive())
     miss, n = missing_ticks([s[0] for s in p.states if s[4] >= t_begin])
     r.check('plant kept publishing (> 500 Hz)', state_rate(p, t_begin, time.time()) > 500.0)
     r.happened = (f'{len(detects)}/{bursts} bursts went to safe torque (worst '
                   f'{_ms(r.detect_s)}), control back after each (worst {_ms(r.recover_s)}); '
-                  f'{trips} watchdog trips on /diagnostics')
+                  f'{trips} watchdog trips on /diagnostics, {len(lines)} watchdog log lines')
     r.lost = f'states: {miss} of {n}'
     return [r]
 
@@ -347,9 +352,27 @@ STATE_PHASES = (
     ('inf_velocity', '+Inf alpha_dot', (0.1, math.inf, 0.0)),
     ('out_of_range', 'alpha = 1e7 rad (beyond the 1e6 plausibility limit)', (1e7, 0.0, 0.0)),
     ('nan_effort', 'NaN effort (applied torque)', (0.1, 0.0, math.nan)),
-    ('empty', 'empty position/velocity/effort arrays', 'empty'),
     ('stopped', 'state stream stopped', 'stop'),
+    # Rejected on arrival (counted as rejected_<key> on /diagnostics); the old state stays and
+    # goes stale, so the answer is the safe torque with stale_state.
+    ('empty', 'empty name/position/velocity/effort arrays', 'empty'),
+    ('mismatch', 'array lengths not matching the names (1 name, 2 positions, no effort)',
+     'mismatch'),
+    ('other_joint', "a well-formed state of another joint (no 'belt_torsion')", 'other_joint'),
+    ('future', 'stamped 1 s ahead of the clock', 'future'),
 )
+REJECTED_PHASES = {'empty': 'malformed_state', 'mismatch': 'malformed_state',
+                   'other_joint': 'malformed_state', 'future': 'future_stamp'}
+
+
+def _diag_int(probe, name, key, before=None, after=None):
+    """``key`` of status ``name`` in the newest diag before ``before`` / oldest after ``after``."""
+    rows = [d for d in probe.diag_log if d[1] == name and key in d[4]]
+    if before is not None:
+        rows = [d for d in rows if d[0] <= before][-1:]
+    if after is not None:
+        rows = [d for d in rows if d[0] >= after][:1]
+    return int(rows[0][4][key]) if rows else 0
 
 
 def case_bad_state(env, phase_s=0.6, good_s=0.4, rate_hz=200.0):
@@ -368,8 +391,11 @@ def case_bad_state(env, phase_s=0.6, good_s=0.4, rate_hz=200.0):
         while time.monotonic() < end:
             if values != 'stop':
                 stamp = p.now_ns()
-                if values == 'empty':
-                    p.publish_state(stamp, 0, 0, 0, empty=True)
+                if values == 'future':
+                    stamp += 1_000_000_000
+                    p.publish_state(stamp, *good)
+                elif isinstance(values, str):
+                    p.publish_state(stamp, *good, shape=values)
                 else:
                     p.publish_state(stamp, *values)
                 stamps.append(stamp)
@@ -394,9 +420,13 @@ def case_bad_state(env, phase_s=0.6, good_s=0.4, rate_hz=200.0):
         if phase is None or phase == 'final_good':
             continue
         desc = next(d for n, d, _ in STATE_PHASES if n == phase)
-        want = 'stale_state' if values == 'stop' else 'invalid_state'
+        goes_stale = values == 'stop' or phase in REJECTED_PHASES
+        want = 'stale_state' if goes_stale else 'invalid_state'
+        key = REJECTED_PHASES.get(phase)
         r = Result(f'state: {desc} (test publisher instead of the plant)',
-                   f'both controllers publish SAFE_TORQUE with status {want}, never a '
+                   (f'rejected on arrival, counted as rejected_{key} on /diagnostics; the old '
+                    'state goes stale: ' if key else '')
+                   + f'both controllers publish SAFE_TORQUE with status {want}, never a '
                    'non-finite command; normal again when good states return')
         after = marks[i + 1]
         detects, recovers, notes = [], [], []
@@ -407,15 +437,23 @@ def case_bad_state(env, phase_s=0.6, good_s=0.4, rate_hz=200.0):
             if first is not None:
                 detects.append(first[4] - wall0)
             # commands for the bad stamps (or after the stream stopped): all safe and finite
-            if values == 'stop':
+            if goes_stale:
                 last = max(marks[i - 1][4]) if marks[i - 1][4] else 0
                 unsafe = [x for x in all_cmds[c] if x[0] == last and
                           wall0 + 0.15 < x[2] <= wall1 and x[1] != SAFE_TORQUE]
             else:
                 unsafe = [x for x in all_cmds[c] if x[0] in stamps and x[1] != SAFE_TORQUE]
             nonfinite = [x for x in all_cmds[c] if not math.isfinite(x[1])]
-            n_bad_cmds = sum(1 for x in all_cmds[c] if x[0] in stamps) if values != 'stop' \
+            n_bad_cmds = sum(1 for x in all_cmds[c] if x[0] in stamps) if not goes_stale \
                 else len(bad)
+            if key:
+                name = f'belt_{c}: control loop'
+                grew = (_diag_int(p, name, f'rejected_{key}_total', after=wall1)
+                        - _diag_int(p, name, f'rejected_{key}_total', before=wall0))
+                r.check(f'{c}: rejected_{key}_total grew on /diagnostics', grew > 0)
+                r.check(f'{c}: no command computed from a rejected state',
+                        not any(x[0] in stamps for x in all_cmds[c]))
+                notes.append(f'{c}: rejected_{key} +{grew}')
             r.check(f'{c}: status {want} seen', first is not None)
             r.check(f'{c}: only SAFE_TORQUE for the bad input', not unsafe)
             r.check(f'{c}: no non-finite command', not nonfinite)
@@ -425,7 +463,7 @@ def case_bad_state(env, phase_s=0.6, good_s=0.4, rate_hz=200.0):
             if ok_back is not None:
                 recovers.append(ok_back[4] - after[2])
             notes.append(f'{c}: {len(bad)} x {want}' + (f', {n_bad_cmds} safe commands'
-                                                        if values != 'stop' else ''))
+                                                        if not goes_stale else ''))
         diag_err = [d for d in p.diag_log if wall0 <= d[0] <= wall1 + 1.2
                     and d[1].endswith('control loop') and d[2] == 2]
         r.details['diag_errors'] = len(diag_err)
@@ -822,9 +860,27 @@ def case_recorder_faults(env, run_s=3.0):
 # Cases: bad bags
 
 
+def write_state_bag(path, n=3000, chunk_size=4096):
+    """A valid bag of ``n`` JointState samples at 1 kHz (CDR written by hand, no rclpy)."""
+    from belt_mcap import bagio
+    w = bagio.BagWriter(path, chunk_size=chunk_size)
+    w.add_topic('/belt/joint_state', 'sensor_msgs/msg/JointState')
+    # JointState CDR: header(stamp, frame_id '') name[1] position[1] velocity[1] effort[1]
+    for i in range(n):
+        sec, nsec = divmod(i * PLANT_DT_NS, 10**9)
+        cdr = (b'\x00\x01\x00\x00' + struct.pack('<iI', sec, nsec) + struct.pack('<I', 1)
+               + b'\x00' + b'\x00' * 3 + struct.pack('<I', 1) + struct.pack('<I', 13)
+               + b'belt_torsion\x00' + b'\x00' * 3 + struct.pack('<I', 1)
+               + struct.pack('<d', 0.1) + struct.pack('<I', 1) + b'\x00' * 4
+               + struct.pack('<d', 0.0) + struct.pack('<I', 1) + b'\x00' * 4
+               + struct.pack('<d', 0.0))
+        w.write('/belt/joint_state', cdr, i * PLANT_DT_NS + 10**9)
+    w.close()
+    return path
+
+
 def make_bad_bags(tmp):
     """{name: (path, description)} of malformed, truncated and foreign bags."""
-    from belt_mcap import bagio
     os.makedirs(tmp, exist_ok=True)
     bags = {}
 
@@ -835,20 +891,7 @@ def make_bad_bags(tmp):
         bags[name] = (path, desc)
 
     # A good bag with several chunks, the base of the corrupt variants.
-    good = os.path.join(tmp, 'good.mcap')
-    w = bagio.BagWriter(good, chunk_size=4096)
-    w.add_topic('/belt/joint_state', 'sensor_msgs/msg/JointState')
-    # JointState CDR: header(stamp, frame_id '') name[1] position[1] velocity[1] effort[1]
-    for i in range(3000):
-        sec, nsec = divmod(i * PLANT_DT_NS, 10**9)
-        cdr = (b'\x00\x01\x00\x00' + struct.pack('<iI', sec, nsec) + struct.pack('<I', 1)
-               + b'\x00' + b'\x00' * 3 + struct.pack('<I', 1) + struct.pack('<I', 13)
-               + b'belt_torsion\x00' + b'\x00' * 3 + struct.pack('<I', 1)
-               + struct.pack('<d', 0.1) + struct.pack('<I', 1) + b'\x00' * 4
-               + struct.pack('<d', 0.0) + struct.pack('<I', 1) + b'\x00' * 4
-               + struct.pack('<d', 0.0))
-        w.write('/belt/joint_state', cdr, i * PLANT_DT_NS + 10**9)
-    w.close()
+    good = write_state_bag(os.path.join(tmp, 'good.mcap'))
     data = open(good, 'rb').read()
     put('empty', 'zero-length file', b'')
     put('header_only', 'MCAP magic and a cut header', data[:20])
@@ -946,6 +989,729 @@ def exit_times(procs, timeout):
 
 
 # ---------------------------------------------------------------------------------------------
+# Cases: hostile input and clean shutdown (every callback guarded: belt_ros.guard)
+
+
+def _loop_name(node):
+    return PLANT_LOOP if node == 'belt_plant' else f'{node}: control loop'
+
+
+def _counter(p, node, key):
+    return int(p.diag_value(_loop_name(node), key, 0) or 0)
+
+
+def _next_diag(p, node, timeout=5.0):
+    """Serve callbacks until ``node`` published /diagnostics again; its newest values."""
+    name = _loop_name(node)
+    n0 = sum(1 for d in p.diag_log if d[1] == name)
+    p.spin_until(lambda: sum(1 for d in p.diag_log if d[1] == name) > n0, timeout,
+                 f'{name} diagnostics')
+    return p.diag[name]
+
+
+def _cdr(msg):
+    from rclpy.serialization import serialize_message
+    return serialize_message(msg)
+
+
+def _lines(child, *words):
+    out, err = child.output()
+    return [ln for ln in (err + out).splitlines() if all(w in ln for w in words)]
+
+
+def case_malformed_bytes(env, seconds=1.5, composed=False):
+    """Bytes that do not deserialize on the state and command topics (issue item 1)."""
+    from geometry_msgs.msg import WrenchStamped
+    from sensor_msgs.msg import JointState
+    p = env.probe
+    where = 'belt_composed (one process)' if composed else 'separate processes'
+    r = Result(f'malformed serialized bytes on belt/joint_state and both command topics '
+               f'({where})',
+               'every node alive; each controller counts rejected_malformed; the plant counts '
+               'the malformed commands; the loop keeps running')
+    if composed:
+        child = env.procs.start(['belt_composed', '--ros-args', '--params-file',
+                                 _composed_yaml(env.tmp)])
+        children = {n: child for n in ('belt_plant', 'belt_mpc', 'belt_smc')}
+    else:
+        plant, smc = start_loop(env.procs)
+        mpc = env.procs.start(['belt_mpc', '--ros-args', '-p', 'preset:=recommended'])
+        children = {'belt_plant': plant, 'belt_smc': smc, 'belt_mpc': mpc}
+    p.wait_commands(['smc', 'mpc'])
+    before = {n: int(_next_diag(p, n)[2].get('rejected_malformed_total', 0)) for n in children}
+    rng = random.Random(11)
+    bad = [b'\x00', b'\x00\x01\x00\x00', b'\x00\x01\x00\x00' + b'\xff' * 40,
+           _cdr(JointState(name=['belt_torsion'], position=[0.1]))[:-3]]
+    p.raw_publisher(topics.JOINT_STATE, JointState)
+    for c in ('mpc', 'smc'):
+        p.raw_publisher(topics.torque_cmd(c), WrenchStamped)
+    t0 = time.time()
+    sent = 0
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        data = rng.choice(bad)
+        p.publish_raw(topics.JOINT_STATE, JointState, data)
+        for c in ('mpc', 'smc'):
+            p.publish_raw(topics.torque_cmd(c), WrenchStamped, rng.choice(bad))
+        sent += 3
+        p.spin_for(0.005)
+    p.drop_raw_publishers()
+    t1 = time.time()
+    after = {n: int(_next_diag(p, n)[2].get('rejected_malformed_total', 0)) for n in children}
+    grown = {n: after[n] - before[n] for n in children}
+    for n, ch in children.items():
+        r.check(f'{n} alive', ch.alive())
+        r.check(f'{n}: rejected_malformed_total grew', grown[n] > 0)
+    r.check('the loop kept running (plant > 500 Hz, SMC commands applied)',
+            state_rate(p, t0, t1) > 500.0 and _controlled_after(p, 'smc', t1) is not None)
+    r.check('no non-finite torque applied',
+            all(math.isfinite(s[3]) for s in p.states if s[4] >= t0))
+    r.happened = (f'{sent} malformed messages in {seconds:g} s; rejected_malformed: '
+                  + ', '.join(f'{n} +{g}' for n, g in grown.items())
+                  + f'; plant {state_rate(p, t0, t1):.0f} Hz throughout, nodes alive')
+    r.lost = 'n/a (input fault)'
+    return [r]
+
+
+def _composed_yaml(tmp):
+    path = os.path.join(tmp, 'composed.yaml')
+    with open(path, 'w') as f:
+        f.write('belt_plant:\n  ros__parameters:\n    active_controller: smc\n'
+                'belt_smc:\n  ros__parameters:\n    preset: tuned\n'
+                'belt_mpc:\n  ros__parameters:\n    preset: recommended\n')
+    return path
+
+
+def _lifecycle(p, node, transition_id=0, label=''):
+    from lifecycle_msgs.msg import Transition
+    from lifecycle_msgs.srv import ChangeState
+    req = ChangeState.Request(transition=Transition(id=transition_id, label=label))
+    return p.call(ChangeState, f'/{node}/change_state', req).success
+
+
+def _lifecycle_state(p, node):
+    from lifecycle_msgs.srv import GetState
+    return p.call(GetState, f'/{node}/get_state', GetState.Request()).current_state.label
+
+
+def case_lifecycle(env):
+    """Invalid transition by id; shutdown from active; swaps to inactive/finalized controllers."""
+    from lifecycle_msgs.msg import Transition
+    p = env.probe
+    rows = []
+    plant, smc = start_loop(env.procs)
+    env.procs.start(['belt_mpc', '--ros-args', '-p', 'preset:=recommended'])
+    p.wait_commands(['smc', 'mpc'])
+
+    r = Result('ChangeState by id: TRANSITION_ACTIVATE to an active controller (issue item 2)',
+               'rejected (success false), counted as rejected_invalid_transition, node alive '
+               'and still active')
+    n0 = int(_next_diag(p, 'belt_smc')[2].get('rejected_invalid_transition_total', 0))
+    ok = _lifecycle(p, 'belt_smc', Transition.TRANSITION_ACTIVATE)
+    n1 = int(_next_diag(p, 'belt_smc')[2].get('rejected_invalid_transition_total', 0))
+    p.wait_commands(['smc'])
+    r.check('answered success=false', ok is False)
+    r.check('counted on /diagnostics', n1 - n0 == 1)
+    r.check('node alive and active', smc.alive() and _lifecycle_state(p, 'belt_smc') == 'active')
+    r.check('reason logged', bool(_lines(smc, 'invalid_transition')))
+    r.happened = (f'success={ok}; rejected_invalid_transition +{n1 - n0}; belt_smc '
+                  f'{_lifecycle_state(p, "belt_smc")}, commands continue')
+    r.lost = 'n/a'
+    rows.append(r)
+
+    r = Result('swap to an inactive, then a finalized controller (issue item 9)',
+               'refused with the reason (no fresh command from it), the active controller '
+               'stays in control')
+    assert _lifecycle(p, 'belt_mpc', label='deactivate')
+    p.spin_for(1.3)  # > SWAP_FRESHNESS (1 s): the inactive MPC's last command is stale
+    (res1,) = p.set_params('belt_plant', active_controller='mpc')
+    r_shutdown = Result('lifecycle shutdown of the active controller (issue item 9)',
+                        'safe torque sent and logged (as deactivate does); the plant goes safe '
+                        'by its watchdog; the node stays up finalized')
+    assert _lifecycle(p, 'belt_mpc', label='shutdown')
+    (res2,) = p.set_params('belt_plant', active_controller='mpc')
+    t = time.time()
+    p.spin_for(0.5)
+    r.check('swap to the inactive MPC refused', not res1.successful)
+    r.check('swap to the finalized MPC refused', not res2.successful)
+    r.check('reason names the stale commands', 'refused' in res1.reason
+            and 'refused' in res2.reason)
+    r.check('SMC still in control', _controlled_after(p, 'smc', t) is not None)
+    r.happened = f'refused: "{res1.reason}"; then "{res2.reason[:80]}"'
+    r.lost = 'n/a'
+    rows.append(r)
+
+    t_sd = time.time()
+    ok = _lifecycle(p, 'belt_smc', label='shutdown')
+    p.spin_for(0.5)
+    safe = [x for x in p.commands['smc'] if x[2] >= t_sd and x[1] == SAFE_TORQUE]
+    later = [x for x in p.commands['smc'] if x[2] > t_sd + 0.2]
+    r_shutdown.check('transition succeeded', ok)
+    r_shutdown.check('one safe-torque command sent', len(safe) >= 1)
+    r_shutdown.check('no command after it', not later)
+    r_shutdown.check('logged', bool(_lines(smc, 'shutting down from active')))
+    r_shutdown.check('node alive (finalized)', smc.alive()
+                     and _lifecycle_state(p, 'belt_smc') == 'finalized')
+    p.spin_until(lambda: p.diag_value(PLANT_LOOP, 'watchdog_tripped') == 'True', 5.0,
+                 'plant watchdog')
+    r_shutdown.check('the plant applies the safe torque', _safe_after(p, t_sd) is not None)
+    r_shutdown.happened = (f'{len(safe)} safe command(s) at shutdown, none after; '
+                           f'"{(_lines(smc, "shutting down from active") or [""])[0][-70:]}"')
+    r_shutdown.lost = 'n/a'
+    rows.append(r_shutdown)
+    return rows
+
+
+def case_future_command(env, offset_s=1.0, hold_s=1.6):
+    """One rogue command stamped +1 s while the active controller is hung (issue item 3)."""
+    from geometry_msgs.msg import WrenchStamped
+    p = env.probe
+    r = Result(f'command stamped {offset_s:g} s in the future while the active controller is '
+               'hung',
+               'dropped on arrival and counted (rejected_future_command); never applied, also '
+               'not when its stamp comes due; control resumes after SIGCONT')
+    _, smc = start_loop(env.procs)
+    p.wait_commands(['smc'])
+    p.spin_until(lambda: len(p.states) > 10, 10.0, 'plant states')
+    n0 = int(_next_diag(p, 'belt_plant')[2].get('rejected_future_command_total', 0))
+    smc.signal(signal.SIGSTOP)
+    p.spin_for(0.2)
+    m = WrenchStamped()
+    stamp = p.states[-1][0] + int(offset_s * 1e9)
+    m.header.stamp.sec, m.header.stamp.nanosec = divmod(stamp, 10**9)
+    m.wrench.torque.z = 3.21
+    t0 = time.time()
+    p.publish_raw('belt/smc/torque_cmd', WrenchStamped, _cdr(m))
+    p.spin_for(hold_s)
+    applied = [s for s in p.states if s[4] >= t0 and s[3] == 3.21]
+    n1 = int(_next_diag(p, 'belt_plant')[2].get('rejected_future_command_total', 0))
+    smc.signal(signal.SIGCONT)
+    t1 = time.time()
+    p.spin_until(lambda: _controlled_after(p, 'smc', t1), 10.0, 'control after SIGCONT')
+    r.check('never applied', not applied)
+    r.check('counted as rejected_future_command', n1 - n0 == 1)
+    r.check('logged', bool(_lines(env.procs.procs[0], 'future_command')))
+    r.check('control resumed', True)
+    r.happened = (f'applied in {len(applied)} ticks over {hold_s:g} s (its stamp came due after '
+                  f'{offset_s:g} s); rejected_future_command +{n1 - n0}')
+    r.lost = 'n/a (input fault)'
+    return [r]
+
+
+def case_recorder_two_types(env, run_s=2.0):
+    """A stray publisher of another type on the state topic before the recorder (item 5)."""
+    from std_msgs.msg import String
+    p = env.probe
+    r = Result('recorder: belt/joint_state also published as std_msgs/String by a stray node',
+               'the recorder warns and records the JointState the plant publishes; it keeps '
+               'recording after the stray publisher leaves')
+    # A participant of its own: DDS refuses one topic with two types in one participant.
+    stray = Probe(domain_id=int(env.procs.env['ROS_DOMAIN_ID']), watch_states=False,
+                  name='stray_string_publisher')
+    stray_pub = stray.node.create_publisher(String, topics.JOINT_STATE, 10)
+    stray_pub.publish(String(data='stray'))
+    out = os.path.join(env.tmp, 'two_types')
+    rec = env.procs.start(['belt_record', '--ros-args', '-p', f'output:={out}',
+                           '-p', "topics:=['/belt/joint_state']", '-p',
+                           'discovery_period:=0.2'])
+    p.spin_until(lambda: _lines(rec, 'belt/joint_state', 'std_msgs/msg/String'), 30.0,
+                 'the recorder noticing the stray type')
+    env.procs.start(['belt_plant', '--ros-args', '-p', 'active_controller:=none'])
+    p.spin_until(lambda: _lines(rec, 'recording /belt/joint_state'), 30.0, 'recording')
+    p.spin_until(lambda: len(p.states) > 100, 30.0, 'plant states')
+    p.spin_for(run_s / 2)
+    stray.close()
+    p.spin_for(run_s / 2)
+    rc = rec.stop()
+    stamps, problems = _bag_stamps(out)
+    from belt_mcap import bagio
+    with bagio.BagReader(out) as reader:
+        types = {t.name: t.msgtype for t in reader.topics.values()}
+    warned = _lines(rec, 'belt/joint_state', 'std_msgs/msg/String')
+    r.check('warned about the two types', bool(warned))
+    r.check('recorded as sensor_msgs/msg/JointState',
+            types.get('/belt/joint_state') == 'sensor_msgs/msg/JointState')
+    r.check(f'states recorded (> {int(run_s * 300)})', len(stamps) > run_s * 300)
+    r.check('exit 0', rc == 0)
+    r.happened = (f'{len(stamps)} states recorded as {types.get("/belt/joint_state")}; '
+                  f'warning: {warned[0].split("]: ", 1)[-1][:110] if warned else "none"}')
+    r.lost = 'n/a'
+    return [r]
+
+
+def case_sim_time(env):
+    """use_sim_time on the plant, live and at start-up, and live on a controller (item 6)."""
+    p = env.probe
+    r = Result('use_sim_time set live with no /clock (plant and SMC), and at plant start-up',
+               'refused with the reason (the plant is the time source; a controller cannot '
+               'switch time base live); the plant keeps running; at start-up: exit 2, one line')
+    start_loop(env.procs)
+    p.wait_commands(['smc'])
+    (res_p,) = p.set_params('belt_plant', use_sim_time=True)
+    (res_c,) = p.set_params('belt_smc', use_sim_time=True)
+    t0 = time.time()
+    p.spin_for(1.5)
+    rate = state_rate(p, t0, time.time())
+    bad = env.procs.start(['belt_plant', '--ros-args', '-p', 'use_sim_time:=true',
+                           '-r', '__ns:=/other'], name='belt_plant_sim_time')
+    end = time.monotonic() + 30.0
+    while bad.alive() and time.monotonic() < end:
+        p.spin_for(0.1)
+    rc = bad.stop()
+    lines = _one_line_reason(bad.output()[1])
+    r.check('plant: refused', not res_p.successful and 'use_sim_time' in res_p.reason)
+    r.check('SMC: refused', not res_c.successful and 'use_sim_time' in res_c.reason)
+    # A freeze is 0 Hz; 100 Hz leaves room for the start of the second process on 2 cores.
+    r.check('plant not frozen (> 100 Hz)', rate > 100.0)
+    r.check('start-up: exit 2, one line naming use_sim_time',
+            rc == 2 and len(lines) == 1 and 'use_sim_time' in lines[0])
+    r.happened = (f'plant: "{res_p.reason[:90]}"; {rate:.0f} Hz after; start-up: exit {rc}, '
+                  f'"{lines[0][:90] if lines else ""}"')
+    r.lost = 'n/a'
+    return [r]
+
+
+def case_duplicate_plant(env, overlap_s=2.5):
+    """A second belt_plant with the same name beside the first (issue item 8)."""
+    p = env.probe
+    r = Result('a second belt_plant (same name) starts beside the first',
+               'ERROR on /diagnostics of both controllers and the plant, logged; back to '
+               'normal when it leaves')
+    start_loop(env.procs)
+    mpc = env.procs.start(['belt_mpc', '--ros-args', '-p', 'preset:=recommended'])
+    p.wait_commands(['smc', 'mpc'])
+    second = env.procs.start(['belt_plant', '--ros-args', '-p', 'active_controller:=none'],
+                             name='belt_plant_second')
+    p.spin_until(lambda: p.node.count_publishers(topics.JOINT_STATE) >= 2, 30.0,
+                 'the second plant')
+    t0 = time.time()
+    p.spin_for(overlap_s)
+    second.stop()
+    t1 = time.time()
+    p.spin_for(3.0)
+
+    def errors(name, a, b):
+        return [d for d in p.diag_log if d[1] == name and a <= d[0] <= b and d[2] == 2
+                and 'publishers on' in d[3]]
+    seen = {n: errors(_loop_name(n), t0, t1 + 1.0) for n in ('belt_smc', 'belt_mpc')}
+    cleared = {n: [d for d in p.diag_log if d[1] == _loop_name(n) and d[0] > t1 + 1.5
+                   and 'publishers on' not in d[3]] for n in ('belt_smc', 'belt_mpc')}
+    for n in seen:
+        r.check(f'{n}: ERROR naming the publishers', bool(seen[n]))
+        r.check(f'{n}: cleared after the second plant left', bool(cleared[n]))
+    r.check('logged by the controllers', bool(_lines(mpc, 'publishers on belt/joint_state')))
+    r.check('first plant alive', env.procs.procs[0].alive())
+    first = next(iter(seen['belt_mpc']), None)
+    r.detect_s = first[0] - t0 if first else math.nan
+    r.happened = ('ERROR: "' + (first[3] if first else 'none') + '"; cleared after it left')
+    r.lost = 'n/a'
+    return [r]
+
+
+# -- fuzzing --------------------------------------------------------------------------------
+
+# No empty payload: Fast DDS does not deliver a 0-byte sample and the sending writer's reliable
+# stream then stalls (measured: 1 of 50 later samples arrived); it harms only the sender.
+MUTATIONS = ('flip', 'truncate', 'huge_length', 'extend', 'header', 'random')
+DESTRUCTIVE_TRANSITIONS = (2, 4, 5, 6, 7)  # cleanup, deactivate, *_shutdown: legitimate stops
+JUNK_STRINGS = ('', 'x' * 5000, '\x00', '../../../etc/passwd', 'nan', '-1', '🙂', ' ')
+
+
+def mutate(data, rng):
+    """One hostile variant of the serialized message ``data``: (kind, bytes)."""
+    kind = rng.choice(MUTATIONS)
+    b = bytearray(data)
+    if kind == 'flip' and b:
+        for _ in range(rng.randint(1, 8)):
+            b[rng.randrange(len(b))] ^= 1 << rng.randrange(8)
+    elif kind == 'truncate' and len(b) > 1:
+        b = b[:rng.randrange(1, len(b))]
+    elif kind == 'huge_length' and len(b) >= 8:
+        k = 4 + 4 * rng.randrange((len(b) - 4) // 4)  # a 4-aligned field after the header
+        b[k:k + 4] = struct.pack('<I', rng.choice((0xFFFFFFFF, 0x7FFFFFFF, 0x10000000,
+                                                   len(b) * 1000)))
+    elif kind == 'extend':
+        b += rng.randbytes(rng.randint(1, 256))
+    elif kind == 'header' and len(b) >= 4:
+        b[:4] = rng.randbytes(4)
+    elif kind == 'random':
+        b = bytearray(rng.randbytes(rng.randint(1, 512)))
+    return kind, bytes(b)
+
+
+def _template(cls, p):
+    """A valid message of ``cls`` like the graph's own (newest state stamp)."""
+    m = cls()
+    stamp = p.states[-1][0] if p.states else p.now_ns()
+    if hasattr(m, 'header'):
+        m.header.stamp.sec, m.header.stamp.nanosec = divmod(int(stamp), 10**9)
+    if cls.__name__ == 'JointState':
+        m.name, m.position, m.velocity, m.effort = [topics.JOINT_NAME], [0.1], [0.0], [0.0]
+    elif cls.__name__ == 'WrenchStamped':
+        m.wrench.torque.z = 0.5
+    return m
+
+
+def _random_value(ftype, rng, names, depth):
+    import importlib
+    if ftype.startswith('sequence<'):
+        inner = ftype[len('sequence<'):-1].split(',')[0].strip()
+        return [_random_value(inner, rng, names, depth) for _ in range(rng.randint(0, 3))]
+    if ftype.endswith(']') and '[' in ftype:
+        inner, n = ftype[:-1].split('[')
+        return [_random_value(inner, rng, names, depth) for _ in range(int(n))]
+    if ftype == 'boolean':
+        return rng.random() < 0.5
+    if ftype in ('float', 'double'):
+        return rng.choice((math.nan, math.inf, -math.inf, 0.0, -1.0, 1e308, 1e-300,
+                           rng.uniform(-10.0, 10.0)))
+    if ftype in ('octet', 'byte'):
+        return bytes([rng.randrange(256)])
+    if ftype in ('uint8', 'char'):
+        return rng.randrange(256)
+    if ftype.startswith('uint'):
+        return rng.choice((0, 1, 2, 255, 2 ** 31 - 1, rng.randint(0, 1000)))
+    if 'int' in ftype:
+        return rng.choice((0, 1, -1, 2 ** 31 - 1, -2 ** 31, rng.randint(-1000, 1000)))
+    if ftype.startswith('string') or ftype.startswith('wstring'):
+        return rng.choice(names + list(JUNK_STRINGS))
+    if '/' in ftype and depth < 3:
+        pkg, name = ftype.split('/')
+        cls = getattr(importlib.import_module(f'{pkg}.msg'), name)
+        return random_message(cls, rng, names, depth + 1)
+    raise TypeError(ftype)
+
+
+def random_message(cls, rng, names, depth=0):
+    """A ``cls`` message with random (often invalid) field values; unsettable fields kept."""
+    m = cls()
+    for fname, ftype in m.get_fields_and_field_types().items():
+        try:
+            setattr(m, fname, _random_value(ftype, rng, names, depth))
+        except (AssertionError, TypeError, ValueError, OverflowError, ImportError,
+                AttributeError):
+            pass
+    if cls.__name__ == 'ChangeState_Request':  # random, but no legitimate stop of the loop
+        if m.transition.id in DESTRUCTIVE_TRANSITIONS:
+            m.transition.id = 3
+        if m.transition.label in ('cleanup', 'deactivate', 'shutdown'):
+            m.transition.label = ''
+    return m
+
+
+def applied_violations(p, wall0, wall1, injected=(), timeout_s=0.05):
+    """(non-finite, stale) counts of torques the plant applied in the window.
+
+    A state's effort is the torque applied over the tick that ended at its stamp. Non-finite
+    or beyond u_max is a violation. Stale: a non-safe torque at a sample more than
+    command_timeout (+ one tick) after the newest command known by stamp, from either
+    controller or injected (the watchdog rule of ``watchdog_violations``, over every command
+    source: the probe may miss a sample of a depth-1 writer, which only makes this stricter).
+    """
+    import bisect
+    stamps = sorted([x[0] for c in ('mpc', 'smc') for x in p.commands[c]]
+                    + [i[0] for i in injected])
+    limit = timeout_s * 1e9 + 2 * PLANT_DT_NS
+    nonfinite = stale = 0
+    for s in p.states:
+        if not wall0 <= s[4] <= wall1:
+            continue
+        if not math.isfinite(s[3]) or abs(s[3]) > U_MAX:
+            nonfinite += 1
+            continue
+        if s[3] == SAFE_TORQUE:
+            continue
+        k = bisect.bisect_right(stamps, s[0])
+        if k == 0 or s[0] - stamps[k - 1] > limit:
+            stale += 1
+    return nonfinite, stale
+
+
+def bag_command_stamps(path, wall0, wall1):
+    """Stamps of every decodable command a recorder received in the wall window (ns)."""
+    from belt_mcap import bagio
+    from geometry_msgs.msg import WrenchStamped
+    from rclpy.serialization import deserialize_message
+    out = []
+    with bagio.BagReader(path) as reader:
+        for m in reader.messages(topics=['/' + topics.torque_cmd(c) for c in ('mpc', 'smc')]):
+            if not wall0 - 1.0 <= m.log_time * 1e-9 <= wall1 + 1.0:
+                continue
+            try:
+                w = deserialize_message(m.data, WrenchStamped)
+            except Exception:  # noqa: B902 - fuzz garbage, recorded as received
+                continue
+            out.append((w.header.stamp.sec * 10**9 + w.header.stamp.nanosec, w.wrench.torque.z,
+                        m.topic.split('/')[-2]))
+    return out
+
+
+def _params_of(p, node):
+    from rcl_interfaces.srv import ListParameters
+    names = list(p.call(ListParameters, f'/{node}/list_parameters',
+                        ListParameters.Request()).result.names)
+    return p.get_params(node, *names)
+
+
+def fuzz_graph(p, targets, seconds, rng, rate_hz=200.0, request_share=0.5):
+    """Hostile bytes on every topic ``targets`` subscribe to, random requests to their services.
+
+    Returns per node: messages sent on its topics, requests sent and answered; and the
+    injected commands that decode (so the torque check can tell them from stale ones).
+    """
+    from belt_bag.record_node import message_class
+    from geometry_msgs.msg import WrenchStamped
+    from rclpy.serialization import deserialize_message
+    subs, services = {}, []
+    for node in targets:
+        for topic, types in p.node.get_subscriber_names_and_types_by_node(node, '/'):
+            try:
+                subs.setdefault(topic, [message_class(types[0]), set()])[1].add(node)
+            except (ImportError, AttributeError, ValueError):
+                continue
+        for name, types in p.node.get_service_names_and_types_by_node(node, '/'):
+            try:
+                services.append((node, name, message_class(types[0])))
+            except (ImportError, AttributeError, ValueError):
+                continue
+    names = sorted({n for node in targets for n in _params_of(p, node)})
+    for node, name, srv in services:
+        p.request(srv, name, srv.Request())  # create the clients now: discovery takes a while
+    p.spin_until(lambda: all(p.request(srv, name, srv.Request()) is not None
+                             for _, name, srv in services), 10.0, 'the services')
+    for topic, (cls, _) in subs.items():
+        p.raw_publisher(topic, cls)
+    sent = {t: 0 for t in subs}
+    kinds = {k: 0 for k in MUTATIONS}
+    futures = []
+    injected = []
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        for topic, (cls, _) in subs.items():
+            kind, data = mutate(_cdr(_template(cls, p)), rng)
+            if cls is WrenchStamped:
+                try:
+                    m = deserialize_message(data, cls)
+                    injected.append((m.header.stamp.sec * 10**9 + m.header.stamp.nanosec,
+                                     m.wrench.torque.z, topic.split('/')[-2]))
+                except Exception:  # noqa: B902 - does not decode: the plant rejects it
+                    pass
+            p.publish_raw(topic, cls, data)
+            sent[topic] += 1
+            kinds[kind] += 1
+        if services and rng.random() < request_share:
+            node, name, srv = rng.choice(services)
+            try:
+                fut = p.request(srv, name, random_message(srv.Request, rng, names))
+            except Exception:  # noqa: B902 - refused by rclpy's conversion in this process
+                fut = None
+            if fut is not None:
+                futures.append((node, name, fut))
+        p.spin_for(1.0 / rate_hz)
+    p.spin_for(1.0)
+    p.drop_raw_publishers()
+    out = {}
+    for node in targets:
+        mine = [t for t, (_, nodes) in subs.items() if node in nodes]
+        reqs = [f for f in futures if f[0] == node]
+        out[node] = {'topics': mine, 'sent': sum(sent[t] for t in mine),
+                     'requests': len(reqs), 'answered': sum(1 for f in reqs if f[2].done())}
+    return out, kinds, injected
+
+
+def _fuzz_rows(p, children, seconds, rng, arrangement, recorder):
+    """Fuzz ``children`` (node name -> process); ``recorder``: (process, bag) watching it."""
+    nodes = list(children)
+    loop_nodes = [n for n in nodes if n != 'belt_record']
+    before_params = {n: _params_of(p, n) for n in nodes}
+    before = {n: _next_diag(p, n)[2] for n in loop_nodes}
+    t0 = time.time()
+    per_node, kinds, injected = fuzz_graph(p, nodes, seconds, rng)
+    t1 = time.time()
+    # A random request may legitimately have raised command_timeout: judge by the largest the
+    # plant reported over the window.
+    timeout_s = max([float(d[4].get('command_timeout_s', 0.05)) for d in p.diag_log
+                     if d[1] == PLANT_LOOP and t0 <= d[0] <= t1 + 1.5] + [0.05])
+    # Restore what a random request legitimately changed, reset, and watch control come back.
+    # One atomic set per node: values valid only together (SMC eta with phi) come back too.
+    restored, unrestored = 0, []
+    for n in nodes:
+        now = _params_of(p, n)
+        changed = {k: v for k, v in before_params[n].items()
+                   if v is not None and now.get(k) != v}
+        if changed:
+            res = p.set_params(n, atomically=True, **changed)
+            if res.successful:
+                restored += len(changed)
+            else:
+                unrestored.append(f'{n}: {res.reason}')
+    p.reset_plant()
+    t_back = time.time()
+    try:
+        resumed = p.spin_until(lambda: _controlled_after(p, 'smc', t_back), 10.0,
+                               'control after the fuzz')
+    except TimeoutError:
+        resumed = False
+    p.spin_for(4.0)
+    settled = abs(p.states[-1][1]) < 0.05
+    after = {n: _next_diag(p, n)[2] for n in loop_nodes}
+    # Every command the recorder (a separate, lightly loaded process) got: the probe, busy
+    # fuzzing, can miss samples of the controllers' depth-1 writers.
+    rec_alive = recorder[0].alive()
+    rec_rc = recorder[0].stop(grace=15.0)
+    seen = bag_command_stamps(recorder[1], t0, t1)
+    nonfinite, stale = applied_violations(p, t0, t1, list(injected) + seen, timeout_s)
+    rows = []
+    for n in nodes:
+        info = per_node[n]
+        r = Result(f'fuzz {seconds:g} s ({arrangement}): {n}',
+                   'no death; malformed input rejected and counted; no non-finite or stale '
+                   'torque applied; control resumes')
+        alive = rec_alive and rec_rc == 0 if n == 'belt_record' else children[n].alive()
+        r.check('alive (node deaths: 0)', alive)
+        if n in after:
+            rej = int(after[n].get('rejected_total', 0)) - int(before[n].get('rejected_total', 0))
+            errs = (int(after[n].get('callback_errors_total', 0))
+                    - int(before[n].get('callback_errors_total', 0)))
+            r.details.update(rejected=rej, errors=errs)
+            r.check('rejections counted on /diagnostics', rej > 0)
+            rejected = f'rejected +{rej}, caught callback errors +{errs}'
+        else:
+            rejected = 'rejected n/a (records the bytes as received)'
+        if n == 'belt_plant':
+            r.check('non-finite (or beyond u_max) torques applied: 0', nonfinite == 0)
+            r.check('stale torques applied: 0', stale == 0)
+            r.check('control resumed (SMC commands applied again)', resumed)
+            r.check('alpha settled again (< 0.05 rad 4 s after a reset)', settled)
+            extra = (f'; applied non-finite {nonfinite}, stale {stale} (command_timeout up '
+                     f'to {timeout_s:g} s); {restored} parameters a random request had changed '
+                     f'restored{"; NOT restored: " + "; ".join(unrestored) if unrestored else ""}'
+                     f'; control resumed {"yes" if resumed else "NO"}, |alpha| '
+                     f'{abs(p.states[-1][1]):.3f} rad 4 s after a reset')
+        elif n in ('belt_mpc', 'belt_smc'):
+            c = n.split('_')[1]
+            bad = [x for x in p.commands[c] if not math.isfinite(x[1]) or abs(x[1]) > U_MAX]
+            r.check('no non-finite or unsaturated command published', not bad)
+            extra = f'; commands non-finite/unsaturated {len(bad)}'
+        else:
+            extra = ''
+        if n == 'belt_record':
+            extra = f'; exit {rec_rc} after SIGINT'
+        r.happened = (f'{info["sent"]} messages on {len(info["topics"])} topic(s), '
+                      f'{info["requests"]} random requests ({info["answered"]} answered); '
+                      f'{rejected}; {"alive" if alive else "DEAD"}' + extra)
+        r.lost = 'n/a (input fault)'
+        r.details['kinds'] = kinds
+        r.details['restored_params'] = restored
+        rows.append(r)
+    return rows
+
+
+def case_fuzz(env, seconds=10.0, seed=None):
+    """Random and mutated bytes on every subscribed topic, random requests to every service."""
+    p = env.probe
+    rng = random.Random(seed)
+    out = os.path.join(env.tmp, 'fuzz_bag')
+    plant, smc = start_loop(env.procs)
+    mpc = env.procs.start(['belt_mpc', '--ros-args', '-p', 'preset:=recommended'])
+    rec = env.procs.start(['belt_record', '--ros-args', '-p', f'output:={out}'])
+    p.wait_commands(['smc', 'mpc'])
+    p.spin_until(lambda: _lines(rec, 'recording /belt/joint_state'), 30.0, 'the recorder')
+    children = {'belt_plant': plant, 'belt_smc': smc, 'belt_mpc': mpc, 'belt_record': rec}
+    rows = _fuzz_rows(p, children, seconds, rng, 'separate processes', (rec, out))
+    env.procs.stop_all()
+    p.clear()
+    p.diag.clear()
+    comp = env.procs.start(['belt_composed', '--ros-args', '--params-file',
+                            _composed_yaml(env.tmp)])
+    out = os.path.join(env.tmp, 'fuzz_bag_composed')
+    rec = env.procs.start(['belt_record', '--ros-args', '-p', f'output:={out}'])
+    p.wait_commands(['smc', 'mpc'])
+    p.spin_until(lambda: _lines(rec, 'recording /belt/joint_state'), 30.0, 'the recorder')
+    children = {n: comp for n in ('belt_plant', 'belt_smc', 'belt_mpc')}
+    rows += _fuzz_rows(p, children, seconds, rng, 'belt_composed, one process', (rec, out))
+    return rows
+
+
+# -- shutdown -------------------------------------------------------------------------------
+
+SHUTDOWN_EXES = ('belt_plant', 'belt_mpc', 'belt_smc', 'belt_record', 'belt_replay',
+                 'belt_composed')
+
+
+def _start_shutdown_set(env, bag, k, tag):
+    argv = {
+        'belt_plant': ['belt_plant', '--ros-args', '-p', 'active_controller:=smc'],
+        'belt_mpc': ['belt_mpc', '--ros-args'],
+        'belt_smc': ['belt_smc', '--ros-args'],
+        'belt_record': ['belt_record', '--ros-args', '-p',
+                        f'output:={os.path.join(env.tmp, f"bag_{tag}_{k}")}',
+                        '-p', "topics:=['/belt/joint_state']"],
+        'belt_replay': ['belt_replay', '--ros-args', '-p', f'bag:={bag}', '-p', 'loop:=true',
+                        '-p', "remap:=['/belt/joint_state:=/replay/joint_state']"],
+        # its own namespace: a second plant and controllers beside the first set
+        'belt_composed': ['belt_composed', '--ros-args', '-r', '__ns:=/composed'],
+    }
+    return {exe: env.procs.start(a, name=f'{exe}_{tag}_{k}') for exe, a in argv.items()}
+
+
+UP_LINES = {'belt_plant': 'belt_plant:', 'belt_mpc': 'mpc active', 'belt_smc': 'smc active',
+            'belt_record': 'recording /belt/joint_state', 'belt_replay': 'replaying',
+            'belt_composed': 'in one process'}
+
+
+def case_shutdown_signals(env, rounds=20):
+    """SIGINT and SIGTERM to every executable while it runs, ``rounds`` times each."""
+    bag = write_state_bag(os.path.join(env.tmp, 'replay.mcap'), n=2000)
+    rng = random.Random(5)
+    rows = []
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        outcome = {exe: [] for exe in SHUTDOWN_EXES}
+        for k in range(rounds):
+            children = _start_shutdown_set(env, bag, k, signal.Signals(sig).name)
+            end = time.monotonic() + 60.0
+            while time.monotonic() < end and not all(
+                    _lines(ch, UP_LINES[exe]) for exe, ch in children.items()):
+                if env.probe is not None:
+                    env.probe.spin_for(0.1)
+                else:
+                    time.sleep(0.1)
+            if env.probe is not None:
+                env.probe.spin_for(rng.uniform(0.1, 0.6))  # mid-loop: timers are publishing
+            for ch in children.values():
+                ch.signal(sig)
+            for exe, ch in children.items():
+                try:
+                    ch.popen.wait(timeout=20.0)
+                except subprocess.TimeoutExpired:
+                    pass
+                rc = ch.popen.poll()
+                ch.stop(grace=2.0)
+                out, err = ch.output()
+                text = out + err
+                outcome[exe].append((rc, 'Traceback' in text, 'FATAL' in text,
+                                     bool(_lines(ch, UP_LINES[exe]))))
+            env.procs.procs.clear()
+        name = signal.Signals(sig).name
+        for exe in SHUTDOWN_EXES:
+            res = outcome[exe]
+            codes = {}
+            for rc, *_ in res:
+                codes[rc] = codes.get(rc, 0) + 1
+            r = Result(f'{name} to {exe} while running, {rounds} times',
+                       'exit 0, no traceback, no FATAL line, every time')
+            r.check('running when signalled', all(x[3] for x in res))
+            r.check('exit 0 every time', codes == {0: rounds})
+            r.check('no traceback', not any(x[1] for x in res))
+            r.check('no FATAL line', not any(x[2] for x in res))
+            r.happened = (f'exit codes {codes}; tracebacks {sum(x[1] for x in res)}, FATAL '
+                          f'lines {sum(x[2] for x in res)}')
+            r.lost = 'n/a'
+            rows.append(r)
+    return rows
+
+
+# ---------------------------------------------------------------------------------------------
 # The runner
 
 
@@ -960,6 +1726,15 @@ CASES = {
     'bad_yaml': (case_bad_yaml, False),
     'recorder_faults': (case_recorder_faults, True),
     'bad_bags': (case_bad_bags, False),
+    'malformed_bytes': (case_malformed_bytes, True),
+    'malformed_bytes_composed': (lambda env: case_malformed_bytes(env, composed=True), True),
+    'lifecycle': (case_lifecycle, True),
+    'future_command': (case_future_command, True),
+    'recorder_two_types': (case_recorder_two_types, True),
+    'sim_time': (case_sim_time, True),
+    'duplicate_plant': (case_duplicate_plant, True),
+    'fuzz': (case_fuzz, True),
+    'shutdown_signals': (case_shutdown_signals, True),
 }
 
 
@@ -1008,12 +1783,15 @@ def main(argv=None):
               file=sys.stderr)
         return 2
     tmp_root = tempfile.mkdtemp(prefix='belt_faults_')
-    base = random.Random().randrange(100)
+    # BELT_TEST_DOMAINS=LO-HI (as for the tests) keeps runs side by side apart.
+    lo, _, hi = os.environ.get('BELT_TEST_DOMAINS', '1-100').partition('-')
+    lo, hi = int(lo), int(hi or lo)
+    base = random.Random().randrange(hi - lo + 1)
     results = []
     t_start = time.time()
     for i, name in enumerate(names):
         t0 = time.time()
-        rows = run_case(name, tmp_root, 1 + (base + i) % 100)
+        rows = run_case(name, tmp_root, lo + (base + i) % (hi - lo + 1))
         results += rows
         state = 'pass' if all(r.ok for r in rows) else 'FAIL'
         print(f'belt_faults: {name}: {len(rows)} row(s), {state} ({time.time() - t0:.0f} s)',

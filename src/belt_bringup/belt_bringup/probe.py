@@ -11,6 +11,11 @@ Records (tuples, so a long run stays cheap):
 - ``commands[c]``: (stamp_ns, u, wall_s); ``status[c]``: (stamp_ns, status, u, message, wall_s);
 - ``diag``: status name -> (level, message, values) of the newest array; ``diag_log``: every
   status as (wall_s, name, level, message, values).
+
+The probe is hostile-input proof itself: it subscribes to raw bytes and decodes them, counting
+what does not deserialize in ``malformed`` (a fuzz run sends garbage on the topics it watches).
+Bytes the probe published itself (``publish_raw``) are not recorded as the graph's: a fuzzed
+state that happens to decode is not mistaken for one of the plant's.
 """
 
 import json
@@ -85,17 +90,35 @@ class Probe:
         self.diag = {}
         self.diag_log = []
         self.events = []  # (wall_s, what): resets and swaps made through this probe
+        self.malformed = 0  # received messages that did not deserialize
+        self.own = set()  # bytes this probe published raw (not the graph's)
+        self._raw_pubs = {}
+        self._clients = {}
         if watch_states:
-            self.node.create_subscription(JointState, topics.JOINT_STATE, self._on_state, deep)
+            self._subscribe(JointState, topics.JOINT_STATE, self._on_state, deep)
         for c in topics.CONTROLLERS:
-            self.node.create_subscription(
-                WrenchStamped, topics.torque_cmd(c),
-                lambda m, c=c: self.commands[c].append(
-                    (stamp_ns(m.header.stamp), m.wrench.torque.z, time.time())), deep)
-            self.node.create_subscription(String, topics.controller_status(c),
-                                          lambda m, c=c: self._on_status(c, m), deep)
-        self.node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, self._on_diag, 100)
+            self._subscribe(WrenchStamped, topics.torque_cmd(c),
+                            lambda m, c=c: self.commands[c].append(
+                                (stamp_ns(m.header.stamp), m.wrench.torque.z, time.time())),
+                            deep)
+            self._subscribe(String, topics.controller_status(c),
+                            lambda m, c=c: self._on_status(c, m), deep)
+        self._subscribe(DiagnosticArray, topics.DIAGNOSTICS, self._on_diag, 100)
         self.state_pub = None
+
+    def _subscribe(self, msg_type, topic, callback, qos):
+        from rclpy.serialization import deserialize_message
+
+        def on_raw(data):
+            if data in self.own:
+                return
+            try:
+                msg = deserialize_message(data, msg_type)
+            except Exception:  # noqa: B902 - garbage on the wire (a fuzz run): counted
+                self.malformed += 1
+                return
+            callback(msg)
+        self.node.create_subscription(msg_type, topic, on_raw, qos, raw=True)
 
     def _on_state(self, m):
         self.states.append((stamp_ns(m.header.stamp), _first(m.position), _first(m.velocity),
@@ -189,8 +212,12 @@ class Probe:
 
     # -- injecting --------------------------------------------------------------------------
 
-    def publish_state(self, stamp, alpha, alpha_dot, effort, empty=False):
-        """Publish one JointState on the state topic, as a rogue or replaying plant would."""
+    def publish_state(self, stamp, alpha, alpha_dot, effort, shape='ok'):
+        """Publish one JointState on the state topic, as a rogue or replaying plant would.
+
+        ``shape``: 'ok'; 'empty' (no names, no values); 'mismatch' (one name, two positions,
+        no effort); 'other_joint' (a well-formed state of a joint that is not belt_torsion).
+        """
         from rclpy.qos import QoSProfile
         from rclpy.qos import ReliabilityPolicy
         if self.state_pub is None:
@@ -199,10 +226,62 @@ class Probe:
                 QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE))
         m = self._JointState()
         m.header.stamp.sec, m.header.stamp.nanosec = divmod(int(stamp), 1_000_000_000)
-        if not empty:
+        if shape == 'ok':
             m.name = [topics.JOINT_NAME]
             m.position, m.velocity, m.effort = [alpha], [alpha_dot], [effort]
+        elif shape == 'mismatch':
+            m.name = [topics.JOINT_NAME]
+            m.position, m.velocity = [alpha, alpha], [alpha_dot]
+        elif shape == 'other_joint':
+            m.name = ['wrist_pitch']
+            m.position, m.velocity, m.effort = [alpha], [alpha_dot], [effort]
         self.state_pub.publish(m)
+
+    def raw_publisher(self, topic, msg_type, timeout=10.0):
+        """The probe's publisher for ``publish_raw``, matched with every known subscriber.
+
+        Reliable and transient-local, so it matches every reader (volatile or latched,
+        reliable or best effort). Its first messages would be lost until discovery matched it,
+        so this waits (at most ``timeout`` s, then goes on) until it matches as many
+        subscriptions as the graph lists.
+        """
+        from rclpy.qos import DurabilityPolicy
+        from rclpy.qos import QoSProfile
+        from rclpy.qos import ReliabilityPolicy
+        key = (topic, msg_type)
+        pub = self._raw_pubs.get(key)
+        if pub is None:
+            pub = self._raw_pubs[key] = self.node.create_publisher(
+                msg_type, topic, QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                                            durability=DurabilityPolicy.TRANSIENT_LOCAL))
+            try:
+                self.spin_until(lambda: pub.get_subscription_count()
+                                >= self.node.count_subscribers(topic), timeout)
+            except TimeoutError:
+                pass  # e.g. a reader with a deadline this publisher cannot offer
+        return pub
+
+    def publish_raw(self, topic, msg_type, data):
+        """Publish serialized ``data`` (any bytes) on ``topic`` as type ``msg_type``."""
+        pub = self.raw_publisher(topic, msg_type)
+        self.own.add(bytes(data))
+        pub.publish(bytes(data))
+
+    def drop_raw_publishers(self):
+        """Destroy the publishers ``publish_raw`` made (the graph sees them leave)."""
+        for pub in self._raw_pubs.values():
+            self.node.destroy_publisher(pub)
+        self._raw_pubs.clear()
+
+    def request(self, srv_type, name, request):
+        """Send a service request without waiting: the Future, or None if not served."""
+        key = (name, srv_type)
+        client = self._clients.get(key)
+        if client is None:
+            client = self._clients[key] = self.node.create_client(srv_type, name)
+        if not client.service_is_ready():
+            return None
+        return client.call_async(request)
 
     def now_ns(self):
         """The probe node's clock, in ns."""
@@ -264,6 +343,9 @@ class Probe:
 
     def close(self):
         """Destroy the node (and the probe's own context, if it made one)."""
+        for client in self._clients.values():
+            self.node.destroy_client(client)
+        self._clients.clear()
         self.executor.remove_node(self.node)
         self.node.destroy_node()
         if self._own_context:

@@ -21,7 +21,9 @@ Inside a guarded callback:
   one-line text (throttled), the callback returns (a service answers its default response:
   ``success = false`` or empty);
 - during shutdown (the context is no longer ok) an exception is expected and dropped quietly: a
-  timer that publishes while SIGINT tears the context down is no error.
+  timer that publishes while SIGINT tears the context down is no error. A KeyboardInterrupt
+  raised inside a callback shuts the context down (the spin then ends, exit 0) instead of
+  escaping into the executor, which would log it as FATAL.
 
 Logging is throttled per key: the first occurrence is logged at once, then at most one line per
 ``LOG_PERIOD`` s, which says how many were not logged since. Counting is never throttled.
@@ -129,8 +131,10 @@ class Guard:
         except Rejected as r:
             self.reject(r.key, r.why)
         except KeyboardInterrupt:
-            if self._node.context.ok():
-                raise
+            # SIGINT landed inside the callback (Python raises it at the next bytecode, before
+            # rclpy's own handler has shut the context down). Re-raised, the EventsExecutor
+            # logs it as FATAL; shutting the context down ends the spin just as quietly.
+            self._node.context.try_shutdown()
         except Exception as exc:  # noqa: B902 - nothing from outside may end the node
             if self._node.context.ok():
                 self.failure(where, exc)
