@@ -482,8 +482,12 @@ class ControllerNode(GuardedNode, LifecycleNode):
         stamp = _cdr_stamp_ns(data)
         if stamp is None:  # not a plausible JointState: the watchdog timer decodes and judges
             return
+        # Hostile input must not buy computations: only a period later than the last one, and
+        # not beyond state_timeout in the future (that state is rejected on decoding anyway).
+        if stamp - self.get_clock().now().nanoseconds > self.cfg.state_timeout * 1e9:
+            return
         bucket = stamp // self.period_ns
-        if bucket != self._last_bucket:  # the first state of a new control period: compute
+        if self._last_bucket is None or bucket > self._last_bucket:  # a new period: compute
             self._last_bucket = bucket
             self._last_compute = time.monotonic()
             self._take_raw_state()
