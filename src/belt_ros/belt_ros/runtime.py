@@ -6,6 +6,7 @@ rclpy cannot parse, a value of the wrong type or out of range, a set the core re
 with one line ``<prog>: error: ...`` on stderr and exit code 2, never a traceback.
 """
 
+import signal
 import sys
 
 from belt_core.params import ParameterError
@@ -66,8 +67,16 @@ def one_line(exc):
     return text if len(text) <= 400 else text[:397] + '...'
 
 
+def _quiet_sigint(signum, frame):
+    """Python's part of SIGINT: nothing. rclpy's own handler (installed by rclpy.init, which
+    calls this one after its work) shuts the context down and the spin ends; the default
+    handler would raise KeyboardInterrupt at whatever bytecode runs, even at the first line of
+    a guarded callback, and the EventsExecutor logs that as FATAL."""
+
+
 def init_rclpy(prog, args=None):
     """rclpy.init; False (after one line on stderr) when rcl refuses the arguments."""
+    signal.signal(signal.SIGINT, _quiet_sigint)
     try:
         rclpy.init(args=args)
     except RCLError as exc:
