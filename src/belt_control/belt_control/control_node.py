@@ -54,6 +54,7 @@ from belt_mpc_node.mpc_node import MpcNode
 from belt_plant_node.plant_node import build_config as build_plant_config
 from belt_plant_node.plant_node import plant_specs
 from belt_ros import diagnostics
+from belt_ros.guard import GuardedNode
 from belt_ros import qos
 from belt_ros.params import ParameterBridge
 from belt_ros.params import ParamSpec
@@ -144,7 +145,7 @@ def _build_control(values):
     return {s.name: values[s.name] for s in control_specs()}
 
 
-class ControlNode(Node):
+class ControlNode(GuardedNode, Node):
     """belt_control: owns the loop thread; the parameter nodes it hosts are built with it."""
 
     def __init__(self, plant_host, hosts, **kwargs):
@@ -195,6 +196,7 @@ class ControlNode(Node):
             + ', '.join(f'{k} every {m} ticks' for k, m in ticks.items())
             + f', active={cfg.active_controller}, keep_hot={self.opts["keep_hot"]}, '
             f'lockstep={cfg.lockstep}')
+        self.guard_existing()
         self.thread = threading.Thread(target=self._run, name='belt_control_loop',
                                        daemon=True)
         self.thread.start()
@@ -360,6 +362,13 @@ class ControlNode(Node):
             'alpha_dot_rad_s': float(self.sim.x[ALPHA_DOT]), 'lockstep': cfg.lockstep,
             'hosted_by': CONTROL_NODE})
         values.update({f'commands_{c}': n for c, n in self.received.items()})
+        # Rejections of this node and of the hosted belt_plant (its parameters, reset service).
+        guards = (self.guard, self.plant_host.guard)
+        values['rejected_total'] = sum(sum(g.rejected.values()) for g in guards)
+        values['callback_errors_total'] = sum(g.errors for g in guards)
+        for g in guards:
+            for key, n in g.rejected.items():
+                values[f'rejected_{key}_total'] = values.get(f'rejected_{key}_total', 0) + n
         statuses.append(diagnostics.status(f'{topics.PLANT_NODE}: loop', level, message,
                                            values, hardware_id=topics.JOINT_NAME))
         for host in self.hosts.values():
@@ -421,12 +430,15 @@ def build_hosted_plant_config(values):
     return cfg
 
 
-class PlantHost(Node):
+class PlantHost(GuardedNode, Node):
     """``belt_plant``'s parameters (the plant node's own table and validation), no loop."""
 
     def __init__(self, **kwargs):
         super().__init__(topics.PLANT_NODE, **kwargs)
         self.bridge = ParameterBridge(self, plant_specs(), build_hosted_plant_config)
+        self.reject_live_sim_time('use_sim_time cannot change while belt_control runs: its '
+                                  'loop owns the time (set it at start-up)')
+        self.guard_existing()
 
 
 def build_nodes(**kwargs):
