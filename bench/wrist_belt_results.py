@@ -1,5 +1,7 @@
 """The physical belt at Ts = 1 ms, headless: the wrist_belt presets, with and without an input
-delay and its compensation (the table of docs/results.md, "The physical belt at 1 kHz").
+delay and its compensation (the table of docs/results.md, "The physical belt at 1 kHz"), and
+the paper scenario at 100 Hz with one plant tick of delay, the least a separate controller
+node's command waits (the default of the nodes' ``delay_compensation``, docs/nodes.md).
 
     python bench/wrist_belt_results.py
 
@@ -10,8 +12,10 @@ load-torque step at 0.1 s, 0.3 s. Deterministic (no noise).
 from belt_analysis.metrics import metrics_of
 from belt_core.controllers import make_controller
 from belt_core.delay import compensated
+from belt_core.delay import compensated_for
 from belt_core.disturbance import Disturbance
 from belt_core.params import WRIST_BELT
+from belt_core.scenario import PAPER_SCENARIO
 from belt_core.scenario import Scenario
 from belt_core.simulate import simulate
 import numpy as np
@@ -45,6 +49,22 @@ def main():
                 ctrl = compensated(make_controller(kind, 'wrist_belt', PLANT), PLANT, d,
                                    sc.plant_dt, sc.substeps)
                 row(f'{kind} wrist_belt ({d} ms, compensated)', simulate(sc, ctrl))
+    # The nodes' parameter (delay in s, prediction on the controller's grid) on the paper set.
+    print('\n| controller (delay) | IAE [rad*s] | abs(alpha(T)) [rad] | TV(u) [N*m] |')
+    print('|---|---|---|---|')
+    paper = PAPER_SCENARIO.plant
+    for kind in ('mpc', 'smc'):
+        for d in (0, 1, 2):
+            sc = PAPER_SCENARIO.replace(input_delay_ticks=d)
+            runs = [('', make_controller(kind, 'paper', paper))]
+            if d:
+                runs.append((', compensated', compensated_for(
+                    make_controller(kind, 'paper', paper), paper, d * sc.plant_dt,
+                    runs[0][1].params.ts)))
+            for tag, ctrl in runs:
+                m = metrics_of(simulate(sc, ctrl))
+                print(f'| {kind} paper at 100 Hz ({d} ms{tag}) | {m.iae:.4f} | '
+                      f'{m.final_abs_alpha:.2e} | {m.tv_u:.2f} |')
 
 
 if __name__ == '__main__':

@@ -43,6 +43,7 @@ from belt_core.control_loop import ControlLoop
 from belt_core.control_loop import CycleStats
 from belt_core.control_loop import Pacer
 from belt_core.control_loop import SimJoint
+from belt_core.control_loop import Sections
 from belt_core.control_loop import SOURCE_NONE
 from belt_core.controller import SAFE_TORQUE
 from belt_core.model import ALPHA
@@ -82,6 +83,9 @@ def _hosted(cls):
     """A controller node class whose loop is belt_control's: parameters, publishers, no timer."""
 
     class Hosted(cls):
+        # No transport between the loop's sample and its write: no input delay to compensate.
+        default_delay_compensation = 0.0
+
         def __init__(self, **kwargs):
             super().__init__(**kwargs)
             self.destroy_timer(self.diag_timer)  # belt_control publishes its diagnostics
@@ -172,6 +176,15 @@ class ControlNode(GuardedNode, Node):
                                 command_timeout=cfg.command_timeout,
                                 keep_hot=self.opts['keep_hot'])
         self.cycle_stats = CycleStats(cfg.dt)
+        self.sections = Sections(('changes',) + self.loop.section_names()
+                                 + ('publish_state', 'publish_commands'))
+        self.loop.sections = self.sections
+        self.state_wanted = True  # someone subscribes to the state (refreshed by _rebuild)
+        self._state_msg = JointState()
+        self._state_msg.name = [topics.JOINT_NAME]
+        self._state_msg.position = [0.0]
+        self._state_msg.velocity = [0.0]
+        self._state_msg.effort = [0.0]
         self.plant_stats = diagnostics.LoopStats(cfg.dt)
         self.received = {c: 0 for c in topics.CONTROLLERS}
         self.resets = 0
@@ -214,6 +227,8 @@ class ControlNode(GuardedNode, Node):
     def _rebuild(self):
         for host in self.hosts.values():
             host._apply_pending()  # builds here, in the executor thread, not in the loop
+            host.refresh_subscribers(force=True)  # the loop thread only reads the flags
+        self.state_wanted = self.state_pub.get_subscription_count() > 0
 
     def stop(self):
         """Stop the loop thread (before any publisher goes away)."""
@@ -309,34 +324,49 @@ class ControlNode(GuardedNode, Node):
             self.resets += 1
 
     def _cycle(self):
+        pc = time.thread_time_ns
+        sec = self.sections
         began = self.plant_stats.tick_start()
+        t0 = pc()
         self._take_changes()
         tick = self.loop.tick
         stamp = self._stamp(tick)
+        t1 = pc()
         c = self.loop.cycle()
+        t2 = pc()
         # The sample of this cycle, as the plant node publishes it (effort: the torque applied
         # over the tick that ended at the stamp).
         self._publish_state(tick, c.y, c.u_prev)
-        now_ns = self.get_clock().now().nanoseconds
-        for kind, res in c.results.items():
-            host = self.hosts[kind]
-            if not host._active:
-                continue
-            u = res.u if math.isfinite(res.u) else SAFE_TORQUE
-            host._publish_command(stamp, u)
-            host.counts.add(res.status)
-            host.solve_times.add(res.solve_time)
-            host._publish_status(stamp, u, res.status, res, res.message, now_ns)
-            self.received[kind] += 1
+        t3 = pc()
+        if c.results:
+            now_ns = self.get_clock().now().nanoseconds
+            for kind, res in c.results.items():
+                host = self.hosts[kind]
+                if not host._active:
+                    continue
+                u = res.u if math.isfinite(res.u) else SAFE_TORQUE
+                host._publish_command(stamp, u)
+                host.counts.add(res.status)
+                host.solve_times.add(res.solve_time)
+                host._publish_status(stamp, u, res.status, res, res.message, now_ns)
+                self.received[kind] += 1
+        t4 = pc()
+        sec.add('changes', t1 - t0)
+        sec.add('publish_state', t3 - t2)
+        sec.add('publish_commands', t4 - t3)
+        sec.cycle()
         self.plant_stats.tick_end(began)
 
     def _publish_state(self, tick, y, effort=None):
-        msg = JointState()
-        msg.header.stamp = _msg_time(self._stamp(tick))
-        msg.name = [topics.JOINT_NAME]
-        msg.position = [float(y[ALPHA])]
-        msg.velocity = [float(y[ALPHA_DOT])]
-        msg.effort = [float(self.sim.u if effort is None else effort)]
+        if not self.state_wanted:
+            return
+        msg = self._state_msg  # one message, refilled: publish() serializes it at once
+        ns = self._stamp(tick)
+        msg.header.stamp.sec = ns // 1_000_000_000
+        msg.header.stamp.nanosec = ns % 1_000_000_000
+        msg.position[0] = float(y[ALPHA])
+        msg.velocity[0] = float(y[ALPHA_DOT])
+        msg.effort[0] = float(self.sim.u if effort is None else effort)
         self.state_pub.publish(msg)
 
     # -- diagnostics ----------------------------------------------------------------------
@@ -383,6 +413,7 @@ class ControlNode(GuardedNode, Node):
                   'solve_time_p50_ms': p50 * 1e3, 'solve_time_p99_ms': p99 * 1e3,
                   'solve_time_max_ms': pmax * 1e3, 'rebuilds_total': host.rebuilds,
                   'preset': host.cfg.preset, 'hosted_by': CONTROL_NODE,
+                  'delay_compensation_s': host.cfg.delay_compensation,
                   'rate_nominal_hz': host.cfg.rate_hz}
         values.update({f'status_{k}': v for k, v in window.items()})
         values.update({f'status_total_{k}': v for k, v in host.counts.total.items()})
@@ -405,6 +436,9 @@ class ControlNode(GuardedNode, Node):
             'work_max_ms': w['work'][2] * 1e3, 'scheduling': self.rt_policy,
             'keep_hot': self.opts['keep_hot'], 'switch_interval_s': sys.getswitchinterval(),
             'loop_thread_alive': self.thread.is_alive()}
+        # Mean time per cycle in each section of the loop thread, us (the rest of the cycle's
+        # work is pacing and bookkeeping; the executor thread and DDS are outside it).
+        values.update({f'section_{k}_us': v for k, v in self.sections.take().items()})
         level, message = diagnostics.OK, 'running'
         if not self.thread.is_alive() and not self._stop.is_set():
             level, message = diagnostics.ERROR, 'loop thread stopped'

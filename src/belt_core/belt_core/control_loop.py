@@ -128,6 +128,8 @@ class ControlLoop:
         self.swaps = 0
         self.skipped_ticks = 0
         self._pending_active = None
+        self.sections = None  # a Sections to time read / compute_<name> / write into
+        self._compute_section = {n: f'compute_{n}' for n in self.controllers}
         u0 = joint.u
         for ctrl in self.controllers.values():
             ctrl.reset(u0)
@@ -175,12 +177,21 @@ class ControlLoop:
         self.watchdog_tripped = False
         return held.u, self.active
 
+    def section_names(self):
+        """The sections ``cycle`` times into ``self.sections`` (a ``Sections``) when set."""
+        return ('read',) + tuple(self._compute_section.values()) + ('write',)
+
     def cycle(self, compute=True):
         """One tick: read -> update the due controllers -> write. Returns a ``Cycle``."""
+        sec = self.sections
+        pc = time.thread_time_ns
+        t0 = pc()
         if compute:
             t, y, u_prev = self.joint.read()
         else:  # a skipped cycle takes no measurement (the noise stream stays the same)
             t, y, u_prev = self.joint.t, None, self.joint.u
+        if sec is not None:
+            sec.add('read', pc() - t0)
         u_prev_ok = u_prev if math.isfinite(u_prev) else SAFE_TORQUE
         self._apply_swap(u_prev_ok)
         results = {}
@@ -189,13 +200,19 @@ class ControlLoop:
             for name, ctrl in self.controllers.items():
                 if k % self.control_ticks[name] or not self._is_running(name):
                     continue
+                c0 = pc()
                 res = ctrl.compute(t, y, u_prev_ok, self.reference)
+                if sec is not None:
+                    sec.add(self._compute_section[name], pc() - c0)
                 results[name] = res
                 self.commands[name] = Command(t, res.u)
                 if name == self.active:
                     self.held = self.commands[name]
         u, self.source = self._watchdog(t)
+        w0 = pc()
         applied = self.joint.write(u)
+        if sec is not None:
+            sec.add('write', pc() - w0)
         self.tick += 1
         return Cycle(tick=self.tick - 1, t=t, y=y, u_prev=u_prev, results=results,
                      u=float(applied), source=self.source)
@@ -283,4 +300,35 @@ class CycleStats:
         out = {'late': pct(self._late), 'work': pct(self._work), 'overruns': self._overruns,
                'cycles': len(self._late)}
         self._late, self._work, self._overruns = [], [], 0
+        return out
+
+
+class Sections:
+    """Where a cycle's CPU goes: named sections timed with ``time.thread_time_ns``.
+
+    The thread's CPU time, not wall time: a section preempted by another process (a loaded
+    machine) does not grow, so the profile says what the code costs. ``add(name, ns)`` adds a
+    section's time to the current window, ``cycle()`` counts a cycle; ``take()`` returns the
+    mean per cycle of each section over the window (us) and starts a new one. A clock read
+    costs about a microsecond (a system call), so a cycle of 8 sections spends a few; it stays
+    on in every run (docs/benchmarks_nodes.md, "Where each cycle's CPU goes").
+    """
+
+    def __init__(self, names):
+        self.names = tuple(names)
+        self._sum = dict.fromkeys(self.names, 0)
+        self._cycles = 0
+
+    def add(self, name, ns):
+        self._sum[name] += ns
+
+    def cycle(self):
+        self._cycles += 1
+
+    def take(self):
+        """{name: mean us per cycle} over the window (NaN without cycles), then a new one."""
+        n = self._cycles
+        out = {name: (total * 1e-3 / n if n else math.nan) for name, total in self._sum.items()}
+        self._sum = dict.fromkeys(self.names, 0)
+        self._cycles = 0
         return out

@@ -84,6 +84,12 @@ class DelayCompensated:
         self.foreign = 0  # computes whose window used the applied torque (not in charge)
         self._sent = deque()  # (activation time s, u) of own commands, oldest first
 
+    def __getattr__(self, name):
+        # Anything else (the MPC's qp, the SMC's last_s, ...) is the wrapped controller's.
+        if name == 'inner':
+            raise AttributeError(name)
+        return getattr(self.inner, name)
+
     @property
     def delay(self):
         """The compensated delay, s."""
@@ -142,3 +148,38 @@ def compensated(controller, plant, delay_ticks, dt, substeps=10):
     if check_delay_ticks('delay_ticks', delay_ticks) == 0:
         return controller
     return DelayCompensated(controller, plant, delay_ticks, dt, substeps)
+
+
+def check_delay(name, value, limit=1.0):
+    """``value`` as a float delay in [0, limit] s, or ValueError naming ``name``."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)) \
+            or not math.isfinite(value) or not 0.0 <= value <= limit:
+        raise ValueError(f'{name}={value!r} is invalid: must be a finite delay in '
+                         f'[0, {limit:g}] s')
+    return float(value)
+
+
+def prediction_grid(delay, ts):
+    """(steps, step s) to predict over ``delay`` s for a controller of period ``ts``.
+
+    Steps of one control period when the delay spans several (the commands in flight act on
+    that grid), else one step of the whole delay; 0 steps for no delay.
+    """
+    delay = check_delay('delay_compensation', delay)
+    if delay == 0.0:
+        return 0, ts
+    steps = max(1, delay_ticks(delay, ts))
+    return steps, delay / steps
+
+
+def compensated_for(controller, plant, delay, ts, step_dt=1e-3, substeps=10):
+    """``controller`` compensating an input delay of ``delay`` s (the nodes' parameter).
+
+    The RK4 sub-step of the prediction is at most ``step_dt / substeps`` (the plant's: 1 ms
+    ticks, 10 sub-steps), so a delay of one plant tick is predicted exactly as the plant steps.
+    """
+    steps, step = prediction_grid(delay, ts)
+    if steps == 0:
+        return controller
+    sub = max(1, int(math.ceil(step / step_dt * substeps - 1e-9)))
+    return DelayCompensated(controller, plant, steps, step, sub)

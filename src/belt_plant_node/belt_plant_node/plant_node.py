@@ -45,6 +45,7 @@ import sys
 import time
 
 from belt_core import topics
+from belt_core.control_loop import Sections
 from belt_core.controller import SAFE_TORQUE
 from belt_core.disturbance import Disturbance
 from belt_core.disturbance import MeasurementNoise
@@ -226,6 +227,12 @@ class PlantNode(GuardedNode, Node):
                             cfg.disturbance, cfg.noise,
                             rng=np.random.default_rng(cfg.noise_seed))
         self.ticks = 0  # plant ticks since start (never reset: time is monotonic)
+        self.sections = Sections(('step', 'publish_state'))
+        self._state_msg = JointState()
+        self._state_msg.name = [topics.JOINT_NAME]
+        self._state_msg.position = [0.0]
+        self._state_msg.velocity = [0.0]
+        self._state_msg.effort = [0.0]
         self.origin_ns = 0 if cfg.publish_clock else self.get_clock().now().nanoseconds
         self.commands = {c: None for c in topics.COMMAND_SOURCES}
         self.received = {c: 0 for c in topics.COMMAND_SOURCES}
@@ -403,13 +410,20 @@ class PlantNode(GuardedNode, Node):
         # Every tick's sample is published, the caught-up ones too: a late timer must not
         # leave gaps in the state stream (a recorder keeps them all; depth-1 readers see the
         # newest).
+        pc = time.thread_time_ns
+        sec = self.sections
         for _ in range(max(1, n)):
+            t0 = pc()
             u, self.source = self._select(self.stamp_ns())
             self.sim.step(u)
             self.ticks += 1
+            t1 = pc()
             if self.clock_pub is not None:
                 self.clock_pub.publish(Clock(clock=self._to_msg_time(self.stamp_ns())))
             self._publish_state()
+            sec.add('step', t1 - t0)
+            sec.add('publish_state', pc() - t1)
+            sec.cycle()
         self.stats.tick_end(start)
 
     # -- lockstep -------------------------------------------------------------------------
@@ -462,12 +476,13 @@ class PlantNode(GuardedNode, Node):
 
     def _publish_state(self):
         y = self.sim.measure()
-        msg = JointState()
-        msg.header.stamp = self._to_msg_time(self.stamp_ns())
-        msg.name = [topics.JOINT_NAME]
-        msg.position = [float(y[ALPHA])]
-        msg.velocity = [float(y[ALPHA_DOT])]
-        msg.effort = [float(self.sim.u)]
+        msg = self._state_msg  # one message, refilled: publish() serializes it at once
+        ns = self.stamp_ns()
+        msg.header.stamp.sec = ns // 1_000_000_000
+        msg.header.stamp.nanosec = ns % 1_000_000_000
+        msg.position[0] = float(y[ALPHA])
+        msg.velocity[0] = float(y[ALPHA_DOT])
+        msg.effort[0] = float(self.sim.u)
         self.state_pub.publish(msg)
 
     def _publish_diagnostics(self):
@@ -523,6 +538,8 @@ class PlantNode(GuardedNode, Node):
         values.update(cmd)
         values.update({f'command_publishers_{c}': n for c, n in cmd_publishers.items()})
         values.update(self.guard.values())
+        # Mean time per plant tick: the step (watchdog + RK4) and the state's publish, us.
+        values.update({f'section_{k}_us': v for k, v in self.sections.take().items()})
         st = diagnostics.status(f'{topics.PLANT_NODE}: loop', level, message, values,
                                 hardware_id=topics.JOINT_NAME)
         self.diag_pub.publish(diagnostics.array(self.get_clock().now().to_msg(), [st]))

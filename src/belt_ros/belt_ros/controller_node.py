@@ -51,11 +51,14 @@ import time
 
 from belt_core import controllers
 from belt_core import topics
+from belt_core.control_loop import Sections
 from belt_core.controller import invalid_state_result
 from belt_core.controller import Reference
 from belt_core.controller import SAFE_TORQUE
 from belt_core.controller import STATUS_FALLBACK_SAFE
 from belt_core.controller import STATUS_FALLBACK_SHIFTED
+from belt_core.delay import check_delay
+from belt_core.delay import compensated_for
 from belt_core.params import check_finite
 from belt_core.params import check_positive
 from belt_core.params import PAPER_PLANT
@@ -77,7 +80,6 @@ from belt_ros.runtime import autostart
 from belt_ros.runtime import DEFAULT_EXECUTOR
 from belt_ros.runtime import EXECUTORS
 from belt_ros.runtime import run_nodes
-from builtin_interfaces.msg import Time
 from geometry_msgs.msg import WrenchStamped
 import numpy as np
 from rclpy.lifecycle import LifecycleNode
@@ -92,6 +94,14 @@ STATUS_STALE_STATE = 'stale_state'
 # Phase-locked: the timer computes only when no state started a control period for this many
 # periods (the plant stopped or the link broke); then the stale-state rules give the safe torque.
 WATCHDOG_PERIODS = 1.5
+# Timed parts of a control tick (mean us per tick in /diagnostics as section_<name>_us):
+# decoding the state (phase-locked real time only), the law, the command, the JSON status.
+TICK_SECTIONS = ('decode', 'compute', 'publish_command', 'publish_status')
+# s between checks whether anyone subscribes to the command and status topics: a topic nobody
+# reads is not published (no message built, no JSON); a new subscriber gets samples from at
+# most this long after it matched.
+SUBSCRIBERS_REFRESH = 0.1
+DELAY_LIMIT = 0.1  # s, the largest delay_compensation (100 plant ticks)
 
 
 def _cdr_stamp_ns(data):
@@ -119,6 +129,7 @@ class ControllerConfig:
     params: object  # MpcParams | SmcParams, with ts = 1/rate_hz
     diagnostics_period: float  # s
     phase_locked: bool = True
+    delay_compensation: float = 0.0  # s, input delay predicted over (0: off)
 
     @property
     def ts(self):
@@ -171,6 +182,10 @@ class ControllerNode(GuardedNode, LifecycleNode):
     node_name = ''
     default_rate_hz = 100.0
     default_preset = 'paper'
+    # s, the input delay compensated by default (docs/nodes.md, "Delay compensation"): the MPC
+    # takes one plant tick (1 ms, the least a separate node's command waits before the plant
+    # applies it), the SMC none (docs/results.md: it loses IAE at 1 ms); belt_control's hosts 0.
+    default_delay_compensation = 0.0
     # field -> (description with unit, low, high[, none_value]); fields not listed (but ts)
     # are declared with a generic description.
     tuning_table = {}
@@ -189,8 +204,14 @@ class ControllerNode(GuardedNode, LifecycleNode):
         self._last_compute = -math.inf  # monotonic s of the last phase-locked computation
         self._last_cmd = None
         self._active = False
+        self.cmd_wanted = True  # someone subscribes to torque_cmd / the status (refreshed)
+        self.status_wanted = True
+        self._subs_checked = -math.inf
+        self._cmd_msg = WrenchStamped()
+        self._cmd_msg.header.frame_id = topics.JOINT_NAME
         self.counts = diagnostics.StatusCounts()
         self.solve_times = diagnostics.SampleWindow()
+        self.sections = Sections(TICK_SECTIONS)
         self.safe_commands = 0
         self.rebuilds = 0
         self._tuning_specs = self._make_tuning_specs()
@@ -298,6 +319,11 @@ class ControllerNode(GuardedNode, LifecycleNode):
             ParamSpec('state_timeout', 0.05, 'A state older than this (node clock minus '
                       'stamp) is stale: safe torque, s.', 1e-4, 10.0),
             ParamSpec('reference_alpha', 0.0, 'Torsion setpoint alpha_ref, rad.'),
+            ParamSpec('delay_compensation', float(cls.default_delay_compensation),
+                      'Input delay to compensate, s: the controller computes from the state '
+                      'the model predicts this long after the sample, with the commands in '
+                      'flight (belt_core.delay); 0.0: off. Not applied in lockstep (no delay '
+                      'there).', 0.0, DELAY_LIMIT),
             ParamSpec('diagnostics_period', 1.0, 'Period of /diagnostics, s.', 0.05, 60.0,
                       read_only=True),
             ParamSpec('preset', cls.default_preset, 'Tuning preset; setting it rewrites every '
@@ -330,6 +356,7 @@ class ControllerNode(GuardedNode, LifecycleNode):
         rate = check_positive('rate_hz', values['rate_hz'])
         check_positive('state_timeout', values['state_timeout'])
         ref = Reference(alpha=check_finite('reference_alpha', values['reference_alpha']))
+        delay = check_delay('delay_compensation', values['delay_compensation'], DELAY_LIMIT)
         base = controllers.make_params(self.kind, values['preset'], plant)
         kwargs = field_values(values, type(base), self._tuning_specs)
         kwargs['ts'] = 1.0 / rate
@@ -338,6 +365,7 @@ class ControllerNode(GuardedNode, LifecycleNode):
                                 state_timeout=float(values['state_timeout']),
                                 lockstep=bool(values['lockstep']), reference=ref,
                                 phase_locked=bool(values['phase_locked']),
+                                delay_compensation=delay,
                                 preset=values['preset'], params=params,
                                 diagnostics_period=float(values['diagnostics_period']))
 
@@ -385,13 +413,17 @@ class ControllerNode(GuardedNode, LifecycleNode):
                                                       raw=True)
         self.get_logger().info(
             f'configured {self.kind} preset={cfg.preset} at {cfg.rate_hz:g} Hz '
-            f'(ts={cfg.ts:g} s), lockstep={cfg.lockstep}; '
+            f'(ts={cfg.ts:g} s), lockstep={cfg.lockstep}, delay_compensation='
+            f'{cfg.delay_compensation:g} s; '
             f'{model_summary(cfg.plant, cfg.plant_set)}; params={cfg.params.as_dict()}')
         return TransitionCallbackReturn.SUCCESS
 
     def _make_controller(self, cfg):
         ctrl = controllers.make_controller(self.kind, cfg.preset, cfg.plant,
                                            **cfg.params.as_dict())
+        # Lockstep: the plant applies each command at the sample it came from (no delay).
+        if not cfg.lockstep:
+            ctrl = compensated_for(ctrl, cfg.plant, cfg.delay_compensation, cfg.ts)
         self._take_raw_state()
         u0 = self.state.effort if self.state is not None else SAFE_TORQUE
         ctrl.reset(u0 if math.isfinite(u0) else SAFE_TORQUE)
@@ -411,6 +443,7 @@ class ControllerNode(GuardedNode, LifecycleNode):
         self._take_raw_state()
         stamp = self.state.stamp_ns if self.state is not None else \
             self.get_clock().now().nanoseconds
+        self.refresh_subscribers(force=True)
         self._publish_command(stamp, SAFE_TORQUE)
         self.get_logger().info(f'{self.kind} inactive: sent safe torque {SAFE_TORQUE:g} N*m')
         return super().on_deactivate(state)
@@ -490,7 +523,9 @@ class ControllerNode(GuardedNode, LifecycleNode):
         if self._last_bucket is None or bucket > self._last_bucket:  # a new period: compute
             self._last_bucket = bucket
             self._last_compute = time.monotonic()
+            t0 = time.thread_time_ns()
             self._take_raw_state()
+            self.sections.add('decode', time.thread_time_ns() - t0)
             self._tick()
 
     def _take_raw_state(self):
@@ -543,6 +578,7 @@ class ControllerNode(GuardedNode, LifecycleNode):
     def _tick(self):
         start = self.stats.tick_start()
         self._apply_pending()
+        self.refresh_subscribers()
         st = self.state
         now_ns = self.get_clock().now().nanoseconds
         if st is None:
@@ -558,7 +594,9 @@ class ControllerNode(GuardedNode, LifecycleNode):
             if not math.isfinite(st.effort):
                 res = invalid_state_result(SAFE_TORQUE, f'effort is not finite: {st.effort}')
             else:
+                c0 = time.thread_time_ns()
                 res = self.controller.compute(stamp * 1e-9, st.x, u_prev, self.cfg.reference)
+                self.sections.add('compute', time.thread_time_ns() - c0)
             status = res.status
             why = res.message
         u = res.u if res is not None and math.isfinite(res.u) else SAFE_TORQUE
@@ -568,25 +606,43 @@ class ControllerNode(GuardedNode, LifecycleNode):
             if why:
                 self.get_logger().warn(f'{self.kind}: {status}: {why}',
                                        throttle_duration_sec=1.0)
+        p0 = time.thread_time_ns()
         self._publish_command(stamp, u)
+        p1 = time.thread_time_ns()
         self._last_stamp = stamp
         self._last_cmd = u
         self.counts.add(status)
         if res is not None:
             self.solve_times.add(res.solve_time)
         self._publish_status(stamp, u, status, res, why, now_ns)
+        sec = self.sections
+        sec.add('publish_command', p1 - p0)
+        sec.add('publish_status', time.thread_time_ns() - p1)
+        sec.cycle()
         self.stats.tick_end(start)
 
-    def _publish_command(self, stamp_ns, u):
-        if self.cmd_pub is None:
+    def refresh_subscribers(self, force=False):
+        """Whether the command and status topics have subscribers (every 0.1 s at most)."""
+        now = time.monotonic()
+        if not force and now - self._subs_checked < SUBSCRIBERS_REFRESH:
             return
-        msg = WrenchStamped()
-        msg.header.stamp = Time(sec=stamp_ns // 1_000_000_000, nanosec=stamp_ns % 1_000_000_000)
-        msg.header.frame_id = topics.JOINT_NAME
+        self._subs_checked = now
+        cmd, status = self.cmd_pub, self.status_pub
+        self.cmd_wanted = cmd is not None and cmd.get_subscription_count() > 0
+        self.status_wanted = status is not None and status.get_subscription_count() > 0
+
+    def _publish_command(self, stamp_ns, u):
+        if self.cmd_pub is None or not self.cmd_wanted:
+            return
+        msg = self._cmd_msg  # one message, refilled: publish() serializes it at once
+        msg.header.stamp.sec = stamp_ns // 1_000_000_000
+        msg.header.stamp.nanosec = stamp_ns % 1_000_000_000
         msg.wrench.torque.z = float(u)
         self.cmd_pub.publish(msg)
 
     def _publish_status(self, stamp_ns, u, status, res, why, now_ns):
+        if self.status_pub is None or not self.status_wanted:
+            return
         doc = {
             'stamp_ns': stamp_ns,
             'status': status,
@@ -644,10 +700,12 @@ class ControllerNode(GuardedNode, LifecycleNode):
             'state_publishers': publishers,
         })
         values.update(self.guard.values())
+        values.update({f'section_{k}_us': v for k, v in self.sections.take().items()})
         values.update({f'status_{k}': v for k, v in window.items()})
         values.update({f'status_total_{k}': v for k, v in total.items()})
         if getattr(self, 'cfg', None) is not None:
             values['preset'] = self.cfg.preset
+            values['delay_compensation_s'] = self.cfg.delay_compensation
             values['damping'] = f'{self.cfg.plant.damping} (d={self.cfg.plant.d:+.0f})'
         st = diagnostics.status(f'{self.node_name}: control loop', level, message, values,
                                 hardware_id=topics.JOINT_NAME)
