@@ -1,10 +1,18 @@
 """Benchmark of the ROS 2 loop (a script, no assertions): python bench/bench_nodes.py [--quick].
 
-Plant at 1 kHz, MPC and SMC at 100 / 250 / 1000 Hz, for each arrangement x executor:
+Plant at 1 kHz, MPC and SMC at 100 / 250 / 1000 Hz, for each arrangement x executor x plant set:
 
-- ``separate``: belt_plant, belt_mpc, belt_smc as three processes (what ``ros2 run`` starts);
+- ``separate``: belt_plant, belt_mpc, belt_smc as three processes (what ``ros2 run`` starts;
+  the controllers phase-locked to the state stream);
 - ``composed``: the same three node objects in one process on one executor
   (``python -m belt_bringup.composed``);
+- ``control``: ``belt_control``, the controller manager (one process, one loop thread at
+  absolute deadlines; its ``belt_control: loop`` status gives cycles, overruns, skipped ticks,
+  cycle-start lateness and the time per section of a cycle), measured for ``--control-seconds``;
+- plant set ``paper`` (the defaults, MPC preset ``--mpc-preset``) or ``wrist_belt``
+  (config/wrist_belt.yaml + config/wrist_belt_1khz.yaml: both controllers' wrist_belt presets);
+  ``--horizon`` sets the MPC horizon of every run; ``--recorder`` runs belt_record (every
+  topic) beside the nodes in every run (its CPU and its dropped messages are in the tables);
 - executor ``single_threaded`` (rclpy SingleThreadedExecutor) or ``events``
   (rclpy.experimental.EventsExecutor), set through the nodes' ``executor`` parameter.
 
@@ -23,8 +31,13 @@ warm-up, it measures for ``--seconds``:
   counts k - 1 lost instants (a skipped tick, or two ticks on the same state);
 - CPU: utime+stime from /proc/<pid>/stat over the window, in % of one core.
 
-Ratios are against the baseline (separate processes, single_threaded) at the same rate, measured
-in the same run. Timings depend on the machine (2 cores here): run it on a quiet one.
+- profile: the nodes' ``section_<name>_us`` (mean time per tick of each timed part of a tick,
+  belt_core.control_loop.Sections; median over the windows) beside the process CPU per tick;
+  the difference is what the timed sections do not cover (executor, DDS threads, diagnostics).
+
+Ratios are against the baseline (``--baseline``, default separate/single_threaded) at the same
+rate and plant set, measured in the same run. The load average (1/5/15 min) is printed before
+and after. Timings depend on the machine (2 cores here): run it on a quiet one.
 """
 
 import argparse
@@ -32,6 +45,7 @@ import itertools
 import json
 import math
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -44,14 +58,23 @@ import numpy as np
 HERE = os.path.dirname(os.path.abspath(__file__))
 REPO = os.path.dirname(HERE)
 VENV_BIN = os.path.dirname(sys.executable)
-ARRANGEMENTS = ('separate', 'composed')
+ARRANGEMENTS = ('separate', 'composed', 'control')
+PLANT_SETS = ('paper', 'wrist_belt')
+CONFIG = os.path.join(REPO, 'config')
+WRIST_BELT_FILES = ('wrist_belt.yaml', 'wrist_belt_1khz.yaml')  # loaded before the bench's
 EXECUTORS = ('single_threaded', 'events')
 RATES = (100.0, 250.0, 1000.0)
 CONTROLLERS = ('mpc', 'smc')
 NODES = ('belt_plant', 'belt_mpc', 'belt_smc')
+CONTROL = 'belt_control'
+LOADAVG = 'load average {:.2f} / {:.2f} / {:.2f} (1/5/15 min)'
 CLK_TCK = os.sysconf('SC_CLK_TCK')
 DIAG_PERIOD = 0.5  # s, /diagnostics window of every node during a run
 _domains = itertools.count(int.from_bytes(os.urandom(1), 'little') % 50)
+
+
+def loadavg():
+    return LOADAVG.format(*os.getloadavg())
 
 
 def next_domain():
@@ -116,12 +139,16 @@ class Procs:
         return codes
 
 
-def params_file(path, rate, mpc_preset):
-    """A params YAML giving the controllers (only) their rate."""
+def params_file(path, rate, mpc_preset, plant_set='paper', horizon=None):
+    """A params YAML giving the controllers their rate, preset and horizon."""
+    smc_preset = 'wrist_belt' if plant_set == 'wrist_belt' else 'paper'
+    mpc = {'rate_hz': rate, 'preset': 'wrist_belt' if plant_set == 'wrist_belt' else mpc_preset}
+    if horizon:
+        mpc['horizon'] = int(horizon)
     doc = {
         '/**': {'ros__parameters': {'diagnostics_period': DIAG_PERIOD}},
-        'belt_mpc': {'ros__parameters': {'rate_hz': rate, 'preset': mpc_preset}},
-        'belt_smc': {'ros__parameters': {'rate_hz': rate}},
+        'belt_mpc': {'ros__parameters': mpc},
+        'belt_smc': {'ros__parameters': {'rate_hz': rate, 'preset': smc_preset}},
     }
     with open(path, 'w') as f:
         json.dump(doc, f)  # JSON is YAML
@@ -138,8 +165,8 @@ def loop_numbers(windows, t0, t1):
     """Rate, jitter, misses of a node from its /diagnostics windows received in [t0, t1]."""
     inside = [v for t, v in windows if t0 <= t <= t1]
     before = [v for t, v in windows if t < t0]
-    if len(inside) < 1:
-        return None
+    if len(inside) < 1 or 'ticks_total' not in inside[-1]:
+        return None  # a controller hosted by belt_control has no timer loop of its own
 
     def col(key):
         return np.array([float(v[key]) for v in inside])
@@ -153,6 +180,74 @@ def loop_numbers(windows, t0, t1):
         'j99': float(np.median(col('jitter_p99_ms'))),
         'miss_pct': 100.0 * misses / ticks if ticks > 0 else math.nan,
     }
+
+
+def window_values(windows, t0, t1):
+    """The /diagnostics windows of one status received in [t0, t1] and the last one before."""
+    inside = [v for t, v in windows if t0 <= t <= t1]
+    before = [v for t, v in windows if t < t0]
+    return inside, (before[-1] if before else (inside[0] if inside else None))
+
+
+def sections_of(windows, t0, t1):
+    """{section: median over the windows of its mean us per tick} of one status."""
+    inside, _ = window_values(windows, t0, t1)
+    out = {}
+    for key in (inside[-1] if inside else {}):
+        if key.startswith('section_') and key.endswith('_us'):
+            v = [float(w[key]) for w in inside if key in w and w[key] != 'nan']
+            v = [x for x in v if math.isfinite(x)]
+            out[key[len('section_'):-len('_us')]] = float(np.median(v)) if v else math.nan
+    return out
+
+
+def control_numbers(windows, t0, t1):
+    """belt_control's loop over [t0, t1]: cycles, overruns, skipped ticks, lateness, work.
+
+    missed = overruns (cycles that ended past their period) + skipped ticks (deadlines that
+    passed meanwhile and got no cycle), in % of the deadlines (cycles + skipped). Lateness and
+    work: the windows' p50/p99, median (and max) over the windows; worst: the largest single
+    value of any window.
+    """
+    inside, first = window_values(windows, t0, t1)
+    if not inside:
+        return None
+    last = inside[-1]
+
+    def delta(key):
+        return float(last[key]) - float(first[key])
+
+    def col(key):
+        return np.array([float(v[key]) for v in inside])
+
+    cycles, overruns, skipped = delta('cycles_total'), delta('overruns_total'), \
+        delta('skipped_ticks_total')
+    deadlines = cycles + skipped
+    return {
+        'cycles': int(cycles), 'overruns': int(overruns), 'skipped': int(skipped),
+        'missed_pct': 100.0 * (overruns + skipped) / deadlines if deadlines > 0 else math.nan,
+        'late50': float(np.median(col('late_p50_ms'))),
+        'late99': float(np.median(col('late_p99_ms'))),
+        'late99_max': float(np.max(col('late_p99_ms'))),
+        'late_max': float(np.max(col('late_max_ms'))),
+        'work50': float(np.median(col('work_p50_ms'))),
+        'work99': float(np.median(col('work_p99_ms'))),
+        'work_max': float(np.max(col('work_max_ms'))),
+        'overrun_worst': float(last['overrun_worst_ms']),
+        'scheduling': last.get('scheduling', '?'),
+    }
+
+
+def recorder_numbers(log_path):
+    """(recorded, dropped) of belt_record's shutdown summary in its log; None if absent."""
+    try:
+        with open(log_path, errors='replace') as f:
+            text = f.read()
+    except OSError:
+        return None
+    drops = re.findall(r'dropped total: (\d+)', text)
+    kept = sum(int(n) for n in re.findall(r': (\d+) recorded, \d+ dropped', text))
+    return (kept, int(drops[-1])) if drops else None
 
 
 def command_numbers(cmds, rate):
@@ -176,40 +271,57 @@ def command_numbers(cmds, rate):
             'lost': lost, 'lost_pct': 100.0 * lost / instants, 'n': int(a.shape[0])}
 
 
-def run_one(arrangement, executor, rate, seconds, warmup, mpc_preset, log_root):
+def run_one(arrangement, executor, rate, seconds, warmup, mpc_preset, log_root,
+            plant_set='paper', horizon=None, recorder=False):
     domain = next_domain()
-    log_dir = tempfile.mkdtemp(prefix=f'{arrangement}_{executor}_{int(rate)}_', dir=log_root)
+    log_dir = tempfile.mkdtemp(prefix=f'{arrangement}_{executor}_{plant_set}_{int(rate)}_',
+                               dir=log_root)
     env = dict(os.environ)
     env.update({'ROS_DOMAIN_ID': str(domain), 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST',
                 'ROS_LOG_DIR': os.path.join(log_dir, 'roslog'), 'PYTHONUNBUFFERED': '1',
                 'RCUTILS_COLORIZED_OUTPUT': '0',
                 'PATH': VENV_BIN + os.pathsep + env.get('PATH', '')})
     env.pop('ROS_LOCALHOST_ONLY', None)
-    pfile = params_file(os.path.join(log_dir, 'params.yaml'), rate, mpc_preset)
-    common = ['--ros-args', '--params-file', pfile, '-p', f'executor:={executor}']
+    pfile = params_file(os.path.join(log_dir, 'params.yaml'), rate, mpc_preset, plant_set,
+                        horizon)
+    common = ['--ros-args']
+    if plant_set == 'wrist_belt':
+        for name in WRIST_BELT_FILES:
+            common += ['--params-file', os.path.join(CONFIG, name)]
+    common += ['--params-file', pfile, '-p', f'executor:={executor}']
     procs = Procs(env, log_dir)
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     probe = Probe(domain_id=domain, name='belt_bench_probe', watch_states=False)
-    out = {'arrangement': arrangement, 'executor': executor, 'rate': rate, 'ok': False}
+    out = {'arrangement': arrangement, 'executor': executor, 'rate': rate,
+           'plant_set': plant_set, 'ok': False, 'load_before': os.getloadavg()}
+    nodes = NODES + ((CONTROL,) if arrangement == 'control' else ())
     try:
+        pids = {}
+        if recorder:
+            pids['record'] = procs.start('record', [
+                os.path.join(VENV_BIN, 'belt_record'), '--ros-args', '-p',
+                f'output:={os.path.join(log_dir, "bench.mcap")}']).pid
         if arrangement == 'separate':
-            pids = {
+            pids.update({
                 'plant': procs.start('plant', [os.path.join(VENV_BIN, 'belt_plant')] + common).pid,
                 'mpc': procs.start('mpc', [os.path.join(VENV_BIN, 'belt_mpc')] + common).pid,
                 'smc': procs.start('smc', [os.path.join(VENV_BIN, 'belt_smc')] + common).pid,
-            }
+            })
+        elif arrangement == 'composed':
+            pids['all'] = procs.start('composed', [sys.executable, '-m',
+                                                   'belt_bringup.composed'] + common).pid
         else:
-            pids = {'all': procs.start('composed', [sys.executable, '-m',
-                                                    'belt_bringup.composed'] + common).pid}
+            pids['all'] = procs.start('control', [os.path.join(VENV_BIN, 'belt_control')]
+                                      + common).pid
         try:
             probe.spin_until(lambda: all(len(probe.commands[c]) > 20 for c in CONTROLLERS)
-                             and all(node_windows(probe, n) for n in NODES), 40.0, 'the loop')
+                             and all(node_windows(probe, n) for n in nodes), 40.0, 'the loop')
         except TimeoutError:
             # The dict is built outside the f-string: Python 3.12 tokenises f-strings, and
             # pycodestyle then flags the `{ {` spacing a dict literal inside one needs.
             counts = {c: len(probe.commands[c]) for c in CONTROLLERS}
             out['error'] = (f'no loop within 40 s (commands {counts}, diagnostics '
-                            f'from {[n for n in NODES if node_windows(probe, n)]})')
+                            f'from {[n for n in nodes if node_windows(probe, n)]})')
             return out
         probe.spin_for(warmup)
         cpu0 = {k: cpu_seconds(p) for k, p in pids.items()}
@@ -223,12 +335,16 @@ def run_one(arrangement, executor, rate, seconds, warmup, mpc_preset, log_root):
         own1 = time.process_time()
         probe.spin_for(DIAG_PERIOD + 0.2)  # the diagnostics window that ends inside the run
         wall = w1 - w0
+        out['wall'] = wall
         out['cpu'] = {k: (100.0 * (cpu1[k] - cpu0[k]) / wall
                           if cpu0[k] is not None and cpu1[k] is not None else math.nan)
                       for k in pids}
         out['cpu']['probe'] = 100.0 * (own1 - own0) / wall
-        out['loop'] = {n: loop_numbers(node_windows(probe, n), w0 + DIAG_PERIOD,
-                                       w1 + DIAG_PERIOD + 0.1) for n in NODES}
+        t0, t1 = w0 + DIAG_PERIOD, w1 + DIAG_PERIOD + 0.1
+        out['loop'] = {n: loop_numbers(node_windows(probe, n), t0, t1) for n in NODES}
+        out['sections'] = {n: sections_of(node_windows(probe, n), t0, t1) for n in nodes}
+        if arrangement == 'control':
+            out['control'] = control_numbers(node_windows(probe, CONTROL), t0, t1)
         out['cmd'] = {c: command_numbers(
             [(stamp, int(wall_s * 1e9)) for stamp, _u, wall_s in probe.commands[c][i0[c]:i1[c]]],
             rate) for c in CONTROLLERS}
@@ -240,6 +356,9 @@ def run_one(arrangement, executor, rate, seconds, warmup, mpc_preset, log_root):
         out['exit_codes'] = codes
         out['sigint_resent'] = procs.resent
         out['log_dir'] = log_dir
+        out['load_after'] = os.getloadavg()
+        if recorder:
+            out['recorder'] = recorder_numbers(os.path.join(log_dir, 'record.log'))
 
 
 def fmt(x, digits=2):
@@ -255,21 +374,34 @@ def ratio(x, base):
 
 
 def label(r):
-    return f"{r['arrangement']} | {r['executor']} | {r['rate']:g}"
+    return f"{r['arrangement']} | {r['executor']} | {r.get('plant_set', 'paper')} | {r['rate']:g}"
 
 
-def print_tables(results):
-    base = {r['rate']: r for r in results
-            if r['ok'] and r['arrangement'] == 'separate' and r['executor'] == 'single_threaded'}
+HEAD = '| arrangement | executor | plant set | ctrl Hz |'
+RULE = '|---|---|---|---|'
+
+
+def key(r):
+    return (r['rate'], r.get('plant_set', 'paper'))
+
+
+def print_tables(results, baseline=('separate', 'single_threaded')):
+    base = {key(r): r for r in results
+            if r['ok'] and (r['arrangement'], r['executor']) == tuple(baseline)}
+    for r in results:  # no baseline run for this rate and set: the first run that worked
+        if r['ok']:
+            base.setdefault(key(r), r)
+    print(f'\nRatios ("vs base") are against {baseline[0]} | {baseline[1]} at the same rate and '
+          'plant set (else the first run of that rate and set), measured in this run.')
 
     print('\n### Loop: achieved rate, period jitter, deadline misses (from /diagnostics)\n')
-    print('| arrangement | executor | ctrl Hz | plant Hz | plant jitter p50/p99 ms | '
+    print(HEAD + ' plant Hz | plant jitter p50/p99 ms | '
           'plant misses % | mpc Hz | mpc jitter p50/p99 ms | mpc misses % | smc Hz | '
           'smc misses % |')
-    print('|---|---|---|---|---|---|---|---|---|---|---|')
+    print(RULE + '---|---|---|---|---|---|---|---|')
     for r in results:
         if not r['ok']:
-            print(f"| {label(r)} | failed: {r.get('error', '?')} |||||||||")
+            print(f"| {label(r)} | failed: {r.get('error', '?')} ||||||||")
             continue
         p, m, s = (r['loop'][n] or {} for n in NODES)
         print(f"| {label(r)} | {fmt(p.get('rate'), 0)} | {fmt(p.get('j50'))} / "
@@ -278,13 +410,13 @@ def print_tables(results):
               f"{fmt(s.get('rate'), 0)} | {fmt(s.get('miss_pct'))} |")
 
     print('\n### Commands: state-to-command latency at the probe, lost control instants\n')
-    print('| arrangement | executor | ctrl Hz | mpc latency p50/p99 ms | mpc p99 vs base | '
+    print(HEAD + ' mpc latency p50/p99 ms | mpc p99 vs base | '
           'mpc lost (%) | smc latency p50/p99 ms | smc p99 vs base | smc lost (%) |')
-    print('|---|---|---|---|---|---|---|---|---|')
+    print(RULE + '---|---|---|---|---|---|')
     for r in results:
         if not r['ok']:
             continue
-        b = base.get(r['rate'])
+        b = base.get(key(r))
         m, s = r['cmd']['mpc'], r['cmd']['smc']
         bm = b['cmd']['mpc']['lat99'] if b else None
         bs = b['cmd']['smc']['lat99'] if b else None
@@ -294,20 +426,45 @@ def print_tables(results):
               f"{s['lost']} ({fmt(s['lost_pct'])}) |")
 
     print('\n### CPU over the window (% of one core; utime+stime from /proc/<pid>/stat)\n')
-    print('| arrangement | executor | ctrl Hz | plant | mpc | smc | composed (all 3) | '
-          'nodes total | total vs base | probe |')
-    print('|---|---|---|---|---|---|---|---|---|---|')
+    print(HEAD + ' plant | mpc | smc | one process (all 3) | '
+          'nodes total | total vs base | recorder | recorder recorded / dropped | probe |')
+    print(RULE + '---|---|---|---|---|---|---|---|---|')
+
+    def nodes_cpu(run):
+        return sum(v for k, v in run['cpu'].items() if k not in ('probe', 'record'))
+
     for r in results:
         if not r['ok']:
             continue
         c = r['cpu']
-        total = sum(v for k, v in c.items() if k != 'probe')
+        total = nodes_cpu(r)
         r['cpu_total'] = total
-        b = base.get(r['rate'])
-        btotal = sum(v for k, v in b['cpu'].items() if k != 'probe') if b else None
+        b = base.get(key(r))
+        rec = r.get('recorder')
+        rec_text = f'{rec[0]} / {rec[1]}' if rec else 'n/a'
         print(f"| {label(r)} | {fmt(c.get('plant'), 0)} | {fmt(c.get('mpc'), 0)} | "
               f"{fmt(c.get('smc'), 0)} | {fmt(c.get('all'), 0)} | {fmt(total, 0)} | "
-              f"{ratio(total, btotal)} | {fmt(c['probe'], 0)} |")
+              f"{ratio(total, nodes_cpu(b) if b else None)} | {fmt(c.get('record'), 0)} | "
+              f"{rec_text} | {fmt(c['probe'], 0)} |")
+
+    ctl = [r for r in results if r['ok'] and r.get('control')]
+    if ctl:
+        print('\n### belt_control loop (from its `belt_control: loop` /diagnostics)\n')
+        print('missed = overruns (a cycle ended past its period) + skipped ticks (deadlines '
+              'that got no cycle), % of the deadlines; lateness = cycle start - deadline; '
+              'p99: median (max) over the 0.5 s windows; worst: largest single value.\n')
+        print(HEAD + ' deadlines | missed % | overruns | skipped | start lateness p50 / p99 '
+              '(max p99) ms | lateness worst ms | work p50 / p99 ms | work worst ms | '
+              'scheduling |')
+        print(RULE + '---|---|---|---|---|---|---|---|---|')
+        for r in ctl:
+            k = r['control']
+            print(f"| {label(r)} | {k['cycles'] + k['skipped']} | {fmt(k['missed_pct'], 3)} | "
+                  f"{k['overruns']} | {k['skipped']} | {fmt(k['late50'], 3)} / "
+                  f"{fmt(k['late99'], 3)} ({fmt(k['late99_max'], 3)}) | {fmt(k['late_max'])} | "
+                  f"{fmt(k['work50'], 3)} / {fmt(k['work99'], 3)} | {fmt(k['work_max'])} | "
+                  f"{k['scheduling']} |")
+    print_profile(results)
 
     bad = {label(r): r['exit_codes'] for r in results
            if any(rc != 0 for rc in r.get('exit_codes', {}).values())}
@@ -315,6 +472,36 @@ def print_tables(results):
     resent = {label(r): r['sigint_resent'] for r in results if r.get('sigint_resent')}
     print('Processes that needed a second SIGINT (OSQP took the first): '
           + (str(resent) if resent else 'none'))
+
+
+def print_profile(results):
+    """Where the CPU goes: each process's timed sections beside its CPU, per ms of wall."""
+    print("\n### Where each cycle's CPU goes (us of CPU per ms of wall = per plant tick)\n")
+    print("Sections: the nodes' `section_<name>_us` (mean per tick of their own loop, median "
+          'over the windows) times ticks per ms (plant and belt_control: 1, controllers: ctrl '
+          'Hz / 1000). "other" = process CPU - the timed sections: executor and DDS threads, '
+          'the work between ticks, diagnostics, GC.\n')
+    print(HEAD + ' process | timed sections (us per ms) | timed | process CPU | other |')
+    print(RULE + '---|---|---|---|---|')
+    procs = {'separate': (('plant', ('belt_plant',)), ('mpc', ('belt_mpc',)),
+                          ('smc', ('belt_smc',))),
+             'composed': (('all', NODES),),
+             'control': (('all', (CONTROL,)),)}
+    for r in results:
+        if not r['ok']:
+            continue
+        for pid_key, nodes in procs[r['arrangement']]:
+            parts, timed = [], 0.0
+            for node in nodes:
+                per_ms = 1.0 if node in ('belt_plant', CONTROL) else r['rate'] / 1000.0
+                for name, us in r['sections'].get(node, {}).items():
+                    if math.isfinite(us):
+                        parts.append(f'{node.replace("belt_", "")}.{name} {us * per_ms:.1f}')
+                        timed += us * per_ms
+            cpu = r['cpu'].get(pid_key, math.nan) * 10.0  # % of a core -> us per ms
+            text = ', '.join(parts) or 'n/a'
+            print(f'| {label(r)} | {pid_key} | {text} | {fmt(timed, 1)} | {fmt(cpu, 1)} | '
+                  f'{fmt(cpu - timed, 1)} |')
 
 
 def main():
@@ -326,7 +513,19 @@ def main():
     ap.add_argument('--arrangements', default=','.join(ARRANGEMENTS))
     ap.add_argument('--executors', default=','.join(EXECUTORS))
     ap.add_argument('--rates', default=None, help='controller rates, Hz, comma separated')
-    ap.add_argument('--mpc-preset', default='paper')
+    ap.add_argument('--mpc-preset', default='paper', help='MPC preset of the paper set runs')
+    ap.add_argument('--plant-sets', default='paper',
+                    help='comma separated among ' + ', '.join(PLANT_SETS)
+                    + ' (wrist_belt: both controllers on their wrist_belt presets)')
+    ap.add_argument('--horizon', type=int, default=None,
+                    help="MPC horizon N of every run (default: the preset's)")
+    ap.add_argument('--recorder', action='store_true',
+                    help='run belt_record (every topic) beside the nodes in every run')
+    ap.add_argument('--control-seconds', type=float, default=None,
+                    help='measurement window of the control arrangement, s (default: '
+                         '--seconds)')
+    ap.add_argument('--baseline', default='separate/single_threaded',
+                    help='ARRANGEMENT/EXECUTOR the ratios are against (default: %(default)s)')
     ap.add_argument('--json', default=None, help='also write the raw results here')
     args = ap.parse_args()
     rates = RATES
@@ -335,25 +534,42 @@ def main():
         rates, seconds, warmup = (250.0, 1000.0), 1.5, 0.3
     if args.rates:
         rates = tuple(float(x) for x in args.rates.split(','))
+    arrangements = args.arrangements.split(',')
+    plant_sets = args.plant_sets.split(',')
+    baseline = tuple(args.baseline.split('/'))
+    for name, got, allowed in (('--arrangements', arrangements, ARRANGEMENTS),
+                               ('--executors', args.executors.split(','), EXECUTORS),
+                               ('--plant-sets', plant_sets, PLANT_SETS)):
+        bad = [x for x in got if x not in allowed]
+        if bad:
+            ap.error(f'{name}: {bad} not among {allowed}')
+    if len(baseline) != 2:
+        ap.error('--baseline must be ARRANGEMENT/EXECUTOR')
     log_root = tempfile.mkdtemp(prefix='bench_nodes_')
     results = []
     t_start = time.monotonic()
-    print(f'bench_nodes: plant 1 kHz; window {seconds:g} s per run; MPC preset '
-          f'{args.mpc_preset}; {os.cpu_count()} CPUs; load average '
-          f'{os.getloadavg()[0]:.2f}; logs in {log_root}')
+    control_seconds = args.control_seconds if args.control_seconds else seconds
+    print(f'bench_nodes: plant 1 kHz; window {seconds:g} s per run ({control_seconds:g} s for '
+          f'control); MPC preset {args.mpc_preset} (paper set), horizon '
+          f'{args.horizon or "of the preset"}; recorder {"on" if args.recorder else "off"}; '
+          f'{os.cpu_count()} CPUs; before: {loadavg()}; logs in {log_root}')
+    print('command: bench/bench_nodes.py ' + ' '.join(sys.argv[1:]))
     for rate in rates:
-        for arrangement in args.arrangements.split(','):
-            for executor in args.executors.split(','):
-                t = time.monotonic()
-                r = run_one(arrangement, executor, rate, seconds, warmup, args.mpc_preset,
-                            log_root)
-                results.append(r)
-                print(f'  {label(r)}: {"ok" if r["ok"] else r.get("error")} '
-                      f'({time.monotonic() - t:.1f} s, exit {r["exit_codes"]}, second SIGINT '
-                      f'{r["sigint_resent"] or "none"})', flush=True)
-    print(f'\nTotal {time.monotonic() - t_start:.0f} s; load average after '
-          f'{os.getloadavg()[0]:.2f}.')
-    print_tables(results)
+        for plant_set in plant_sets:
+            for arrangement in arrangements:
+                for executor in args.executors.split(','):
+                    t = time.monotonic()
+                    r = run_one(arrangement, executor, rate,
+                                control_seconds if arrangement == 'control' else seconds,
+                                warmup, args.mpc_preset, log_root, plant_set, args.horizon,
+                                args.recorder)
+                    results.append(r)
+                    print(f'  {label(r)}: {"ok" if r["ok"] else r.get("error")} '
+                          f'({time.monotonic() - t:.1f} s, exit {r["exit_codes"]}, second '
+                          f'SIGINT {r["sigint_resent"] or "none"}, load '
+                          f'{r["load_before"][0]:.2f} -> {r["load_after"][0]:.2f})', flush=True)
+    print(f'\nTotal {time.monotonic() - t_start:.0f} s; after: {loadavg()}.')
+    print_tables(results, baseline)
     if args.json:
         with open(args.json, 'w') as f:
             json.dump(results, f, indent=1, default=str)
