@@ -9,6 +9,12 @@
 3. Everything is stopped by PID (SIGINT), the MCAP bag is read back and belt_report writes the
    report (plots, metrics per transient, torque jump at each swap, latency, the paper's claims)
    next to it; the summary and both paths are printed.
+4. The physical belt (``wrist_belt``, a 69.5 Hz torsion mode) under ``belt_control`` at 1 kHz
+   (config/wrist_belt_1khz.yaml: 3 mrad of torsion, a 1 N*m load step): the recorder and
+   belt_control run for a few seconds, MPC then SMC each on a reset transient; the bag is
+   summarised (torsion at the reset, 20 ms later and at the end of each transient, peak torque)
+   with the loop's missed cycles and start lateness from its /diagnostics, and belt_report
+   writes its report into ``physical/``. ``--skip-physical`` leaves it out.
 
 Timeline (wall seconds after the start; ``--timeline`` changes it): each controller first
 runs a whole paper transient alone, then takes over the other's transient in mid-flight.
@@ -31,12 +37,19 @@ import sys
 import time
 
 from belt_core import topics
+import numpy as np
 
 from belt_bringup.launcher import ros_environ
 from belt_bringup.launcher import Supervisor
 from belt_bringup.probe import Probe
 
 DEFAULT_PARAMS = ('paper.yaml', 'demo.yaml')
+PHYSICAL_PARAMS = ('paper.yaml', 'wrist_belt.yaml', 'wrist_belt_1khz.yaml')
+# (action, wall s to run after it): MPC on a reset transient, a swap to SMC, SMC on a reset
+# transient. Durations after each action, not times from the start, so a slow service call (a
+# loaded machine) does not shorten a transient.
+PHYSICAL_STEPS = (('reset', 1.0), ('smc', 0.05), ('reset', 1.0))
+PHYSICAL_SETTLE = 0.02  # s after a reset: about 1.4 periods of the 69.5 Hz mode
 DEFAULT_TIMELINE = '0:reset,2.5:smc,2.6:reset,5.1:reset,5.9:mpc,8.0:reset,8.8:smc,11:end'
 
 
@@ -70,6 +83,8 @@ def parse_args(argv):
                          'none, end) (default: %(default)s)')
     ap.add_argument('--skip-headless', action='store_true', help='only the ROS 2 run')
     ap.add_argument('--skip-ros', action='store_true', help='only the headless comparison')
+    ap.add_argument('--skip-physical', action='store_true',
+                    help='leave out the physical belt under belt_control at 1 kHz')
     args = ap.parse_args(argv)
     try:
         args.timeline = parse_timeline(args.timeline)
@@ -155,6 +170,84 @@ def run_ros(args, out_dir):
     return bag_path, events, codes
 
 
+def run_physical(args, out_dir):
+    """The wrist_belt joint under belt_control at 1 kHz, recorded; (bag, events, loop, codes)."""
+    domain_id = args.domain_id if args.domain_id is not None else random.randint(1, 100)
+    files = [os.path.join(config_dir(), f) for f in PHYSICAL_PARAMS]
+    log_dir = os.path.join(out_dir, 'logs')
+    env = ros_environ(domain_id, log_dir)
+    bag_path = os.path.join(out_dir, 'physical.mcap')
+    if os.path.exists(bag_path):
+        os.remove(bag_path)
+    sup = Supervisor(env, log_dir)
+    ros_args = ['--ros-args']
+    for path in files:
+        ros_args += ['--params-file', path]
+    print(f'[physical] domain {domain_id}, parameters {" + ".join(files)}', flush=True)
+    client, loop = None, {}
+    try:
+        recorder = sup.start(['belt_record', '--ros-args', '-p', f'output:={bag_path}'])
+        control = sup.start(['belt_control', *ros_args, '-p', 'active_controller:=mpc'])
+        os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+        client = Probe(domain_id=domain_id, name='belt_demo', watch_states=False)
+        client.wait_graph([recorder, control], subscriber=topics.RECORD_NODE)
+        print('[physical] graph ready: recorder, belt_control (plant, mpc, smc in one loop)',
+              flush=True)
+        t0 = time.monotonic()
+        for what, run in PHYSICAL_STEPS:
+            if what == 'reset':
+                client.reset_plant()
+            else:
+                client.swap(what)
+            print(f'[physical] t={time.monotonic() - t0:5.2f} s  {client.events[-1][1]}',
+                  flush=True)
+            client.spin_for(run)
+        client.spin_for(0.6)  # the loop's /diagnostics window that covers the end
+        loop = dict(client.diag.get('belt_control: loop', (None, '', {}))[2])
+    finally:
+        if client is not None:
+            client.close()
+        codes = sup.stop_all()
+    events = client.events if client is not None else []
+    return bag_path, events, loop, codes
+
+
+def physical_summary(data, events, loop):
+    """Lines about each transient of the physical run (from the bag) and the loop."""
+    st = data.state
+    t, alpha, effort = st['log'], st['alpha'], st['effort']
+    resets = [w for w, what in events if what == 'reset']
+    ends = resets[1:] + [math.inf]
+    lines = []
+    for k, (start, end) in enumerate(zip(resets, ends)):
+        # the controller in charge: the last swap before this reset, else the starting one
+        ctrl = ([what.split('->')[-1] for w, what in events if w <= start and '->' in what]
+                or ['mpc'])[-1]
+        seg = (t >= start) & (t < end)
+        if not seg.any():
+            continue
+        ts, a, u = t[seg], alpha[seg], effort[seg]
+        # The peak torsion in the segment's first 0.2 s: the reset's 3 mrad (the recorder's log
+        # time may lag the call a little; a loop that skips cycles may overshoot it).
+        early = max(1, int(np.sum(ts < ts[0] + 0.2)))
+        i0 = int(np.argmax(np.abs(a[:early])))
+        after = ts >= ts[i0] + PHYSICAL_SETTLE
+        settled = abs(a[after][0]) * 1e3 if after.any() else math.nan
+        lines.append(f'{ctrl}: peak torsion {abs(a[i0]) * 1e3:.2f} mrad after the reset, '
+                     f'{settled:.3f} '
+                     f'mrad {PHYSICAL_SETTLE * 1e3:.0f} ms later, {abs(a[-1]) * 1e3:.3f} mrad '
+                     f'at the end ({ts[-1] - ts[i0]:.2f} s); peak torque '
+                     f'{np.max(np.abs(u)):.2f} N*m; {int(seg.sum())} states recorded')
+    if loop:
+        lines.append(
+            f"belt_control loop: {loop.get('cycles_total')} cycles, "
+            f"{loop.get('overruns_total')} overruns, {loop.get('skipped_ticks_total')} "
+            f"skipped ticks, start lateness p99 {float(loop.get('late_p99_ms', 'nan')):.3f} ms "
+            f"(last window), worst {float(loop.get('late_worst_ms', 'nan')):.2f} ms; "
+            f"{loop.get('scheduling')}")
+    return lines
+
+
 def main(argv=None):
     """Entry point of belt_demo."""
     args = parse_args(sys.argv[1:] if argv is None else argv)
@@ -183,6 +276,28 @@ def main(argv=None):
                    'counts': data.topic_counts}
         with open(os.path.join(out_dir, 'ros_summary.json'), 'w') as f:
             json.dump(summary, f, indent=2)
+        print(f'bag:    {bag_path}\nreport: {path}')
+        if any(v != 0 for v in codes.values()):
+            status = 1
+    if not args.skip_ros and not args.skip_physical:
+        print('== ROS 2: the physical belt (wrist_belt) under belt_control at 1 kHz ==',
+              flush=True)
+        bag_path, events, loop, codes = run_physical(args, out_dir)
+        from belt_mcap import baglog
+        from belt_analysis import report
+        data = baglog.load_bag(bag_path)
+        lines = physical_summary(data, events, loop)
+        phys_dir = os.path.join(out_dir, 'physical')
+        try:
+            path = report.write_report([bag_path], phys_dir, events=events, headless=False)
+        except (baglog.BagLogError, report.ReportError) as exc:
+            print(f'belt_demo: error: {exc}', file=sys.stderr)
+            return 1
+        print('\n'.join(lines))
+        with open(os.path.join(out_dir, 'physical_summary.json'), 'w') as f:
+            json.dump({'bag': bag_path, 'report': path, 'events': events, 'exit_codes': codes,
+                       'summary': lines, 'loop': loop, 'counts': data.topic_counts}, f,
+                      indent=2)
         print(f'bag:    {bag_path}\nreport: {path}')
         if any(v != 0 for v in codes.values()):
             status = 1
