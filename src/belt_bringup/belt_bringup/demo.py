@@ -11,10 +11,11 @@
    next to it; the summary and both paths are printed.
 4. The physical belt (``wrist_belt``, a 69.5 Hz torsion mode) under ``belt_control`` at 1 kHz
    (config/wrist_belt_1khz.yaml: 3 mrad of torsion, a 1 N*m load step): the recorder and
-   belt_control run for a few seconds, MPC then SMC each on a reset transient; the bag is
-   summarised (torsion at the reset, 20 ms later and at the end of each transient, peak torque)
-   with the loop's missed cycles and start lateness from its /diagnostics, and belt_report
-   writes its report into ``physical/``. ``--skip-physical`` leaves it out.
+   belt_control run about a second, MPC then SMC each on a reset transient; the bag
+   (``physical.mcap``) is summarised (peak torsion after the reset, 20 ms later and at the end
+   of each transient, peak torque) with the loop's overruns, skipped ticks and start lateness
+   from its /diagnostics, printed and appended to the demo's report as a section (a full second
+   report would add about 10 s). ``--skip-physical`` leaves it out.
 
 Timeline (wall seconds after the start; ``--timeline`` changes it): each controller first
 runs a whole paper transient alone, then takes over the other's transient in mid-flight.
@@ -48,7 +49,7 @@ PHYSICAL_PARAMS = ('paper.yaml', 'wrist_belt.yaml', 'wrist_belt_1khz.yaml')
 # (action, wall s to run after it): MPC on a reset transient, a swap to SMC, SMC on a reset
 # transient. Durations after each action, not times from the start, so a slow service call (a
 # loaded machine) does not shorten a transient.
-PHYSICAL_STEPS = (('reset', 1.0), ('smc', 0.05), ('reset', 1.0))
+PHYSICAL_STEPS = (('reset', 0.5), ('smc', 0.05), ('reset', 0.5))
 PHYSICAL_SETTLE = 0.02  # s after a reset: about 1.4 periods of the 69.5 Hz mode
 DEFAULT_TIMELINE = '0:reset,2.5:smc,2.6:reset,5.1:reset,5.9:mpc,8.0:reset,8.8:smc,11:end'
 
@@ -231,7 +232,7 @@ def physical_summary(data, events, loop):
         # time may lag the call a little; a loop that skips cycles may overshoot it).
         early = max(1, int(np.sum(ts < ts[0] + 0.2)))
         i0 = int(np.argmax(np.abs(a[:early])))
-        after = ts >= ts[i0] + PHYSICAL_SETTLE
+        after = ts >= ts[i0] + PHYSICAL_SETTLE - 1e-9  # the first sample 20 ms on (1 ns slack)
         settled = abs(a[after][0]) * 1e3 if after.any() else math.nan
         lines.append(f'{ctrl}: peak torsion {abs(a[i0]) * 1e3:.2f} mrad after the reset, '
                      f'{settled:.3f} '
@@ -266,7 +267,7 @@ def main(argv=None):
         from belt_analysis import report
         print('== report (belt_report) ==', flush=True)
         try:
-            path = report.write_report([bag_path], out_dir, events=events)
+            path = report_path = report.write_report([bag_path], out_dir, events=events)
         except (baglog.BagLogError, report.ReportError) as exc:
             print(f'belt_demo: error: {exc}', file=sys.stderr)
             return 1
@@ -284,21 +285,23 @@ def main(argv=None):
               flush=True)
         bag_path, events, loop, codes = run_physical(args, out_dir)
         from belt_mcap import baglog
-        from belt_analysis import report
-        data = baglog.load_bag(bag_path)
-        lines = physical_summary(data, events, loop)
-        phys_dir = os.path.join(out_dir, 'physical')
         try:
-            path = report.write_report([bag_path], phys_dir, events=events, headless=False)
-        except (baglog.BagLogError, report.ReportError) as exc:
+            data = baglog.load_bag(bag_path)
+        except baglog.BagLogError as exc:
             print(f'belt_demo: error: {exc}', file=sys.stderr)
             return 1
+        lines = physical_summary(data, events, loop)
         print('\n'.join(lines))
+        with open(report_path, 'a', encoding='utf-8') as f:  # a section of the demo's report
+            f.write('\n## The physical belt under belt_control at 1 kHz (belt_demo)\n\n'
+                    f'Bag `{os.path.basename(bag_path)}` (wrist_belt, '
+                    'config/wrist_belt_1khz.yaml; MPC then SMC, each on a reset transient).\n\n'
+                    + ''.join(f'- {line}\n' for line in lines))
         with open(os.path.join(out_dir, 'physical_summary.json'), 'w') as f:
-            json.dump({'bag': bag_path, 'report': path, 'events': events, 'exit_codes': codes,
+            json.dump({'bag': bag_path, 'events': events, 'exit_codes': codes,
                        'summary': lines, 'loop': loop, 'counts': data.topic_counts}, f,
                       indent=2)
-        print(f'bag:    {bag_path}\nreport: {path}')
+        print(f'bag:    {bag_path}\nreport: {report_path} (section "The physical belt")')
         if any(v != 0 for v in codes.values()):
             status = 1
     return status

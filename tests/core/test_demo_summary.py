@@ -1,0 +1,28 @@
+"""belt_demo's summary of the physical run: one line per reset transient, the controller in
+charge named from the swaps, the torsion read at the right samples, the loop's counters."""
+
+from types import SimpleNamespace
+
+from belt_bringup.demo import physical_summary
+import numpy as np
+
+
+def test_physical_summary_names_each_transient_and_reads_the_loop():
+    t = np.arange(0.0, 2.0, 0.001)  # s, log time of each state
+    alpha = np.zeros_like(t)
+    for start in (0.1, 1.1):  # two resets to 3 mrad, each decaying with a 10 ms time constant
+        on = t >= start
+        alpha[on] = 0.003 * np.exp(-(t[on] - start) / 0.01)
+    effort = np.where(t >= 1.1, -2.0, 1.0)  # N*m
+    data = SimpleNamespace(state={'log': t, 'alpha': alpha, 'effort': effort})
+    events = [(0.1, 'reset'), (1.05, 'swap->smc'), (1.1, 'reset')]
+    loop = {'cycles_total': 2000, 'overruns_total': 3, 'skipped_ticks_total': 4,
+            'late_p99_ms': 0.2, 'late_worst_ms': 1.5, 'scheduling': 'SCHED_OTHER'}
+    lines = physical_summary(data, events, loop)
+    assert len(lines) == 3
+    assert lines[0].startswith('mpc: peak torsion 3.00 mrad after the reset')
+    assert lines[1].startswith('smc: peak torsion 3.00 mrad after the reset')
+    # 20 ms after the peak: 3 mrad * exp(-2) = 0.406 mrad (printed to 1 urad).
+    assert f'{0.003 * np.exp(-2.0) * 1e3:.3f} mrad 20 ms later' in lines[0]
+    assert 'peak torque 1.00 N*m' in lines[0] and 'peak torque 2.00 N*m' in lines[1]
+    assert '2000 cycles, 3 overruns, 4 skipped ticks' in lines[2]
