@@ -50,6 +50,7 @@ PHYSICAL_PARAMS = ('paper.yaml', 'wrist_belt.yaml', 'wrist_belt_1khz.yaml')
 # transient. Durations after each action, not times from the start, so a slow service call (a
 # loaded machine) does not shorten a transient.
 PHYSICAL_STEPS = (('reset', 0.5), ('smc', 0.05), ('reset', 0.5))
+LOOP_STATUS = 'belt_control: loop'
 PHYSICAL_SETTLE = 0.02  # s after a reset: about 1.4 periods of the 69.5 Hz mode
 DEFAULT_TIMELINE = '0:reset,2.5:smc,2.6:reset,5.1:reset,5.9:mpc,8.0:reset,8.8:smc,11:end'
 
@@ -171,46 +172,72 @@ def run_ros(args, out_dir):
     return bag_path, events, codes
 
 
-def run_physical(args, out_dir):
-    """The wrist_belt joint under belt_control at 1 kHz, recorded; (bag, events, loop, codes)."""
-    domain_id = args.domain_id if args.domain_id is not None else random.randint(1, 100)
-    files = [os.path.join(config_dir(), f) for f in PHYSICAL_PARAMS]
-    log_dir = os.path.join(out_dir, 'logs')
-    env = ros_environ(domain_id, log_dir)
-    bag_path = os.path.join(out_dir, 'physical.mcap')
-    if os.path.exists(bag_path):
-        os.remove(bag_path)
-    sup = Supervisor(env, log_dir)
-    ros_args = ['--ros-args']
-    for path in files:
-        ros_args += ['--params-file', path]
-    print(f'[physical] domain {domain_id}, parameters {" + ".join(files)}', flush=True)
-    client, loop = None, {}
-    try:
-        recorder = sup.start(['belt_record', '--ros-args', '-p', f'output:={bag_path}'])
-        control = sup.start(['belt_control', *ros_args, '-p', 'active_controller:=mpc'])
-        os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-        client = Probe(domain_id=domain_id, name='belt_demo', watch_states=False)
-        client.wait_graph([recorder, control], subscriber=topics.RECORD_NODE)
-        print('[physical] graph ready: recorder, belt_control (plant, mpc, smc in one loop)',
+class PhysicalRun:
+    """The wrist_belt joint under belt_control at 1 kHz, recorded.
+
+    ``start()`` launches the recorder and belt_control; ``finish()`` waits for the graph,
+    drives PHYSICAL_STEPS, stops both by PID and returns (bag, events, loop counters over the
+    run, exit codes); ``stop()`` only stops.
+    """
+
+    def __init__(self, args, out_dir):
+        self.domain_id = args.domain_id if args.domain_id is not None else \
+            random.randint(1, 100)
+        self.files = [os.path.join(config_dir(), f) for f in PHYSICAL_PARAMS]
+        self.bag_path = os.path.join(out_dir, 'physical.mcap')
+        self.sup = Supervisor(ros_environ(self.domain_id, os.path.join(out_dir, 'logs')),
+                              os.path.join(out_dir, 'logs'))
+        self.children = []
+        self.client = None
+
+    def start(self):
+        if os.path.exists(self.bag_path):
+            os.remove(self.bag_path)
+        ros_args = ['--ros-args']
+        for path in self.files:
+            ros_args += ['--params-file', path]
+        print(f'[physical] domain {self.domain_id}, parameters {" + ".join(self.files)}',
               flush=True)
-        t0 = time.monotonic()
-        for what, run in PHYSICAL_STEPS:
-            if what == 'reset':
-                client.reset_plant()
-            else:
-                client.swap(what)
-            print(f'[physical] t={time.monotonic() - t0:5.2f} s  {client.events[-1][1]}',
-                  flush=True)
-            client.spin_for(run)
-        client.spin_for(0.6)  # the loop's /diagnostics window that covers the end
-        loop = dict(client.diag.get('belt_control: loop', (None, '', {}))[2])
-    finally:
-        if client is not None:
-            client.close()
-        codes = sup.stop_all()
-    events = client.events if client is not None else []
-    return bag_path, events, loop, codes
+        self.children = [
+            self.sup.start(['belt_record', '--ros-args', '-p', f'output:={self.bag_path}']),
+            self.sup.start(['belt_control', *ros_args, '-p', 'active_controller:=mpc'])]
+        os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+        self.client = Probe(domain_id=self.domain_id, name='belt_demo', watch_states=False)
+        return self
+
+    def stop(self):
+        if self.client is not None:
+            self.client.close()
+        return self.sup.stop_all()
+
+    def finish(self):
+        client, loop = self.client, {}
+        try:
+            client.wait_graph(self.children, subscriber=topics.RECORD_NODE)
+            print('[physical] graph ready: recorder, belt_control (plant, mpc, smc in one '
+                  'loop)', flush=True)
+            try:  # the loop's counters before the run (its status comes once a second)
+                client.spin_until(lambda: LOOP_STATUS in client.diag, 3.0, 'the loop status')
+            except TimeoutError:
+                pass  # then the counters below include the start-up
+            before = dict(client.diag.get(LOOP_STATUS, (None, '', {}))[2])
+            t0 = time.monotonic()
+            for what, run in PHYSICAL_STEPS:
+                if what == 'reset':
+                    client.reset_plant()
+                else:
+                    client.swap(what)
+                print(f'[physical] t={time.monotonic() - t0:5.2f} s  {client.events[-1][1]}',
+                      flush=True)
+                client.spin_for(run)
+            client.spin_for(1.1)  # a loop status (1 s period) from after the run
+            loop = dict(client.diag.get(LOOP_STATUS, (None, '', {}))[2])
+            for key in ('cycles_total', 'overruns_total', 'skipped_ticks_total'):
+                if key in loop and key in before:  # counted over the run, not the start-up
+                    loop[key] = int(loop[key]) - int(before[key])
+        finally:
+            codes = self.stop()
+        return self.bag_path, client.events, loop, codes
 
 
 def physical_summary(data, events, loop):
@@ -249,6 +276,30 @@ def physical_summary(data, events, loop):
     return lines
 
 
+def report_physical(phys, report_path, out_dir):
+    """Drive the started physical run, summarise it into the output and the report; status."""
+    from belt_mcap import baglog
+    print('== ROS 2: the physical belt (wrist_belt) under belt_control at 1 kHz ==', flush=True)
+    bag_path, events, loop, codes = phys.finish()
+    try:
+        data = baglog.load_bag(bag_path)
+    except baglog.BagLogError as exc:
+        print(f'belt_demo: error: {exc}', file=sys.stderr)
+        return 1
+    lines = physical_summary(data, events, loop)
+    print('\n'.join(lines))
+    with open(report_path, 'a', encoding='utf-8') as f:  # a section of the demo's report
+        f.write('\n## The physical belt under belt_control at 1 kHz (belt_demo)\n\n'
+                f'Bag `{os.path.basename(bag_path)}` (wrist_belt, config/wrist_belt_1khz.yaml; '
+                'MPC then SMC, each on a reset transient).\n\n'
+                + ''.join(f'- {line}\n' for line in lines))
+    with open(os.path.join(out_dir, 'physical_summary.json'), 'w') as f:
+        json.dump({'bag': bag_path, 'events': events, 'exit_codes': codes, 'summary': lines,
+                   'loop': loop, 'counts': data.topic_counts}, f, indent=2)
+    print(f'bag:    {bag_path}\nreport: {report_path} (section "The physical belt")')
+    return 1 if any(v != 0 for v in codes.values()) else 0
+
+
 def main(argv=None):
     """Entry point of belt_demo."""
     args = parse_args(sys.argv[1:] if argv is None else argv)
@@ -259,51 +310,32 @@ def main(argv=None):
         from belt_analysis import cli
         print('== headless: the paper scenario, every controller (belt_sim) ==', flush=True)
         status = cli.main(['--out', os.path.join(out_dir, 'headless')]) or 0
-    if not args.skip_ros:
-        print('== ROS 2: plant + MPC + SMC as processes, live swaps, recorded to MCAP ==',
-              flush=True)
-        bag_path, events, codes = run_ros(args, out_dir)
-        from belt_mcap import baglog
-        from belt_analysis import report
-        print('== report (belt_report) ==', flush=True)
-        try:
-            path = report_path = report.write_report([bag_path], out_dir, events=events)
-        except (baglog.BagLogError, report.ReportError) as exc:
-            print(f'belt_demo: error: {exc}', file=sys.stderr)
-            return 1
-        print(report.summary_of(out_dir))
-        data = baglog.load_bag(bag_path)
-        summary = {'bag': bag_path, 'report': path, 'events': events, 'exit_codes': codes,
-                   'counts': data.topic_counts}
-        with open(os.path.join(out_dir, 'ros_summary.json'), 'w') as f:
-            json.dump(summary, f, indent=2)
-        print(f'bag:    {bag_path}\nreport: {path}')
-        if any(v != 0 for v in codes.values()):
-            status = 1
-    if not args.skip_ros and not args.skip_physical:
-        print('== ROS 2: the physical belt (wrist_belt) under belt_control at 1 kHz ==',
-              flush=True)
-        bag_path, events, loop, codes = run_physical(args, out_dir)
-        from belt_mcap import baglog
-        try:
-            data = baglog.load_bag(bag_path)
-        except baglog.BagLogError as exc:
-            print(f'belt_demo: error: {exc}', file=sys.stderr)
-            return 1
-        lines = physical_summary(data, events, loop)
-        print('\n'.join(lines))
-        with open(report_path, 'a', encoding='utf-8') as f:  # a section of the demo's report
-            f.write('\n## The physical belt under belt_control at 1 kHz (belt_demo)\n\n'
-                    f'Bag `{os.path.basename(bag_path)}` (wrist_belt, '
-                    'config/wrist_belt_1khz.yaml; MPC then SMC, each on a reset transient).\n\n'
-                    + ''.join(f'- {line}\n' for line in lines))
-        with open(os.path.join(out_dir, 'physical_summary.json'), 'w') as f:
-            json.dump({'bag': bag_path, 'events': events, 'exit_codes': codes,
-                       'summary': lines, 'loop': loop, 'counts': data.topic_counts}, f,
-                      indent=2)
-        print(f'bag:    {bag_path}\nreport: {report_path} (section "The physical belt")')
-        if any(v != 0 for v in codes.values()):
-            status = 1
+    if args.skip_ros:
+        return status
+    print('== ROS 2: plant + MPC + SMC as processes, live swaps, recorded to MCAP ==',
+          flush=True)
+    bag_path, events, codes = run_ros(args, out_dir)
+    from belt_mcap import baglog
+    from belt_analysis import report
+    print('== report (belt_report) ==', flush=True)
+    try:
+        path = report.write_report([bag_path], out_dir, events=events)
+    except (baglog.BagLogError, report.ReportError) as exc:
+        print(f'belt_demo: error: {exc}', file=sys.stderr)
+        return 1
+    print(report.summary_of(out_dir))
+    data = baglog.load_bag(bag_path)
+    summary = {'bag': bag_path, 'report': path, 'events': events, 'exit_codes': codes,
+               'counts': data.topic_counts}
+    with open(os.path.join(out_dir, 'ros_summary.json'), 'w') as f:
+        json.dump(summary, f, indent=2)
+    print(f'bag:    {bag_path}\nreport: {path}')
+    if any(v != 0 for v in codes.values()):
+        status = 1
+    if not args.skip_physical:
+        # After the report, not during it: the loop thread and the report compete for the two
+        # cores (an overlapped trial took 148 s at load average 18; in sequence 46 s at 10).
+        status = report_physical(PhysicalRun(args, out_dir).start(), path, out_dir) or status
     return status
 
 
