@@ -193,6 +193,9 @@ def sections_of(windows, t0, t1):
     """{section: median over the windows of its mean us per tick} of one status."""
     inside, _ = window_values(windows, t0, t1)
     out = {}
+    if inside and 'section_cycles' in inside[-1]:  # ticks per s, as the loop really ran
+        out['cycles_per_s'] = float(np.median([float(w['section_cycles']) for w in inside
+                                               if 'section_cycles' in w])) / DIAG_PERIOD
     for key in (inside[-1] if inside else {}):
         if key.startswith('section_') and key.endswith('_us'):
             v = [float(w[key]) for w in inside if key in w and w[key] != 'nan']
@@ -477,10 +480,10 @@ def print_tables(results, baseline=('separate', 'single_threaded')):
 def print_profile(results):
     """Where the CPU goes: each process's timed sections beside its CPU, per ms of wall."""
     print("\n### Where each cycle's CPU goes (us of CPU per ms of wall = per plant tick)\n")
-    print("Sections: the nodes' `section_<name>_us` (mean per tick of their own loop, median "
-          'over the windows) times ticks per ms (plant and belt_control: 1, controllers: ctrl '
-          'Hz / 1000). "other" = process CPU - the timed sections: executor and DDS threads, '
-          'the work between ticks, diagnostics, GC.\n')
+    print("Sections: the nodes' `section_<name>_us` (mean thread CPU per tick of their own "
+          'loop, median over the windows) times the ticks per ms that really ran (their '
+          '`section_cycles` per window). "other" = process CPU - the timed sections: '
+          'executor and DDS threads, the work between ticks, diagnostics, GC.\n')
     print(HEAD + ' process | timed sections (us per ms) | timed | process CPU | other |')
     print(RULE + '---|---|---|---|---|')
     procs = {'separate': (('plant', ('belt_plant',)), ('mpc', ('belt_mpc',)),
@@ -493,9 +496,10 @@ def print_profile(results):
         for pid_key, nodes in procs[r['arrangement']]:
             parts, timed = [], 0.0
             for node in nodes:
-                per_ms = 1.0 if node in ('belt_plant', CONTROL) else r['rate'] / 1000.0
-                for name, us in r['sections'].get(node, {}).items():
-                    if math.isfinite(us):
+                sec = dict(r['sections'].get(node, {}))
+                per_ms = sec.pop('cycles_per_s', math.nan) / 1000.0  # ticks that really ran
+                for name, us in sec.items():
+                    if math.isfinite(us) and math.isfinite(per_ms):
                         parts.append(f'{node.replace("belt_", "")}.{name} {us * per_ms:.1f}')
                         timed += us * per_ms
             cpu = r['cpu'].get(pid_key, math.nan) * 10.0  # % of a core -> us per ms

@@ -1,6 +1,8 @@
 """The controller manager's loop (belt_core.control_loop): simulate() bit for bit, swaps,
 the watchdog over missed cycles, overrun accounting and the pacer."""
 
+import math
+
 import numpy as np
 import pytest
 
@@ -144,3 +146,32 @@ def test_pacer_hits_absolute_deadlines_and_stats_count_overruns():
     assert stats.skipped_total == 2
     assert stats.late_worst == pytest.approx(0.0006)
     assert stats.take()['cycles'] == 6
+
+
+def test_sections_report_the_mean_per_cycle_of_each_section_and_start_a_new_window():
+    from belt_core.control_loop import Sections
+    sec = Sections(('a', 'b'))
+    for ns in (1000, 3000):  # two cycles: a takes 1 us then 3 us, b 5 us each time
+        sec.add('a', ns)
+        sec.add('b', 5000)
+        sec.cycle()
+    assert sec.report() == {'section_a_us': 2.0, 'section_b_us': 5.0, 'section_cycles': 2}
+    means, n = sec.take()  # the window started again: no cycles, NaN means
+    assert n == 0 and all(math.isnan(v) for v in means.values())
+
+
+def test_the_loop_times_read_each_compute_and_write_without_changing_the_run():
+    from belt_core.control_loop import Sections
+    kinds = [('mpc', 'paper'), ('smc', 'tuned')]
+    loops = [loop_for(SC, kinds, 'mpc') for _ in range(2)]
+    sec = Sections(loops[1].section_names())
+    loops[1].sections = sec
+    for _ in range(30):
+        a, b = (lp.cycle() for lp in loops)
+        sec.cycle()
+        assert a.u == b.u  # timing is bookkeeping only: bit-for-bit the same torques
+    means, n = sec.take()
+    assert n == 30
+    assert set(means) == {'read', 'compute_mpc', 'compute_smc', 'write'}
+    assert all(math.isfinite(v) and v >= 0.0 for v in means.values())
+    assert means['compute_mpc'] > 0.0  # an OSQP/DAQP solve takes CPU time (ns clock)

@@ -438,7 +438,7 @@ class ControlNode(GuardedNode, Node):
             'loop_thread_alive': self.thread.is_alive()}
         # Mean time per cycle in each section of the loop thread, us (the rest of the cycle's
         # work is pacing and bookkeeping; the executor thread and DDS are outside it).
-        values.update({f'section_{k}_us': v for k, v in self.sections.take().items()})
+        values.update(self.sections.report())
         level, message = diagnostics.OK, 'running'
         if not self.thread.is_alive() and not self._stop.is_set():
             level, message = diagnostics.ERROR, 'loop thread stopped'

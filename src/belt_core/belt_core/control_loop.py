@@ -326,9 +326,16 @@ class Sections:
         self._cycles += 1
 
     def take(self):
-        """{name: mean us per cycle} over the window (NaN without cycles), then a new one."""
+        """({name: mean us per cycle} (NaN without cycles), cycles) of the window; a new one."""
         n = self._cycles
         out = {name: (total * 1e-3 / n if n else math.nan) for name, total in self._sum.items()}
         self._sum = dict.fromkeys(self.names, 0)
         self._cycles = 0
-        return out
+        return out, n
+
+    def report(self):
+        """/diagnostics values of the window: section_<name>_us and section_cycles."""
+        means, n = self.take()
+        values = {f'section_{k}_us': v for k, v in means.items()}
+        values['section_cycles'] = n
+        return values

@@ -539,7 +539,7 @@ class PlantNode(GuardedNode, Node):
         values.update({f'command_publishers_{c}': n for c, n in cmd_publishers.items()})
         values.update(self.guard.values())
         # Mean time per plant tick: the step (watchdog + RK4) and the state's publish, us.
-        values.update({f'section_{k}_us': v for k, v in self.sections.take().items()})
+        values.update(self.sections.report())
         st = diagnostics.status(f'{topics.PLANT_NODE}: loop', level, message, values,
                                 hardware_id=topics.JOINT_NAME)
         self.diag_pub.publish(diagnostics.array(self.get_clock().now().to_msg(), [st]))

@@ -700,7 +700,7 @@ class ControllerNode(GuardedNode, LifecycleNode):
             'state_publishers': publishers,
         })
         values.update(self.guard.values())
-        values.update({f'section_{k}_us': v for k, v in self.sections.take().items()})
+        values.update(self.sections.report())
         values.update({f'status_{k}': v for k, v in window.items()})
         values.update({f'status_total_{k}': v for k, v in total.items()})
         if getattr(self, 'cfg', None) is not None:
