@@ -55,7 +55,6 @@ class MpcNode(ControllerNode):
     node_name = topics.MPC_NODE
     default_rate_hz = 100.0
     default_preset = 'paper'
-    default_delay_compensation = 0.001  # s, one plant tick (docs/nodes.md)
     tuning_table = MPC_TUNING
 
 

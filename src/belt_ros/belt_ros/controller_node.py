@@ -182,9 +182,8 @@ class ControllerNode(GuardedNode, LifecycleNode):
     node_name = ''
     default_rate_hz = 100.0
     default_preset = 'paper'
-    # s, the input delay compensated by default (docs/nodes.md, "Delay compensation"): the MPC
-    # takes one plant tick (1 ms, the least a separate node's command waits before the plant
-    # applies it), the SMC none (docs/results.md: it loses IAE at 1 ms); belt_control's hosts 0.
+    # s, the input delay compensated by default (docs/nodes.md, "Delay compensation"): none, as
+    # on the paper set at 100 Hz it does not measurably help (IAE -0.02 % at 1 ms).
     default_delay_compensation = 0.0
     # field -> (description with unit, low, high[, none_value]); fields not listed (but ts)
     # are declared with a generic description.
