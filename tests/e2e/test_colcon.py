@@ -166,6 +166,6 @@ def test_help_is_checked_for_every_console_script():
     for setup in glob.glob(os.path.join(harness.REPO, 'src', '*', 'setup.py')):
         package = os.path.basename(os.path.dirname(setup))
         with open(setup) as f:
-            for exe in re.findall(r"'(\w+) = [\w.]+:main'", f.read()):
+            for exe in re.findall(r"'(\w+) = [\w.]+:\w+'", f.read()):
                 declared.add((package, exe))
     assert declared and declared == set(CLI_EXECUTABLES), declared ^ set(CLI_EXECUTABLES)
