@@ -1038,7 +1038,12 @@ def case_malformed_bytes(env, seconds=1.5, composed=False):
         mpc = env.procs.start(['belt_mpc', '--ros-args', '-p', 'preset:=recommended'])
         children = {'belt_plant': plant, 'belt_smc': smc, 'belt_mpc': mpc}
     p.wait_commands(['smc', 'mpc'])
-    before = {n: int(_next_diag(p, n)[2].get('rejected_malformed_total', 0)) for n in children}
+    # The controllers count undecodable states as 'malformed'; the plant rejects a hostile
+    # command as malformed or, when its bytes happen to decode, by what they say (bad_stamp,
+    # non_finite_command, ...): for it every rejection counts.
+    key = {n: 'rejected_total' if n == 'belt_plant' else 'rejected_malformed_total'
+           for n in children}
+    before = {n: int(_next_diag(p, n)[2].get(key[n], 0)) for n in children}
     rng = random.Random(11)
     bad = [b'\x00', b'\x00\x01\x00\x00', b'\x00\x01\x00\x00' + b'\xff' * 40,
            _cdr(JointState(name=['belt_torsion'], position=[0.1]))[:-3]]
@@ -1057,16 +1062,17 @@ def case_malformed_bytes(env, seconds=1.5, composed=False):
         p.spin_for(0.005)
     p.drop_raw_publishers()
     t1 = time.time()
-    after = {n: int(_next_diag(p, n)[2].get('rejected_malformed_total', 0)) for n in children}
+    after = {n: int(_next_diag(p, n)[2].get(key[n], 0)) for n in children}
     grown = {n: after[n] - before[n] for n in children}
     for n, ch in children.items():
         r.check(f'{n} alive', ch.alive())
-        r.check(f'{n}: rejected_malformed_total grew', grown[n] > 0)
+        r.check(f'{n}: {key[n]} grew', grown[n] > 0)
     r.check('the loop kept running (plant > 500 Hz, SMC commands applied)',
             state_rate(p, t0, t1) > 500.0 and _controlled_after(p, 'smc', t1) is not None)
     r.check('no non-finite torque applied',
             all(math.isfinite(s[3]) for s in p.states if s[4] >= t0))
-    r.happened = (f'{sent} malformed messages in {seconds:g} s; rejected_malformed: '
+    r.happened = (f'{sent} malformed messages in {seconds:g} s; rejected (plant: any '
+                  'reason, controllers: malformed): '
                   + ', '.join(f'{n} +{g}' for n, g in grown.items())
                   + f'; plant {state_rate(p, t0, t1):.0f} Hz throughout, nodes alive')
     r.lost = 'n/a (input fault)'

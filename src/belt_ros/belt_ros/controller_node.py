@@ -508,12 +508,15 @@ class ControllerNode(GuardedNode, LifecycleNode):
                 self._tick()
 
     def _on_state_raw(self, data):
-        self._raw_state = data
         if not self._active or not self.cfg.phase_locked:
+            self._raw_state = data  # the timer decodes the newest one and judges it
             return
         stamp = _cdr_stamp_ns(data)
-        if stamp is None:  # not a plausible JointState: the watchdog timer decodes and judges
+        if stamp is None:  # cannot be a JointState: rejected now, the old state stays
+            self.guard.reject('malformed', f'{len(data)} bytes on {topics.JOINT_STATE} that '
+                              'cannot be a JointState (no CDR header and stamp)')
             return
+        self._raw_state = data
         # Hostile input must not buy computations: only a period later than the last one, and
         # not beyond state_timeout in the future (that state is rejected on decoding anyway).
         if stamp - self.get_clock().now().nanoseconds > self.cfg.state_timeout * 1e9:
