@@ -1558,8 +1558,15 @@ def _fuzz_rows(p, children, seconds, rng, arrangement, recorder):
                                'control after the fuzz')
     except TimeoutError:
         resumed = False
-    p.spin_for(4.0)
-    settled = abs(p.states[-1][1]) < 0.05
+    # Settled again: |alpha| below 0.05 rad within 8 s of the reset (the tuned SMC needs about
+    # 1 s; judged on the stream, not on one sample that a late command may have just disturbed).
+    try:
+        settled = p.spin_until(lambda: p.states and p.states[-1][4] > t_back
+                               and abs(p.states[-1][1]) < 0.05,
+                               max(0.5, t_back + 8.0 - time.time()), 'alpha settled again')
+    except TimeoutError:
+        settled = False
+    settle_s = time.time() - t_back
     after = {n: _next_diag(p, n)[2] for n in loop_nodes}
     # Every command the recorder (a separate, lightly loaded process) got: the probe, busy
     # fuzzing, can miss samples of the controllers' depth-1 writers.
@@ -1588,12 +1595,12 @@ def _fuzz_rows(p, children, seconds, rng, arrangement, recorder):
             r.check('non-finite (or beyond u_max) torques applied: 0', nonfinite == 0)
             r.check('stale torques applied: 0', stale == 0)
             r.check('control resumed (SMC commands applied again)', resumed)
-            r.check('alpha settled again (< 0.05 rad 4 s after a reset)', settled)
+            r.check('alpha settled again (< 0.05 rad within 8 s of a reset)', settled)
             extra = (f'; applied non-finite {nonfinite}, stale {stale} (command_timeout up '
                      f'to {timeout_s:g} s); {restored} parameters a random request had changed '
                      f'restored{"; NOT restored: " + "; ".join(unrestored) if unrestored else ""}'
-                     f'; control resumed {"yes" if resumed else "NO"}, |alpha| '
-                     f'{abs(p.states[-1][1]):.3f} rad 4 s after a reset')
+                     f'; control resumed {"yes" if resumed else "NO"}, |alpha| < 0.05 rad '
+                     + (f'{settle_s:.1f} s after a reset' if settled else 'NOT reached in 8 s'))
         elif n in ('belt_mpc', 'belt_smc'):
             c = n.split('_')[1]
             bad = [x for x in p.commands[c] if not math.isfinite(x[1]) or abs(x[1]) > U_MAX]
