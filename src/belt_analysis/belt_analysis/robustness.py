@@ -28,7 +28,6 @@ appear by themselves); ``kind:preset+dc`` wraps it in the delay compensator of
 import argparse
 from concurrent.futures import as_completed
 from concurrent.futures import ProcessPoolExecutor
-import csv
 from dataclasses import dataclass
 import importlib
 import json
@@ -256,15 +255,12 @@ def format_summary(summary):
 
 
 def write_csv(path, rows):
+    """Every key of every row, in first-seen order (the sweep's writer)."""
+    from belt_analysis import sweep
     cols = []
     for r in rows:
         cols += [k for k in r if k not in cols]
-    with open(path, 'w', newline='', encoding='utf-8') as f:
-        w = csv.writer(f)
-        w.writerow(cols)
-        for r in rows:
-            w.writerow(['' if r.get(c) is None else r.get(c) for c in cols])
-    return path
+    return sweep.write_csv(path, rows, cols=cols)
 
 
 def plot_boxes(out_dir, rows, controllers, study_name):

@@ -303,9 +303,11 @@ def csv_columns(rows, grid_keys):
     return cols
 
 
-def write_csv(path, rows, grid_keys):
-    """One row per point; None -> empty cell; floats as repr (exact round trip)."""
-    cols = csv_columns(rows, grid_keys)
+def write_csv(path, rows, grid_keys=None, cols=None):
+    """One row per point; None -> empty cell; floats as repr (exact round trip).
+
+    Columns: ``cols`` if given, else the sweep's (``csv_columns(rows, grid_keys)``)."""
+    cols = csv_columns(rows, grid_keys) if cols is None else cols
     with open(path, 'w', newline='', encoding='utf-8') as f:
         w = csv.writer(f)
         w.writerow(cols)

@@ -54,6 +54,7 @@ from belt_core.scenario import ticks_per
 from belt_mpc_node.mpc_node import MpcNode
 from belt_plant_node.plant_node import build_config as build_plant_config
 from belt_plant_node.plant_node import plant_specs
+from belt_plant_node.plant_node import create_plant_publishers
 from belt_ros import diagnostics
 from belt_ros.guard import GuardedNode
 from belt_ros import qos
@@ -191,13 +192,7 @@ class ControlNode(GuardedNode, Node):
         self._reset_requested = False
         self.rt_policy = 'SCHED_OTHER'
         self.origin_ns = 0 if cfg.publish_clock else self.get_clock().now().nanoseconds
-        self.state_pub = self.create_publisher(JointState, topics.JOINT_STATE,
-                                               qos.copy_of(qos.STATE_QOS),
-                                               qos_overriding_options=qos.publisher_options())
-        self.clock_pub = (self.create_publisher(Clock, topics.CLOCK, qos.CLOCK_QOS)
-                          if cfg.publish_clock else None)
-        self.diag_pub = self.create_publisher(diagnostics.DiagnosticArray, topics.DIAGNOSTICS,
-                                              qos.DIAGNOSTICS_QOS)
+        self.state_pub, self.clock_pub, self.diag_pub = create_plant_publishers(self, cfg)
         self.reset_srv = plant_host.create_service(Trigger, topics.RESET_SERVICE,
                                                    self._on_reset)
         self.diag_timer = self.create_timer(cfg.diagnostics_period, self._publish_diagnostics)

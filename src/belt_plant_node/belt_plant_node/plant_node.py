@@ -211,6 +211,17 @@ class _Command:
     received: float  # monotonic s
 
 
+def create_plant_publishers(node, cfg):
+    """(state, /clock or None, /diagnostics) publishers of whatever node plays belt_plant."""
+    state = node.create_publisher(JointState, topics.JOINT_STATE, qos.copy_of(qos.STATE_QOS),
+                                  qos_overriding_options=qos.publisher_options())
+    clock = (node.create_publisher(Clock, topics.CLOCK, qos.CLOCK_QOS)
+             if cfg.publish_clock else None)
+    diag = node.create_publisher(diagnostics.DiagnosticArray, topics.DIAGNOSTICS,
+                                 qos.DIAGNOSTICS_QOS)
+    return state, clock, diag
+
+
 class PlantNode(GuardedNode, Node):
     """The plant simulator node."""
 
@@ -244,13 +255,7 @@ class PlantNode(GuardedNode, Node):
         self.resets = 0
         self.u_hold = SAFE_TORQUE  # lockstep: command held over the control period
 
-        self.state_pub = self.create_publisher(JointState, topics.JOINT_STATE,
-                                               qos.copy_of(qos.STATE_QOS),
-                                               qos_overriding_options=qos.publisher_options())
-        self.clock_pub = (self.create_publisher(Clock, topics.CLOCK, qos.CLOCK_QOS)
-                          if cfg.publish_clock else None)
-        self.diag_pub = self.create_publisher(diagnostics.DiagnosticArray, topics.DIAGNOSTICS,
-                                              qos.DIAGNOSTICS_QOS)
+        self.state_pub, self.clock_pub, self.diag_pub = create_plant_publishers(self, cfg)
         self.cmd_subs = [
             self.create_subscription(WrenchStamped, topics.torque_cmd(c),
                                      lambda msg, c=c: self._on_command(c, msg),
