@@ -274,8 +274,26 @@ def command_numbers(cmds, rate):
             'lost': lost, 'lost_pct': 100.0 * lost / instants, 'n': int(a.shape[0])}
 
 
+def parse_variant(text):
+    """'LABEL=NAME:=VALUE,NAME:=VALUE' -> (label, node -p arguments, probe_status).
+
+    ``probe_status:=false`` is not a node parameter: the probe then leaves the controllers'
+    status topics alone (a status nobody subscribes to is not published)."""
+    label_, _, rest = text.partition('=')
+    overrides, probe_status = [], True
+    for item in filter(None, rest.split(',')):
+        name, sep, value = item.partition(':=')
+        if not sep or not name:
+            raise ValueError(f'--variant {text!r}: {item!r} is not NAME:=VALUE')
+        if name == 'probe_status':
+            probe_status = value.lower() not in ('false', '0', 'off')
+        else:
+            overrides.append(f'{name}:={value}')
+    return label_, overrides, probe_status
+
+
 def run_one(arrangement, executor, rate, seconds, warmup, mpc_preset, log_root,
-            plant_set='paper', horizon=None, recorder=False):
+            plant_set='paper', horizon=None, recorder=False, variant=('', [], True)):
     domain = next_domain()
     log_dir = tempfile.mkdtemp(prefix=f'{arrangement}_{executor}_{plant_set}_{int(rate)}_',
                                dir=log_root)
@@ -292,10 +310,14 @@ def run_one(arrangement, executor, rate, seconds, warmup, mpc_preset, log_root,
         for name in WRIST_BELT_FILES:
             common += ['--params-file', os.path.join(CONFIG, name)]
     common += ['--params-file', pfile, '-p', f'executor:={executor}']
+    for override in variant[1]:
+        common += ['-p', override]
     procs = Procs(env, log_dir)
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-    probe = Probe(domain_id=domain, name='belt_bench_probe', watch_states=False)
+    probe = Probe(domain_id=domain, name='belt_bench_probe', watch_states=False,
+                  watch_status=variant[2])
     out = {'arrangement': arrangement, 'executor': executor, 'rate': rate,
+           'variant': variant[0],
            'plant_set': plant_set, 'ok': False, 'load_before': os.getloadavg()}
     nodes = NODES + ((CONTROL,) if arrangement == 'control' else ())
     try:
@@ -377,7 +399,8 @@ def ratio(x, base):
 
 
 def label(r):
-    return f"{r['arrangement']} | {r['executor']} | {r.get('plant_set', 'paper')} | {r['rate']:g}"
+    arrangement = r['arrangement'] + (f" ({r['variant']})" if r.get('variant') else '')
+    return f"{arrangement} | {r['executor']} | {r.get('plant_set', 'paper')} | {r['rate']:g}"
 
 
 HEAD = '| arrangement | executor | plant set | ctrl Hz |'
@@ -390,7 +413,8 @@ def key(r):
 
 def print_tables(results, baseline=('separate', 'single_threaded')):
     base = {key(r): r for r in results
-            if r['ok'] and (r['arrangement'], r['executor']) == tuple(baseline)}
+            if r['ok'] and (r['arrangement'], r['executor']) == tuple(baseline)
+            and not r.get('variant')}
     for r in results:  # no baseline run for this rate and set: the first run that worked
         if r['ok']:
             base.setdefault(key(r), r)
@@ -530,8 +554,16 @@ def main():
                          '--seconds)')
     ap.add_argument('--baseline', default='separate/single_threaded',
                     help='ARRANGEMENT/EXECUTOR the ratios are against (default: %(default)s)')
+    ap.add_argument('--variant', action='append', default=None, metavar='LABEL=NAME:=VALUE,...',
+                    help='run every arrangement once per variant, with these node parameters '
+                         '(-p); probe_status:=false keeps the probe off the status topics; '
+                         "repeatable; 'base=' is the plain run")
     ap.add_argument('--json', default=None, help='also write the raw results here')
     args = ap.parse_args()
+    try:
+        variants = [parse_variant(v) for v in (args.variant or ['='])]
+    except ValueError as exc:
+        ap.error(str(exc))
     rates = RATES
     seconds, warmup = args.seconds, args.warmup
     if args.quick:
@@ -561,12 +593,13 @@ def main():
     for rate in rates:
         for plant_set in plant_sets:
             for arrangement in arrangements:
-                for executor in args.executors.split(','):
+                for executor, variant in itertools.product(args.executors.split(','),
+                                                           variants):
                     t = time.monotonic()
                     r = run_one(arrangement, executor, rate,
                                 control_seconds if arrangement == 'control' else seconds,
                                 warmup, args.mpc_preset, log_root, plant_set, args.horizon,
-                                args.recorder)
+                                args.recorder, variant)
                     results.append(r)
                     print(f'  {label(r)}: {"ok" if r["ok"] else r.get("error")} '
                           f'({time.monotonic() - t:.1f} s, exit {r["exit_codes"]}, second '

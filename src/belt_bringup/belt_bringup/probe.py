@@ -57,10 +57,12 @@ class Probe:
 
     Pass an initialised ``context``, or a ``domain_id`` for a context of the probe's own (shut
     down by ``close()``). ``watch_states=False`` leaves the 1 kHz state stream alone (the node
-    benchmark, whose numbers a state subscriber would disturb).
+    benchmark, whose numbers a state subscriber would disturb); ``watch_status=False`` leaves the
+    controllers' JSON status topics alone too (a status nobody reads is not published).
     """
 
-    def __init__(self, context=None, domain_id=None, name=None, watch_states=True, depth=5000):
+    def __init__(self, context=None, domain_id=None, name=None, watch_states=True, depth=5000,
+                 watch_status=True):
         import rclpy
         from rclpy.context import Context
         from diagnostic_msgs.msg import DiagnosticArray
@@ -101,8 +103,9 @@ class Probe:
                             lambda m, c=c: self.commands[c].append(
                                 (stamp_ns(m.header.stamp), m.wrench.torque.z, time.time())),
                             deep)
-            self._subscribe(String, topics.controller_status(c),
-                            lambda m, c=c: self._on_status(c, m), deep)
+            if watch_status:
+                self._subscribe(String, topics.controller_status(c),
+                                lambda m, c=c: self._on_status(c, m), deep)
         self._subscribe(DiagnosticArray, topics.DIAGNOSTICS, self._on_diag, 100)
         self.state_pub = None
 
