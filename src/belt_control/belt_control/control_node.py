@@ -314,8 +314,10 @@ class ControlNode(GuardedNode, Node):
                 self.loop.replace_controller(kind, host.controller)
         if self._reset_requested:
             self._reset_requested = False
+            # The held command stays until the active controller's next control instant (at
+            # most one control period), as on belt_plant: clearing it tripped the watchdog
+            # ('no command yet') at every reset (found by belt_soak).
             self.loop.joint.reset(self.pcfg.x0)
-            self.loop.held = None
             self.resets += 1
 
     def _cycle(self):
@@ -381,6 +383,9 @@ class ControlNode(GuardedNode, Node):
             'active_controller': loop.active, 'applied_source': loop.source,
             'applied_torque_nm': float(self.sim.u), 'watchdog_tripped': loop.watchdog_tripped,
             'watchdog_trips_total': loop.watchdog_trips,
+            # 'stamp_ns:why;...' as belt_plant gives it (diagnostics.parse_trip_log).
+            'watchdog_recent_trips': ';'.join(f'{self._stamp(tick)}:{why}'
+                                              for tick, why in self._drain(loop.trip_log)),
             'command_timeout_s': loop.command_timeout, 'swaps_total': loop.swaps,
             'resets_total': self.resets, 'sim_time_s': self.sim.t,
             'alpha_rad': float(self.sim.x[ALPHA]),
@@ -400,6 +405,16 @@ class ControlNode(GuardedNode, Node):
             statuses.append(self._controller_status(host))
         statuses.append(self._loop_status())
         self.diag_pub.publish(diagnostics.array(stamp, statuses))
+
+    @staticmethod
+    def _drain(log):
+        """Take the entries of a deque another thread appends to (popleft is atomic)."""
+        out = []
+        while True:
+            try:
+                out.append(log.popleft())
+            except IndexError:
+                return out
 
     def _controller_status(self, host):
         p50, p99, pmax = host.solve_times.take()

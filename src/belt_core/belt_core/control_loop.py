@@ -37,6 +37,7 @@ then busy-waits the rest (short, so a SCHED_FIFO thread never spins long). ``Cyc
 counts, per cycle, the start lateness, the work time and the overruns (count, worst, last).
 """
 
+import collections
 from dataclasses import dataclass
 import math
 import time
@@ -48,6 +49,7 @@ from belt_core.plant import PlantSim
 
 import numpy as np
 
+TRIP_LOG_LENGTH = 64  # watchdog trips kept between two reads of ``trip_log``
 SOURCE_SAFE = 'safe'  # the applied torque came from the watchdog
 SOURCE_NONE = 'none'  # open loop (no active controller)
 
@@ -125,6 +127,9 @@ class ControlLoop:
         self.source = SOURCE_NONE
         self.watchdog_tripped = False
         self.watchdog_trips = 0
+        # (tick, why) of the latest trips, bounded: a soak tells trips at injected faults from
+        # trips in normal running (the host drains it into its diagnostics).
+        self.trip_log = collections.deque(maxlen=TRIP_LOG_LENGTH)
         self.swaps = 0
         self.skipped_ticks = 0
         self._pending_active = None
@@ -173,6 +178,9 @@ class ControlLoop:
             if not self.watchdog_tripped:
                 self.watchdog_tripped = True
                 self.watchdog_trips += 1
+                self.trip_log.append((self.tick, 'no command yet' if held is None else
+                                      'non-finite command' if not math.isfinite(held.u) else
+                                      f'command {t - held.stamp:.3f} s old'))
             return SAFE_TORQUE, SOURCE_SAFE
         self.watchdog_tripped = False
         return held.u, self.active

@@ -39,6 +39,7 @@ time source (``publish_clock``), it cannot follow one. Another publisher on the 
 second plant) is an ERROR on /diagnostics.
 """
 
+import collections
 from dataclasses import dataclass
 import math
 import sys
@@ -46,6 +47,7 @@ import time
 
 from belt_core import topics
 from belt_core.control_loop import Sections
+from belt_core.control_loop import TRIP_LOG_LENGTH
 from belt_core.controller import SAFE_TORQUE
 from belt_core.disturbance import Disturbance
 from belt_core.disturbance import MeasurementNoise
@@ -251,6 +253,9 @@ class PlantNode(GuardedNode, Node):
         self.source = 'safe'  # what the last tick applied: a controller name or 'safe'
         self.watchdog_tripped = False
         self.watchdog_trips = 0
+        # The trips since the last diagnostics, each as 'stamp_ns:why' (bounded): a soak or an
+        # operator can tell a trip at an injected fault from one in normal running.
+        self.watchdog_recent = collections.deque(maxlen=TRIP_LOG_LENGTH)
         self.swaps = 0
         self.resets = 0
         self.u_hold = SAFE_TORQUE  # lockstep: command held over the control period
@@ -380,6 +385,7 @@ class PlantNode(GuardedNode, Node):
                        'non-finite command' if not math.isfinite(cmd.u) else
                        'command stamped in the future' if cmd.stamp_ns > stamp_ns else
                        f'command {(stamp_ns - cmd.stamp_ns) * 1e-9:.3f} s old')
+                self.watchdog_recent.append(f'{stamp_ns}:{why}')
                 # Throttled: under load the watchdog can trip and clear many times a second;
                 # every trip is counted (watchdog_trips_total), one line per period is logged.
                 self.guard.log('watchdog_trip', 'warning',
@@ -529,6 +535,7 @@ class PlantNode(GuardedNode, Node):
             'applied_torque_nm': float(self.sim.u),
             'watchdog_tripped': self.watchdog_tripped,
             'watchdog_trips_total': self.watchdog_trips,
+            'watchdog_recent_trips': diagnostics.take_trip_log(self.watchdog_recent),
             'command_timeout_s': cfg.command_timeout,
             'swaps_total': self.swaps,
             'resets_total': self.resets,

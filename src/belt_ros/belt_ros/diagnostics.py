@@ -130,6 +130,26 @@ class StatusCounts:
         return out
 
 
+def take_trip_log(log):
+    """Drain a deque of 'stamp_ns:why' watchdog trips into one diagnostics value
+    ('stamp_ns:why;stamp_ns:why', empty when none; the deque's maxlen bounds it)."""
+    items = list(log)
+    log.clear()
+    return ';'.join(items)
+
+
+def parse_trip_log(text):
+    """[(stamp_ns, why)] from a ``take_trip_log`` value (malformed items are skipped)."""
+    out = []
+    for item in filter(None, str(text).split(';')):
+        stamp, _, why = item.partition(':')
+        try:
+            out.append((int(stamp), why))
+        except ValueError:
+            continue
+    return out
+
+
 def _fmt(value):
     if isinstance(value, float):
         return 'nan' if math.isnan(value) else f'{value:.6g}'
