@@ -1,34 +1,45 @@
-"""belt_soak: a bounded soak run of the whole system, with swaps and injected faults, recorded.
+"""belt_soak: a long run of the whole system with swaps and injected faults, judged for drift.
 
-    python -m belt_bringup.soak [--minutes 3] [--swap-period 20] [--fault-period 30]
-                                [--fault-length 0.2] [--bag DIR] [--params-file F ...]
+    belt_soak [--minutes 3] [--arrangement nodes|control] [--swap-period 20]
+              [--fault-period 30] [--fault-length 0.2] [--window S] [--bag DIR]
+              [--params-file F ...] [--json FILE]
 
-Starts belt_plant, belt_mpc, belt_smc (config/paper.yaml, plus config/demo.yaml if present:
-the demo's rates) and belt_record (every topic) as separate processes on a domain of its own;
-swaps the active controller every ``--swap-period`` s through the plant's parameter service and
-hangs the active controller (SIGSTOP for ``--fault-length`` s, then SIGCONT) every
-``--fault-period`` s; samples VmRSS of every process from /proc/<pid>/status every second.
-Afterwards it reads the bag and prints:
+Arrangements (docs/nodes.md): ``nodes`` starts belt_plant, belt_mpc and belt_smc as separate
+processes; ``control`` starts belt_control (the joint and both controllers in one loop). Both
+run config/paper.yaml + config/demo.yaml (the demo's rates) unless ``--params-file`` is given,
+with belt_record recording every topic, on a domain of their own (localhost discovery).
 
-- state samples: count, missing ticks (gaps in the 1 kHz stamps), inside / outside fault windows;
-- watchdog trips (expected: one per injected fault) and swaps done;
-- memory per process: RSS at 1 min and at the end, least-squares slope over the second half
-  (kB/min);
-- deadline misses per minute of each controller (from its /diagnostics in the bag), first half
-  against second half (drift).
+Every ``--swap-period`` s the active controller is swapped through belt_plant's parameter
+service and the joint reset; every ``--fault-period`` s a fault is injected for
+``--fault-length`` s: SIGSTOP of the active controller's process (``nodes``) or of the
+belt_control process (``control``: its loop stalls), then SIGCONT. Every second the soak
+samples RSS and CPU of every process (/proc/<pid>/status, /proc/<pid>/stat) and the machine's
+steal time (/proc/stat); a thread of its own records every stall of the soak process over
+50 ms, so a stall of a node can be told from one of the whole machine.
 
-Exit status: 0 when no state gap lies outside the fault windows beyond ``--max-gap-ticks``, no
-process grew faster than ``--max-rss-slope`` kB/min over the second half and the deadline-miss
-rate of the second half is at most twice that of the first plus one per minute; 1 otherwise.
-Not part of the default test suite (minutes long).
+Afterwards it reads the bag and prints (``belt_analysis.soak``): per window (``--window``,
+default a twelfth of the run, at least 60 s) the deadline misses per minute, watchdog trips at
+faults and outside them, missing state ticks, state-to-command latency p50/p99, CPU and RSS
+per process and steal; drift tests of misses, latency p99 and missing ticks (slope, first third
+against last third); RSS slopes after the warm-up; every trip outside a fault window with its
+cause, and every stall of the state stream over ``--stall-ms`` with the process it came from.
+
+Exit status 0 (pass) when every process lived and exited cleanly, the bag is complete, nothing
+drifts, no watchdog trip lies outside a fault window, every fault tripped it, every stall over
+``--stall-ms`` is the machine's (the soak process stalled with it), and every process's RSS
+slope after the warm-up is under ``--max-rss-slope`` kB/min; 1 otherwise; 2 on bad arguments.
 """
 
 import argparse
+from dataclasses import asdict
+import json
 import os
 import random
+import re
 import signal
 import sys
 import tempfile
+import threading
 import time
 
 from belt_bringup import faults
@@ -38,45 +49,80 @@ from belt_bringup.probe import Probe
 
 REPO_CONFIG = os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(os.path.dirname(
     os.path.abspath(__file__))))), 'config')
+CLK_TCK = os.sysconf('SC_CLK_TCK')
+SOAK_STALL_S = 0.05  # a stall of the soak process over this is recorded
+BEHIND = re.compile(r'\[(\d+\.\d+)\] \[[^\]]*\]: plant fell (\d+) ticks behind')
+ARRANGEMENTS = ('nodes', 'control')
 
 
-def rss_kb(pid):
-    """VmRSS of a process in kB (None if gone)."""
+def proc_sample(pid):
+    """(RSS kB, CPU s) of a process, None when it is gone."""
     try:
         with open(f'/proc/{pid}/status') as f:
-            for line in f:
-                if line.startswith('VmRSS:'):
-                    return int(line.split()[1])
-    except OSError:
+            rss = next(int(line.split()[1]) for line in f if line.startswith('VmRSS:'))
+        with open(f'/proc/{pid}/stat') as f:
+            fields = f.read().rsplit(')', 1)[1].split()
+        return rss, (int(fields[11]) + int(fields[12])) / CLK_TCK
+    except (OSError, StopIteration, ValueError, IndexError):
         return None
-    return None
 
 
-def slope(points):
-    """Least-squares slope of [(t_s, y)] in y per minute."""
-    if len(points) < 3:
-        return float('nan')
-    n = len(points)
-    mt = sum(t for t, _ in points) / n
-    my = sum(y for _, y in points) / n
-    var = sum((t - mt) ** 2 for t, _ in points)
-    if var == 0:
-        return float('nan')
-    return 60.0 * sum((t - mt) * (y - my) for t, y in points) / var
+def steal_seconds():
+    """The machine's cumulative steal time, s summed over CPUs (0 when not reported)."""
+    try:
+        with open('/proc/stat') as f:
+            fields = f.readline().split()
+        return int(fields[8]) / CLK_TCK if len(fields) > 8 else 0.0
+    except (OSError, ValueError):
+        return 0.0
+
+
+class StallWatch(threading.Thread):
+    """Records every stall of this process over SOAK_STALL_S as (start wall ns, length s)."""
+
+    def __init__(self):
+        super().__init__(daemon=True, name='soak-stall-watch')
+        self.stalls = []
+        self._done = threading.Event()
+
+    def run(self):
+        last = time.monotonic()
+        while not self._done.wait(0.005):
+            now = time.monotonic()
+            if now - last > SOAK_STALL_S:
+                self.stalls.append((time.time_ns() - int((now - last) * 1e9), now - last))
+            last = now
+
+    def stop(self):
+        self._done.set()
+        self.join(2.0)
 
 
 def build_parser():
     ap = argparse.ArgumentParser(prog='belt_soak', description=__doc__.split('\n')[0])
-    ap.add_argument('--minutes', type=float, default=3.0)
+    ap.add_argument('--minutes', type=float, default=3.0, help='length of the soak, min')
+    ap.add_argument('--arrangement', choices=ARRANGEMENTS, default='nodes',
+                    help='separate node processes, or belt_control (default: %(default)s)')
     ap.add_argument('--swap-period', type=float, default=20.0, help='s between swaps')
     ap.add_argument('--fault-period', type=float, default=30.0, help='s between faults')
     ap.add_argument('--fault-length', type=float, default=0.2, help='s of SIGSTOP')
+    ap.add_argument('--window', type=float, default=None,
+                    help='s per window of the report (default: minutes*60/12, at least 60)')
     ap.add_argument('--bag', default='', help='bag directory (default: a temp dir)')
-    ap.add_argument('--params-file', action='append', default=None)
-    ap.add_argument('--max-gap-ticks', type=int, default=200,
-                    help='missing state ticks allowed outside the fault windows (load stalls)')
-    ap.add_argument('--max-rss-slope', type=float, default=1024.0,
-                    help='kB/min of RSS growth allowed over the second half')
+    ap.add_argument('--domain', type=int, default=None,
+                    help='ROS_DOMAIN_ID of the run, 1-100 (default: a random one)')
+    ap.add_argument('--params-file', action='append', default=None,
+                    help='parameter file for the nodes (repeatable; default: config/paper.yaml '
+                         'and config/demo.yaml)')
+    ap.add_argument('--stall-ms', type=float, default=100.0,
+                    help='a gap in the state stream longer than this is a stall, ms')
+    ap.add_argument('--max-rss-slope', type=float, default=10.0,
+                    help='kB/min of RSS growth allowed after the warm-up')
+    ap.add_argument('--rss-warmup', type=float, default=None,
+                    help='s before RSS slopes are judged (default: a quarter of the run, at '
+                         'most 300)')
+    ap.add_argument('--json', default=None,
+                    help='write the per-window figures, drift tests, trips and stalls here')
     return ap
 
 
@@ -90,130 +136,192 @@ def main(argv=None):
         if not os.path.exists(f):
             print(f'belt_soak: error: --params-file {f} does not exist', file=sys.stderr)
             return 2
+    if args.domain is not None and not 1 <= args.domain <= 100:
+        print('belt_soak: error: --domain must be within 1-100', file=sys.stderr)
+        return 2
+    if args.minutes <= 0 or args.swap_period <= 0 or args.fault_period <= 0 \
+            or not 0 < args.fault_length < args.fault_period:
+        print('belt_soak: error: --minutes, --swap-period and --fault-period must be > 0 and '
+              '0 < --fault-length < --fault-period', file=sys.stderr)
+        return 2
+    try:
+        run, alive, rc = soak(args, files)
+    except (TimeoutError, RuntimeError) as exc:
+        print(f'belt_soak: error: {exc}', file=sys.stderr)
+        return 1
+    return report(args, run, alive, rc)
+
+
+def soak(args, files):
     ros_args = ['--ros-args'] + [a for f in files for a in ('--params-file', f)]
     tmp = tempfile.mkdtemp(prefix='belt_soak_')
     bag = args.bag or os.path.join(tmp, 'soak_bag')
-    domain = 1 + random.Random().randrange(100)
+    domain = args.domain or 1 + random.Random().randrange(100)
     procs = Supervisor(ros_environ(domain, os.path.join(tmp, 'roslog')),
                        os.path.join(tmp, 'proc'))
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     os.environ['ROS_LOG_DIR'] = os.path.join(tmp, 'roslog')
-    probe = Probe(domain_id=domain)
-    rss = {}
-    faults_at = []  # (stamp_ns start, stamp_ns end) of each injected fault (plant clock)
-    swaps = 0
+    probe = Probe(domain_id=domain, watch_states=False)
+    samples = {}
+    steal = []
+    fault_windows, events = [], []
+    watch = StallWatch()
     try:
-        plant = procs.start(['belt_plant', *ros_args, '-p', 'active_controller:=mpc'])
-        ctrls = {c: procs.start([f'belt_{c}', *ros_args]) for c in ('mpc', 'smc')}
+        if args.arrangement == 'nodes':
+            plant = procs.start(['belt_plant', *ros_args, '-p', 'active_controller:=mpc'])
+            ctrls = {c: procs.start([f'belt_{c}', *ros_args]) for c in ('mpc', 'smc')}
+            watched = {'belt_plant': plant, 'belt_mpc': ctrls['mpc'], 'belt_smc': ctrls['smc']}
+        else:
+            plant = procs.start(['belt_control', *ros_args])
+            ctrls = {c: plant for c in ('mpc', 'smc')}
+            watched = {'belt_control': plant}
         probe.wait_commands(['mpc', 'smc'], timeout=60.0)
         rec = procs.start(['belt_record', '--ros-args', '-p', f'output:={bag}'])
+        watched['belt_record'] = rec
         probe.spin_until(lambda: any('recording /belt/joint_state' in line for line in
-                                     rec.output()[1].splitlines()), 30.0,
-                         'the recorder')
+                                     rec.output()[1].splitlines()), 30.0, 'the recorder')
         probe.spin_for(1.0)
-        watched = {'belt_plant': plant, 'belt_mpc': ctrls['mpc'], 'belt_smc': ctrls['smc'],
-                   'belt_record': rec}
         active = 'mpc'
+        watch.start()
+        t0_ns = time.time_ns()
         t0 = time.monotonic()
         end = t0 + args.minutes * 60.0
         next_swap, next_fault, next_sample = args.swap_period, args.fault_period / 2, 0.0
-        trips0 = int(probe.diag_value(faults.PLANT_LOOP, 'watchdog_trips_total', 0) or 0)
-        print(f'belt_soak: {args.minutes:g} min, bag {bag}, domain {domain}', file=sys.stderr,
-              flush=True)
+        print(f'belt_soak: {args.minutes:g} min, arrangement {args.arrangement}, bag {bag}, '
+              f'domain {domain}', file=sys.stderr, flush=True)
         while time.monotonic() < end:
             el = time.monotonic() - t0
             if el >= next_sample:
                 next_sample += 1.0
+                now = time.time_ns()
                 for name, pr in watched.items():
-                    kb = rss_kb(pr.pid)
-                    if kb is not None:
-                        rss.setdefault(name, []).append((el, kb))
+                    s = proc_sample(pr.pid)
+                    if s is not None:
+                        samples.setdefault(name, []).append((now, s[0], s[1]))
+                steal.append((now, steal_seconds()))
                 probe.clear()  # keep the probe's own memory flat
             if el >= next_swap:
                 next_swap += args.swap_period
                 new = 'smc' if active == 'mpc' else 'mpc'
                 (res,) = probe.set_params('belt_plant', active_controller=new)
                 if res.successful:
-                    active, swaps = new, swaps + 1
+                    active = new
+                    events.append((time.time_ns(), f'swap to {new}'))
                 probe.reset_plant()
+                events.append((time.time_ns(), 'reset'))
             if el >= next_fault:
                 next_fault += args.fault_period
-                a = probe.now_ns()
+                a = time.time_ns()
                 ctrls[active].signal(signal.SIGSTOP)
-                probe.spin_for(args.fault_length)
+                time.sleep(args.fault_length)
                 ctrls[active].signal(signal.SIGCONT)
-                faults_at.append((a, probe.now_ns()))
+                fault_windows.append((a, time.time_ns()))
             probe.spin_for(0.05)
+        t1_ns = time.time_ns()
         probe.spin_for(1.5)
-        trips = int(probe.diag_value(faults.PLANT_LOOP, 'watchdog_trips_total', 0) or 0) - trips0
+        watch.stop()
+        plant_log = plant.output()[1]
         alive = {n: p.alive() for n, p in watched.items()}
-        rc_rec = rec.stop(grace=30.0)
+        rc = {'belt_record': rec.stop(grace=30.0)}
     finally:
         procs.stop_all()
         probe.close()
-    return report(args, bag, rss, faults_at, swaps, trips, alive, rc_rec)
+    rc.update({n: p.returncode for n, p in watched.items() if n != 'belt_record'})
+    behind = [(int(float(m.group(1)) * 1e9), int(m.group(2)))
+              for m in BEHIND.finditer(plant_log)]
+    return read_run(args, bag, t0_ns, t1_ns, fault_windows, events, samples, steal,
+                    watch.stalls, behind), alive, rc
 
 
-def report(args, bag, rss, faults_at, swaps, trips, alive, rc_rec):
+def read_run(args, bag, t0_ns, t1_ns, fault_windows, events, samples, steal, soak_stalls,
+             behind):
+    """The soak's ``belt_analysis.soak.Run`` from its bag and its own samples."""
+    from belt_analysis.soak import Run
+    from belt_core import topics
     from belt_mcap import bagio
-    stamps, diag = [], {}
+    from belt_ros.diagnostics import parse_trip_log
+    states, commands, misses, trips = [], {c: [] for c in topics.CONTROLLERS}, {}, []
+    totals = []  # (log_ns, the plant's watchdog_trips_total, trips logged with it)
+    cmd_topics = {'/' + topics.torque_cmd(c): c for c in topics.CONTROLLERS}
+    state_topic = '/' + topics.JOINT_STATE  # as recorded (the nodes run in the root namespace)
     with bagio.BagReader(bag) as r:
-        for m in r.messages(topics=['/belt/joint_state', '/diagnostics'], decode=True):
-            if m.topic == '/belt/joint_state':
-                stamps.append(m.publish_time)
-                continue
-            for st in m.decoded.status:
-                if st.name.endswith('control loop'):
-                    v = {kv.key: kv.value for kv in st.values}
-                    if 'deadline_misses' in v:
-                        diag.setdefault(st.name, []).append((m.log_time * 1e-9,
-                                                             int(v['deadline_misses'])))
         complete = r.complete
-    stamps.sort()
-    dt = faults.PLANT_DT_NS
-    gaps_in, gaps_out, worst = 0, 0, 0
-    for a, b in zip(stamps, stamps[1:]):
-        miss = max(0, round((b - a) / dt) - 1)
-        if not miss:
-            continue
-        worst = max(worst, miss)
-        if any(fa - 10**8 <= b and a <= fb + 10**8 for fa, fb in faults_at):
-            gaps_in += miss
-        else:
-            gaps_out += miss
-    span = (stamps[-1] - stamps[0]) * 1e-9 if stamps else 0.0
-    lines = [f'# soak: {args.minutes:g} min, swaps every {args.swap_period:g} s, SIGSTOP '
-             f'{args.fault_length:g} s of the active controller every {args.fault_period:g} s',
-             '',
-             f'- bag complete: {complete}; recorder exit {rc_rec}; processes alive at the end: '
-             f'{alive}',
-             f'- state samples in the bag: {len(stamps)} over {span:.1f} s '
-             f'({len(stamps) / max(span, 1e-9):.1f} Hz); missing ticks: {gaps_out} outside '
-             f'fault windows, {gaps_in} inside; longest gap {worst} ticks',
-             f'- swaps: {swaps}; injected faults: {len(faults_at)}; watchdog trips: {trips}',
-             '', '| process | RSS at 1 min (MB) | RSS at end (MB) | slope 2nd half (kB/min) |',
-             '|---|---|---|---|']
-    ok = gaps_out <= args.max_gap_ticks and all(alive.values()) and rc_rec == 0
-    for name, pts in sorted(rss.items()):
-        at1 = next((kb for t, kb in pts if t >= 60.0), pts[0][1])
-        half = [(t, kb) for t, kb in pts if t >= pts[-1][0] / 2]
-        s = slope(half)
-        ok = ok and not (s > args.max_rss_slope)
-        lines.append(f'| {name} | {at1 / 1024:.1f} | {pts[-1][1] / 1024:.1f} | {s:.0f} |')
-    lines += ['', '| controller | deadline misses/min, 1st half | 2nd half |', '|---|---|---|']
-    for name, pts in sorted(diag.items()):
-        if len(pts) < 4:
-            continue
-        mid = (pts[0][0] + pts[-1][0]) / 2
-        first = [n for t, n in pts if t < mid]
-        second = [n for t, n in pts if t >= mid]
-        period = (pts[-1][0] - pts[0][0]) / max(len(pts) - 1, 1)
-        r1 = 60.0 * sum(first) / max(len(first) * period, 1e-9)
-        r2 = 60.0 * sum(second) / max(len(second) * period, 1e-9)
-        ok = ok and r2 <= 2.0 * r1 + 1.0
-        lines.append(f'| {name} | {r1:.1f} | {r2:.1f} |')
-    lines += ['', f'result: {"pass" if ok else "FAIL"}']
-    print('\n'.join(lines))
+        for m in r.messages(topics=[state_topic, *cmd_topics]):
+            if m.topic == state_topic:
+                states.append((m.publish_time, m.log_time))
+            else:
+                commands[cmd_topics[m.topic]].append((m.publish_time, m.log_time))
+    with bagio.BagReader(bag) as r:
+        for m in r.messages(topics=[topics.DIAGNOSTICS], decode=True):
+            for st in m.decoded.status:
+                v = {kv.key: kv.value for kv in st.values}
+                if st.name == faults.PLANT_LOOP:
+                    logged = parse_trip_log(v.get('watchdog_recent_trips', ''))
+                    trips += logged
+                    if 'watchdog_trips_total' in v:
+                        totals.append((m.log_time, int(v['watchdog_trips_total']), len(logged)))
+                elif st.name.endswith(': control loop') and 'deadline_misses_total' in v:
+                    misses.setdefault(st.name.split(':')[0], []).append(
+                        (m.log_time, int(v['deadline_misses_total'])))
+                elif st.name == 'belt_control: loop' and 'overruns_total' in v:
+                    misses.setdefault('belt_control', []).append(
+                        (m.log_time, int(v['overruns_total'])
+                         + int(v.get('skipped_ticks_total', 0))))
+    if not complete:
+        raise RuntimeError(f'the bag {bag} is not complete (no summary): the recorder did not '
+                           'close it')
+    # Inside the run only (the recorder starts before it: start-up trips are not the soak's).
+    trips = [(s, w) for s, w in trips if t0_ns <= s <= t1_ns]
+    # Trips the bounded log lost: the count's increase against the entries logged with it.
+    lost = sum(max(0, b[1] - a[1] - b[2]) for a, b in zip(totals, totals[1:]))
+    trips_total = len(trips) + lost
+    return Run(arrangement=args.arrangement, t0_ns=t0_ns, t1_ns=t1_ns,
+               plant_dt_ns=faults.PLANT_DT_NS, faults=fault_windows, events=events,
+               states=states, commands=commands, misses=misses, trips=trips,
+               trips_total=trips_total, procs=samples, steal=steal,
+               soak_stalls=soak_stalls, behind=behind, cpus=os.cpu_count() or 1)
+
+
+def report(args, run, alive, rc):
+    from belt_analysis.soak import analyse
+    from belt_analysis.soak import Limits
+    minutes = (run.t1_ns - run.t0_ns) / 1e9 / 60.0
+    window = args.window or max(60.0, minutes * 60.0 / 12.0)
+    warmup = args.rss_warmup if args.rss_warmup is not None else min(300.0, minutes * 15.0)
+    limits = Limits(window_s=window, stall_ms=args.stall_ms,
+                    max_rss_slope_kb_min=args.max_rss_slope, rss_warmup_s=warmup)
+    rep = analyse(run, limits)
+    failures = list(rep.failures)
+    dead = [n for n, a in alive.items() if not a]
+    bad_rc = {n: c for n, c in rc.items() if c not in (0, None)}
+    if dead:
+        failures.insert(0, f'processes died: {dead}')
+    if bad_rc:
+        failures.insert(0, f'exit codes: {bad_rc}')
+    span = (max(s for s, _ in run.states) - min(s for s, _ in run.states)) / 1e9 \
+        if run.states else 0.0
+    head = [f'# soak: {minutes:.1f} min, arrangement {run.arrangement}, swaps every '
+            f'{args.swap_period:g} s, a {args.fault_length:g} s SIGSTOP of the '
+            f'{"active controller" if run.arrangement == "nodes" else "belt_control process"} '
+            f'every {args.fault_period:g} s', '',
+            f'- processes alive at the end: {alive}; exit codes {rc}',
+            f'- state samples in the bag: {len(run.states)} over {span:.1f} s '
+            f'({len(run.states) / max(span, 1e-9):.1f} Hz); injected faults '
+            f'{len(run.faults)}; swaps and resets {len(run.events)}', '']
+    ok = not failures
+    tail = ['', 'result: ' + ('pass' if ok else 'FAIL: ' + '; '.join(failures))]
+    print('\n'.join(head + rep.lines + tail), flush=True)
+    if args.json:
+        with open(args.json, 'w') as f:
+            json.dump({'ok': ok, 'failures': failures, 'alive': alive, 'exit_codes': rc,
+                       'minutes': minutes, 'arrangement': run.arrangement,
+                       'faults': len(run.faults), 'events': len(run.events),
+                       'windows': rep.windows, 'drifts': [asdict(d) for d in rep.drifts],
+                       'rss_slopes_kb_min': rep.rss_slopes,
+                       'trips': {'total': run.trips_total, 'logged': len(run.trips),
+                                 'outside': [list(t) for t in rep.trips_outside]},
+                       'stalls': rep.stalls, 'soak_stalls': run.soak_stalls}, f, indent=1,
+                      default=str)
     return 0 if ok else 1
 
 

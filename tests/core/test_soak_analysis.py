@@ -1,0 +1,153 @@
+"""belt_analysis.soak: windows, drift tests, trip and stall attribution on synthetic runs.
+
+The runs are built by hand, so every expected figure is known exactly: a 1 kHz state stream
+with gaps put where the test wants them, controller miss counters that grow at a chosen rate,
+trips inside and outside the fault windows, RSS that grows at a chosen slope.
+"""
+
+import math
+
+from belt_analysis.soak import analyse
+from belt_analysis.soak import attribute_stall
+from belt_analysis.soak import drift
+from belt_analysis.soak import Limits
+from belt_analysis.soak import Run
+from belt_analysis.soak import slope_per_min
+import pytest
+
+NS = 1_000_000_000
+MS = 1_000_000
+T0 = 1_700_000_000 * NS
+
+
+def make_run(minutes=12, miss_rate=lambda t: 60.0, gaps=(), trips=(), faults=(),
+             rss_slope_kb_min=0.0, soak_stalls=(), behind=(), latency_ms=2.0):
+    """A run of ``minutes``: states every ms with ``gaps`` [(t_s, missing ticks, arrival
+    delay s)], controller misses per minute ``miss_rate(t_min)``, diagnostics every s."""
+    t1 = T0 + int(minutes * 60 * NS)
+    states, skip = [], {int(t * 1000): (m, d) for t, m, d in gaps}
+    k = 0
+    delay = 0
+    while True:
+        stamp = T0 + k * MS
+        if stamp > t1:
+            break
+        if k in skip:
+            m, d = skip[k]
+            k += m  # the plant resynced: m ticks never published
+            delay = int(d * NS)
+            stamp = T0 + k * MS
+        states.append((stamp, stamp + 200_000 + delay))
+        delay = 0
+        k += 1
+    misses, total = [], 0.0
+    for s in range(int(minutes * 60) + 1):
+        total += miss_rate(s / 60.0) / 60.0
+        misses.append((T0 + s * NS, int(total)))
+    cmds = [(T0 + i * 10 * MS, T0 + i * 10 * MS + int(latency_ms * MS))
+            for i in range(int(minutes * 6000))]
+    procs = {'belt_plant': [(T0 + s * NS, 70_000 + rss_slope_kb_min * s / 60.0, 0.5 * s)
+                            for s in range(int(minutes * 60) + 1)]}
+    return Run(arrangement='nodes', t0_ns=T0, t1_ns=t1, plant_dt_ns=MS, faults=list(faults),
+               events=[], states=states, commands={'mpc': cmds}, misses={'belt_mpc': misses},
+               trips=list(trips), trips_total=len(trips), procs=procs,
+               steal=[(T0 + s * NS, 0.0) for s in range(int(minutes * 60) + 1)],
+               soak_stalls=list(soak_stalls), behind=list(behind), cpus=2)
+
+
+LIMITS = Limits(window_s=60.0, rss_warmup_s=60.0)
+
+
+def test_slope_per_min_is_the_least_squares_slope():
+    pts = [(T0 + s * NS, 3.0 + 0.5 * s) for s in range(100)]  # 0.5 per s = 30 per min
+    assert slope_per_min(pts) == pytest.approx(30.0, rel=1e-9)
+    assert math.isnan(slope_per_min(pts[:2]))
+
+
+def test_drift_flags_a_doubling_and_not_noise():
+    flat = [100.0, 104.0, 97.0, 101.0, 99.0, 103.0, 98.0, 102.0, 100.0]
+    assert not drift('m', flat, LIMITS, 5.0).drifting
+    rising = [100.0 + 25.0 * i for i in range(9)]  # 100 -> 300
+    d = drift('m', rising, LIMITS, 5.0)
+    assert d.drifting and d.first == pytest.approx(125.0) and d.last == pytest.approx(275.0)
+    # The slope per hour of windows: 25 per 60 s window = 1500 per hour.
+    assert d.slope_per_h == pytest.approx(1500.0)
+
+
+def test_a_steady_run_passes_with_its_figures():
+    faults = [(T0 + s * NS, T0 + s * NS + 200 * MS) for s in (30, 90, 150)]
+    trips = [(a + 60 * MS, 'command 0.051 s old') for a, _ in faults]
+    rep = analyse(make_run(minutes=4, faults=faults, trips=trips), LIMITS)
+    assert rep.ok, rep.failures
+    assert len(rep.windows) == 4
+    w = rep.windows[1]
+    assert w['misses/min belt_mpc'] == pytest.approx(60.0, abs=2.0)
+    assert w['latency p99 mpc'] == pytest.approx(2.0)
+    assert w['cpu % belt_plant'] == pytest.approx(50.0)
+    assert sum(r['trips at faults'] for r in rep.windows) == 3
+    assert rep.trips_outside == [] and rep.stalls == []
+
+
+def test_growing_misses_are_a_drift_failure():
+    rep = analyse(make_run(minutes=10, miss_rate=lambda t: 60.0 + 40.0 * t), LIMITS)
+    assert not rep.ok
+    assert any('misses/min belt_mpc drifts' in f for f in rep.failures)
+
+
+def test_rss_growth_over_the_limit_fails_and_under_it_passes():
+    assert analyse(make_run(minutes=5, rss_slope_kb_min=8.0), LIMITS).ok
+    rep = analyse(make_run(minutes=5, rss_slope_kb_min=30.0), LIMITS)
+    assert rep.rss_slopes['belt_plant'] == pytest.approx(30.0, rel=1e-6)
+    assert any('belt_plant RSS grows' in f for f in rep.failures)
+
+
+def test_a_trip_outside_a_fault_fails_with_its_cause():
+    faults = [(T0 + 30 * NS, T0 + 30 * NS + 200 * MS)]
+    trips = [(T0 + 30 * NS + 60 * MS, 'command 0.051 s old'),
+             (T0 + 100 * NS, 'command 0.051 s old')]
+    rep = analyse(make_run(minutes=3, faults=faults, trips=trips,
+                           soak_stalls=[(T0 + 100 * NS - 80 * MS, 0.08)]), LIMITS)
+    assert not rep.ok
+    assert len(rep.trips_outside) == 1
+    stamp, why, cause = rep.trips_outside[0]
+    assert stamp == T0 + 100 * NS and 'soak process stalled 80 ms' in cause
+    assert rep.windows[1]['trips outside'] == 1 and rep.windows[0]['trips at faults'] == 1
+
+
+def test_an_injected_fault_that_trips_nothing_fails():
+    faults = [(T0 + 30 * NS, T0 + 30 * NS + 200 * MS)]
+    rep = analyse(make_run(minutes=2, faults=faults), LIMITS)
+    assert any('0 of 1 injected faults' in f for f in rep.failures)
+
+
+def test_stalls_are_attributed_to_the_process_they_came_from():
+    # 1) the plant skipped 300 ticks (it did not run), nothing else stalled: belt_plant;
+    # 2) the stamps are contiguous but arrived 150 ms late: the recorder (delivery);
+    # 3) the plant skipped 400 ticks while the soak process stalled too: the machine.
+    gaps = [(20.0, 300, 0.0), (50.0, 0, 0.15), (80.0, 400, 0.0)]
+    run = make_run(minutes=2, gaps=gaps, soak_stalls=[(T0 + 80 * NS, 0.39)],
+                   behind=[(T0 + 20 * NS + 300 * MS, 300)])
+    rep = analyse(run, LIMITS)
+    sources = [s['source'] for s in rep.stalls]
+    assert len(sources) == 3, rep.stalls
+    assert sources[0].startswith('belt_plant (stamps skip 300 ticks; it logged falling 300')
+    assert sources[1].startswith('belt_record')
+    assert sources[2].startswith('machine')
+    assert [s['missing'] for s in rep.stalls] == [300, 0, 400]
+    # Two of them are not the machine's: a failure, and the missing ticks are counted.
+    assert any('2 stalls over 100 ms' in f for f in rep.failures)
+    assert sum(r['missing ticks'] for r in rep.windows) == 700
+
+
+def test_attribution_names_belt_control_in_that_arrangement():
+    run = make_run(minutes=1)
+    run.arrangement = 'control'
+    assert attribute_stall(run, T0, T0 + 200 * MS, 150).startswith('belt_control')
+
+
+def test_a_lossy_trip_log_is_reported():
+    run = make_run(minutes=1, faults=[(T0 + 10 * NS, T0 + 10 * NS + 200 * MS)],
+                   trips=[(T0 + 10 * NS + 60 * MS, 'command 0.051 s old')])
+    run.trips_total = 5
+    rep = analyse(run, LIMITS)
+    assert any('lost 4 of 5 trips' in f for f in rep.failures)
