@@ -56,6 +56,7 @@ from belt_plant_node.plant_node import build_config as build_plant_config
 from belt_plant_node.plant_node import plant_specs
 from belt_plant_node.plant_node import create_plant_publishers
 from belt_ros import diagnostics
+from belt_ros.cdr import joint_state_patcher
 from belt_ros.guard import GuardedNode
 from belt_ros import qos
 from belt_ros.params import ParameterBridge
@@ -72,7 +73,6 @@ from rclpy.lifecycle import LifecycleNode
 from rclpy.lifecycle import TransitionCallbackReturn
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
-from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
@@ -181,11 +181,7 @@ class ControlNode(GuardedNode, Node):
                                  + ('publish_state', 'publish_commands'))
         self.loop.sections = self.sections
         self.state_wanted = True  # someone subscribes to the state (refreshed by _rebuild)
-        self._state_msg = JointState()
-        self._state_msg.name = [topics.JOINT_NAME]
-        self._state_msg.position = [0.0]
-        self._state_msg.velocity = [0.0]
-        self._state_msg.effort = [0.0]
+        self._state_cdr = joint_state_patcher(topics.JOINT_NAME)  # patched per tick
         self.plant_stats = diagnostics.LoopStats(cfg.dt)
         self.received = {c: 0 for c in topics.CONTROLLERS}
         self.resets = 0
@@ -357,14 +353,10 @@ class ControlNode(GuardedNode, Node):
     def _publish_state(self, tick, y, effort=None):
         if not self.state_wanted:
             return
-        msg = self._state_msg  # one message, refilled: publish() serializes it at once
         ns = self._stamp(tick)
-        msg.header.stamp.sec = ns // 1_000_000_000
-        msg.header.stamp.nanosec = ns % 1_000_000_000
-        msg.position[0] = float(y[ALPHA])
-        msg.velocity[0] = float(y[ALPHA_DOT])
-        msg.effort[0] = float(self.sim.u if effort is None else effort)
-        self.state_pub.publish(msg)
+        self.state_pub.publish(self._state_cdr.bytes_for(
+            ns // 1_000_000_000, ns % 1_000_000_000, float(y[ALPHA]), float(y[ALPHA_DOT]),
+            float(self.sim.u if effort is None else effort)))
 
     # -- diagnostics ----------------------------------------------------------------------
 

@@ -62,6 +62,7 @@ from belt_core.scenario import PAPER_X0
 from belt_core.scenario import ticks_per
 from belt_ros import diagnostics
 from belt_ros import qos
+from belt_ros.cdr import joint_state_patcher
 from belt_ros.guard import GuardedNode
 from belt_ros.guard import Rejected
 from belt_ros.params import build_plant_params
@@ -241,11 +242,8 @@ class PlantNode(GuardedNode, Node):
                             rng=np.random.default_rng(cfg.noise_seed))
         self.ticks = 0  # plant ticks since start (never reset: time is monotonic)
         self.sections = Sections(('step', 'publish_state'))
-        self._state_msg = JointState()
-        self._state_msg.name = [topics.JOINT_NAME]
-        self._state_msg.position = [0.0]
-        self._state_msg.velocity = [0.0]
-        self._state_msg.effort = [0.0]
+        # The state's CDR, serialized once; each tick patches stamp and values in (belt_ros.cdr).
+        self._state_cdr = joint_state_patcher(topics.JOINT_NAME)
         self.origin_ns = 0 if cfg.publish_clock else self.get_clock().now().nanoseconds
         self.commands = {c: None for c in topics.COMMAND_SOURCES}
         self.received = {c: 0 for c in topics.COMMAND_SOURCES}
@@ -487,14 +485,10 @@ class PlantNode(GuardedNode, Node):
 
     def _publish_state(self):
         y = self.sim.measure()
-        msg = self._state_msg  # one message, refilled: publish() serializes it at once
         ns = self.stamp_ns()
-        msg.header.stamp.sec = ns // 1_000_000_000
-        msg.header.stamp.nanosec = ns % 1_000_000_000
-        msg.position[0] = float(y[ALPHA])
-        msg.velocity[0] = float(y[ALPHA_DOT])
-        msg.effort[0] = float(self.sim.u)
-        self.state_pub.publish(msg)
+        self.state_pub.publish(self._state_cdr.bytes_for(
+            ns // 1_000_000_000, ns % 1_000_000_000, float(y[ALPHA]), float(y[ALPHA_DOT]),
+            float(self.sim.u)))
 
     def _publish_diagnostics(self):
         loop = self.stats.report()

@@ -66,6 +66,7 @@ from belt_core.params import PlantParams
 from belt_ros import diagnostics
 from belt_ros import qos
 from belt_ros import usage
+from belt_ros.cdr import wrench_torque_z_patcher
 from belt_ros.guard import GuardedNode
 from belt_ros.guard import Rejected
 from belt_ros.params import build_plant_params
@@ -206,8 +207,8 @@ class ControllerNode(GuardedNode, LifecycleNode):
         self.cmd_wanted = True  # someone subscribes to torque_cmd / the status (refreshed)
         self.status_wanted = True
         self._subs_checked = -math.inf
-        self._cmd_msg = WrenchStamped()
-        self._cmd_msg.header.frame_id = topics.JOINT_NAME
+        # The command's CDR, serialized once; each step patches stamp and torque in.
+        self._cmd_cdr = wrench_torque_z_patcher(topics.JOINT_NAME)
         self.counts = diagnostics.StatusCounts()
         self.solve_times = diagnostics.SampleWindow()
         self.sections = Sections(TICK_SECTIONS)
@@ -636,11 +637,8 @@ class ControllerNode(GuardedNode, LifecycleNode):
     def _publish_command(self, stamp_ns, u):
         if self.cmd_pub is None or not self.cmd_wanted:
             return
-        msg = self._cmd_msg  # one message, refilled: publish() serializes it at once
-        msg.header.stamp.sec = stamp_ns // 1_000_000_000
-        msg.header.stamp.nanosec = stamp_ns % 1_000_000_000
-        msg.wrench.torque.z = float(u)
-        self.cmd_pub.publish(msg)
+        self.cmd_pub.publish(self._cmd_cdr.bytes_for(
+            stamp_ns // 1_000_000_000, stamp_ns % 1_000_000_000, float(u)))
 
     def _publish_status(self, stamp_ns, u, status, res, why, now_ns):
         if self.status_pub is None or not self.status_wanted:
