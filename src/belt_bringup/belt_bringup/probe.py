@@ -96,6 +96,7 @@ class Probe:
         self.own = set()  # bytes this probe published raw (not the graph's)
         self._raw_pubs = {}
         self._clients = {}
+        self._subs = []
         if watch_states:
             self._subscribe(JointState, topics.JOINT_STATE, self._on_state, deep)
         for c in topics.CONTROLLERS:
@@ -121,7 +122,7 @@ class Probe:
                 self.malformed += 1
                 return
             callback(msg)
-        self.node.create_subscription(msg_type, topic, on_raw, qos, raw=True)
+        self._subs.append(self.node.create_subscription(msg_type, topic, on_raw, qos, raw=True))
 
     def _on_state(self, m):
         self.states.append((stamp_ns(m.header.stamp), _first(m.position), _first(m.velocity),
@@ -146,6 +147,15 @@ class Probe:
     def diag_value(self, name, key, default=None):
         """The newest value of ``key`` in the diagnostics status ``name``."""
         return self.diag.get(name, (None, '', {}))[2].get(key, default)
+
+    def unwatch(self):
+        """Stop watching (destroy every subscription); services and parameters still work.
+
+        A long run that only drives the graph (belt_soak) leaves the CPU to the graph: watching
+        the command, status and diagnostics topics cost a third of a core on a slow machine."""
+        for sub in self._subs:
+            self.node.destroy_subscription(sub)
+        self._subs.clear()
 
     def clear(self):
         """Forget every record (keeps a long run's memory flat)."""

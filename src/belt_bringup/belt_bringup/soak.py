@@ -7,7 +7,8 @@
 Arrangements (docs/nodes.md): ``nodes`` starts belt_plant, belt_mpc and belt_smc as separate
 processes; ``control`` starts belt_control (the joint and both controllers in one loop). Both
 run config/paper.yaml + config/demo.yaml (the demo's rates) unless ``--params-file`` is given,
-with belt_record recording every topic, on a domain of their own (localhost discovery).
+with belt_record recording every topic (a new file every ``--split-duration`` s), on a domain
+of their own (localhost discovery).
 
 Every ``--swap-period`` s the active controller is swapped through belt_plant's parameter
 service and the joint reset; every ``--fault-period`` s a fault is injected for
@@ -109,6 +110,11 @@ def build_parser():
     ap.add_argument('--window', type=float, default=None,
                     help='s per window of the report (default: minutes*60/12, at least 60)')
     ap.add_argument('--bag', default='', help='bag directory (default: a temp dir)')
+    ap.add_argument('--split-duration', type=float, default=300.0,
+                    help='s per bag file (belt_record split_duration; 0: one file). An MCAP '
+                         'file keeps an index entry per chunk in memory until it closes, so an '
+                         'unsplit recording grows by about 1 kB per chunk (default: '
+                         '%(default)s)')
     ap.add_argument('--domain', type=int, default=None,
                     help='ROS_DOMAIN_ID of the run, 1-100 (default: a random one)')
     ap.add_argument('--params-file', action='append', default=None,
@@ -144,12 +150,21 @@ def main(argv=None):
         print('belt_soak: error: --minutes, --swap-period and --fault-period must be > 0 and '
               '0 < --fault-length < --fault-period', file=sys.stderr)
         return 2
+    # SIGTERM as Ctrl-C: the processes started are stopped by PID either way (finally).
+    signal.signal(signal.SIGTERM, _interrupt)
     try:
         run, alive, rc = soak(args, files)
     except (TimeoutError, RuntimeError) as exc:
         print(f'belt_soak: error: {exc}', file=sys.stderr)
         return 1
+    except KeyboardInterrupt:
+        print('belt_soak: interrupted; every process it started was stopped', file=sys.stderr)
+        return 130
     return report(args, run, alive, rc)
+
+
+def _interrupt(signum, frame):
+    raise KeyboardInterrupt
 
 
 def soak(args, files):
@@ -176,11 +191,15 @@ def soak(args, files):
             ctrls = {c: plant for c in ('mpc', 'smc')}
             watched = {'belt_control': plant}
         probe.wait_commands(['mpc', 'smc'], timeout=60.0)
-        rec = procs.start(['belt_record', '--ros-args', '-p', f'output:={bag}'])
+        rec = procs.start(['belt_record', '--ros-args', '-p', f'output:={bag}', '-p',
+                           f'split_duration:={float(args.split_duration)}'])
         watched['belt_record'] = rec
         probe.spin_until(lambda: any('recording /belt/joint_state' in line for line in
                                      rec.output()[1].splitlines()), 30.0, 'the recorder')
         probe.spin_for(1.0)
+        # From here the probe only drives (swaps, resets): the bag has every sample, and the
+        # probe decoding commands and statuses took a third of a core the graph should have.
+        probe.unwatch()
         active = 'mpc'
         watch.start()
         t0_ns = time.time_ns()
@@ -199,7 +218,6 @@ def soak(args, files):
                     if s is not None:
                         samples.setdefault(name, []).append((now, s[0], s[1]))
                 steal.append((now, steal_seconds()))
-                probe.clear()  # keep the probe's own memory flat
             if el >= next_swap:
                 next_swap += args.swap_period
                 new = 'smc' if active == 'mpc' else 'mpc'
