@@ -151,3 +151,23 @@ def test_a_lossy_trip_log_is_reported():
     run.trips_total = 5
     rep = analyse(run, LIMITS)
     assert any('lost 4 of 5 trips' in f for f in rep.failures)
+
+
+def test_misses_that_follow_the_steal_are_not_a_drift():
+    # The machine's steal rises over the run and the misses follow it exactly (70 + 50 per %):
+    # first-vs-last alone calls that a drift; with the steal regressed out there is none.
+    steal = [0.5, 1.0, 0.2, 2.0, 1.5, 3.0, 2.5, 4.0, 5.0, 4.5, 6.0]
+    misses = [70.0 + 50.0 * s for s in steal]
+    assert drift('m', misses, LIMITS, 5.0).drifting  # no steal given: looks like a drift
+    d = drift('m', misses, LIMITS, 5.0, steal)
+    assert not d.drifting
+    assert d.trend_per_h == pytest.approx(0.0, abs=1e-6)
+
+
+def test_a_trend_under_varying_steal_is_a_drift():
+    rng = __import__('random').Random(3)
+    steal = [rng.uniform(0.0, 6.0) for _ in range(11)]
+    misses = [70.0 + 50.0 * s + 30.0 * i for i, s in enumerate(steal)]  # +30 per window
+    d = drift('m', misses, LIMITS, 5.0, steal)
+    assert d.drifting
+    assert d.trend_per_h == pytest.approx(30.0 * 60.0, rel=1e-6)  # 60 s windows: 60 per hour

@@ -75,12 +75,19 @@ class Drift:
     noise: float  # the standard error of last - first from the windows' own spread
     threshold: float
     drifting: bool
+    # With the steal regressed out (nan when the steal did not vary): the trend per hour, its
+    # standard error, and the threshold its rise over the run is judged against.
+    trend_per_h: float = math.nan
+    trend_se_per_h: float = math.nan
+    trend_threshold: float = math.nan
 
     def line(self):
         verdict = 'DRIFT' if self.drifting else 'no drift'
+        trend = 'n/a' if not math.isfinite(self.trend_per_h) else \
+            f'{self.trend_per_h:+.2f} +- {self.trend_se_per_h:.2f}'
         return (f'| {self.name} | {self.first:.2f} | {self.last:.2f} | '
                 f'{self.last - self.first:+.2f} | {self.noise:.2f} | {self.threshold:.2f} | '
-                f'{self.slope_per_h:+.2f} | {verdict} |')
+                f'{self.slope_per_h:+.2f} | {trend} | {verdict} |')
 
 
 @dataclass
@@ -107,19 +114,41 @@ def slope_per_min(points):
     return 60.0 * float(np.polyfit(t, y, 1)[0])
 
 
-def drift(name, values, limits, floor):
-    """First third against last third of ``values`` (one per window, in order), with the
-    least-squares slope per hour of windows; ``values`` are per-window figures."""
-    v = np.array([x for x in values if math.isfinite(x)], dtype=float)
+def drift(name, values, limits, floor, steal=None):
+    """Is a per-window figure rising over the run? ``values``: one per window, in order.
+
+    First third against last third, and the least-squares slope per hour of windows. With
+    ``steal`` (the machine's steal % per window, the same length) and steal that varies, the
+    trend is taken with the steal regressed out (``value ~ a + b steal + c window``; on this VM
+    the misses follow the steal with r = 0.985, which widens the raw comparison so much that a
+    real drift could hide in it): the verdict is then ``c`` over the run against max(3 of its
+    standard errors, the relative and absolute floors)."""
+    pairs = [(x, (steal[i] if steal is not None else 0.0)) for i, x in enumerate(values)]
+    pairs = [(x, st) for x, st in pairs if math.isfinite(x) and math.isfinite(st)]
+    v = np.array([x for x, _ in pairs], dtype=float)
     if v.size < 3:
         return Drift(name, math.nan, math.nan, math.nan, math.nan, math.nan, False)
     k = max(1, v.size // 3)
     a, b = v[:k], v[-k:]
     se = math.sqrt((a.var(ddof=1) if a.size > 1 else 0.0) / a.size
                    + (b.var(ddof=1) if b.size > 1 else 0.0) / b.size)
-    thr = max(limits.drift_sigma * se, limits.drift_rel * abs(float(a.mean())), floor)
-    slope = float(np.polyfit(np.arange(v.size, dtype=float), v, 1)[0])
+    rel = limits.drift_rel * abs(float(a.mean()))
+    thr = max(limits.drift_sigma * se, rel, floor)
+    i = np.arange(v.size, dtype=float)
+    slope = float(np.polyfit(i, v, 1)[0])
     per_h = slope * 3600.0 / limits.window_s
+    st = np.array([x for _, x in pairs], dtype=float)
+    if steal is not None and v.size >= 5 and np.ptp(st) > 0:
+        x = np.column_stack([np.ones_like(i), st, i])
+        coef = np.linalg.lstsq(x, v, rcond=None)[0]
+        resid = v - x @ coef
+        sigma2 = float(resid @ resid) / (v.size - 3)
+        se_c = math.sqrt(max(0.0, sigma2 * float(np.linalg.inv(x.T @ x)[2, 2])))
+        rise = float(coef[2]) * (v.size - 1)  # the steal-free trend over the windows
+        thr_c = max(limits.drift_sigma * se_c * (v.size - 1), rel, floor)
+        return Drift(name, float(a.mean()), float(b.mean()), per_h, se, thr, rise > thr_c,
+                     float(coef[2]) * 3600.0 / limits.window_s,
+                     se_c * 3600.0 / limits.window_s, thr_c)
     return Drift(name, float(a.mean()), float(b.mean()), per_h, se, thr,
                  float(b.mean() - a.mean()) > thr)
 
@@ -265,7 +294,8 @@ def analyse(run, limits=Limits()):
             floor = limits.floors['missing_ticks']
         else:
             continue
-        d = drift(key, [r.get(key, math.nan) for r in full], limits, floor)
+        d = drift(key, [r.get(key, math.nan) for r in full], limits, floor,
+                  [r.get('steal %', math.nan) for r in full])
         drifts.append(d)
         if d.drifting:
             failures.append(f'{key} drifts: {d.first:.2f} -> {d.last:.2f} (threshold '
@@ -292,11 +322,15 @@ def analyse(run, limits=Limits()):
                         f'{run.trips_total} trips (more than its bound per diagnostics period)')
 
     lines = _table(windows, limits)
-    lines += ['', f'Drift tests (windows 2..{len(windows)}; first third vs last third; drift = '
-              f'last - first beyond max({limits.drift_sigma:g} standard errors, '
-              f'{limits.drift_rel:.0%} of first, floor)):', '',
-              '| figure | first third | last third | change | std err | threshold | slope per h '
-              '| verdict |', '|---|---|---|---|---|---|---|---|']
+    lines += ['', f'Drift tests (windows 2..{len(windows)}): first third vs last third, and the '
+              'trend with the steal of the machine regressed out (figure ~ a + b steal + c '
+              'window; when the steal varied, the verdict is the rise of that trend over the run '
+              'against '
+              f'max({limits.drift_sigma:g} standard errors, {limits.drift_rel:.0%} of the first '
+              'third, a floor); else last - first against the same with its standard error):',
+              '', '| figure | first third | last third | change | std err | threshold | '
+              'slope per h | steal-free trend per h | verdict |',
+              '|---|---|---|---|---|---|---|---|---|']
     lines += [d.line() for d in drifts if math.isfinite(d.first)]
     lines += ['', f'RSS slope after {limits.rss_warmup_s:g} s (kB/min; limit '
               f'{limits.max_rss_slope_kb_min:g}): ' + ', '.join(
