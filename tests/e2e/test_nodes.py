@@ -109,7 +109,11 @@ def test_swap_is_next_tick_and_bounded(procs, probe):
         if k is None:  # both sent the same torques (e.g. both saturated): no jump at all
             jumps.append(0.0)
             continue
-        jumps.append(abs(seq[k][3] - seq[k - 1][3]))
+        # Against the old controller's last applied torque: on a loaded machine a late command
+        # can leave a watchdog (safe torque) state just before the swap, which is the watchdog's
+        # behaviour (tested in test_faults), not a bump of the swap.
+        j = next((i for i in range(k - 1, -1, -1) if seq[i][3] in old_cmds), k - 1)
+        jumps.append(abs(seq[k][3] - seq[j][3]))
         # The plant kept ticking across the swap: no gap in the received stamps.
         assert (seq[k][0] - seq[k - 1][0]) * 1e-9 < 0.02
     print(f'swap torque jumps (N*m): {[round(j, 4) for j in jumps]}')

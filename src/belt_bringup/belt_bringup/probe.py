@@ -67,7 +67,7 @@ class Probe:
         from rclpy.context import Context
         from diagnostic_msgs.msg import DiagnosticArray
         from geometry_msgs.msg import WrenchStamped
-        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.experimental import EventsExecutor
         from rclpy.node import Node
         from rclpy.qos import HistoryPolicy
         from rclpy.qos import QoSProfile
@@ -84,7 +84,9 @@ class Probe:
         deep = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
                           reliability=ReliabilityPolicy.RELIABLE)
         self.node = Node(name or f'belt_probe_{os.getpid()}', context=context)
-        self.executor = SingleThreadedExecutor(context=context)
+        # The EventsExecutor: the SingleThreadedExecutor rebuilds its wait set per callback and
+        # could not take 1 kHz of states on a slow machine (363 Hz received, 2026-12-17).
+        self.executor = EventsExecutor(context=context)
         self.executor.add_node(self.node)
         self.states = []
         self.commands = {c: [] for c in topics.CONTROLLERS}
