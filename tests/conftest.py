@@ -49,7 +49,10 @@ def pytest_collection_modifyitems(config, items):
     Real DDS between processes on a 2-core machine sees scheduler stalls of tens of ms (and,
     rarely, a whole process paused for longer); a test that fails twice in a row is a failure,
     a single retry is listed as 'R' in the summary (-ra) so it is never silent.
+    ``BELT_TEST_RERUNS=0`` turns the retry off, to see why a test needed it.
     """
+    reruns = int(os.environ.get('BELT_TEST_RERUNS', '1'))
     for item in items:
-        if item.get_closest_marker('e2e') is not None or '/e2e/' in str(item.fspath):
-            item.add_marker(pytest.mark.flaky(reruns=1, reruns_delay=1))
+        if reruns > 0 and (item.get_closest_marker('e2e') is not None
+                           or '/e2e/' in str(item.fspath)):
+            item.add_marker(pytest.mark.flaky(reruns=reruns, reruns_delay=1))

@@ -10,6 +10,7 @@ import math
 import signal
 import time
 
+from belt_bringup import faults
 from belt_bringup.probe import Probe
 from belt_core import topics
 from belt_core.controllers import make_controller
@@ -22,6 +23,7 @@ import pytest
 pytestmark = [pytest.mark.ros, pytest.mark.e2e]
 
 U_MAX = 5.0  # N*m, paper set
+SAFE_TORQUE = 0.0  # N*m, belt_core.controller.SAFE_TORQUE
 
 
 @pytest.fixture
@@ -42,9 +44,11 @@ def start_loop(procs, plant_args=(), smc=True, mpc=True):
 
 
 def wait_commands(probe, controllers, timeout=30.0):
+    """Until the probe has new commands from each controller and the plant has heard them."""
     start = {c: len(probe.commands[c]) for c in controllers}
     probe.spin_until(lambda: all(len(probe.commands[c]) > start[c] + 5 for c in controllers),
                      timeout, f'commands from {controllers}')
+    probe.wait_plant_heard(controllers, timeout)
 
 
 def states_since(probe, wall):
@@ -79,45 +83,77 @@ def test_state_rate_commands_and_convergence_for_each_controller(procs, probe):
         assert efforts <= cmds, f'{controller}: applied torques that {controller} never sent'
 
 
+def _newest_age(probe, controller):
+    """s from the newest command of ``controller`` to the newest state (nan if none)."""
+    if not probe.commands[controller] or not probe.states:
+        return math.nan
+    return (probe.states[-1][0] - probe.commands[controller][-1][0]) * 1e-9
+
+
+def _watchdog_trip_stamps(probe):
+    """Stamps (ns) of every watchdog trip the plant logged in /diagnostics so far."""
+    from belt_ros.diagnostics import parse_trip_log
+    return [stamp for _, name, _, _, values in probe.diag_log if name == faults.PLANT_LOOP
+            for stamp, _ in parse_trip_log(values.get('watchdog_recent_trips', ''))]
+
+
 def test_swap_is_next_tick_and_bounded(procs, probe):
-    start_loop(procs)
+    # Diagnostics every 0.2 s: the watchdog's trip log explains any safe-torque tick (a command
+    # that a loaded machine delivered late), which is the watchdog's behaviour, not the swap's.
+    start_loop(procs, plant_args=['-p', 'diagnostics_period:=0.2'])
     wait_commands(probe, topics.CONTROLLERS)
-    jumps = []
+    swaps = []
     for old, new in (('mpc', 'smc'), ('smc', 'mpc'), ('mpc', 'smc'), ('smc', 'mpc')):
         assert all(r.successful for r in probe.set_params(topics.PLANT_NODE,
                                                           active_controller=old))
-        probe.reset_plant()
+        t_reset = probe.reset_plant()
         probe.spin_for(0.3)  # mid-transient: the two laws ask for different torques
         t_req = time.time()
         res = probe.set_params(topics.PLANT_NODE, active_controller=new)
         t_resp = time.time()
-        assert res[0].successful, res[0].reason
+        assert res[0].successful, (
+            f'{old}->{new} refused: {res[0].reason}; the probe saw {len(probe.commands[new])} '
+            f'commands of {new}, the newest stamped {_newest_age(probe, new):.3f} s before the '
+            f"newest state; the plant's last diagnostics: "
+            f'{probe.diag.get(faults.PLANT_LOOP, (None, "", {}))[2]}')
         probe.spin_for(0.3)
-        new_cmds = {c[1] for c in probe.commands[new]}
-        old_cmds = {c[1] for c in probe.commands[old]}
-        after = [s for s in probe.states if s[0] * 1e-9 >= t_resp + 0.002]
-        before = [s for s in probe.states if s[0] * 1e-9 < t_req]
+        swaps.append((old, new, t_reset, t_req, t_resp))
+    probe.spin_for(0.6)  # the trip log of the last swap's window
+    trips = _watchdog_trip_stamps(probe)
+    jumps = []
+    for old, new, t_reset, t_req, t_resp in swaps:
+        # Only commands computed since this swap's reset: the rest state's exact 0.0 from the
+        # start-up would otherwise be indistinguishable from the safe torque.
+        new_cmds = {c[1] for c in probe.commands[new] if c[0] * 1e-9 >= t_reset}
+        old_cmds = {c[1] for c in probe.commands[old] if c[0] * 1e-9 >= t_reset}
+        window = [s for s in probe.states if t_reset <= s[0] * 1e-9 < t_resp + 0.3]
+        tripped = {s[0] for s in window if s[3] == SAFE_TORQUE
+                   and any(0 <= s[0] - t <= 0.1e9 for t in trips)}
+        after = [s for s in window if s[0] * 1e-9 >= t_resp + 0.002 and s[0] not in tripped]
+        before = [s for s in window if s[0] * 1e-9 < t_req and s[0] not in tripped]
         assert after and before
         # Next tick after the parameter service answered: the new controller's torque.
-        assert all(s[3] in new_cmds for s in after[:50]), (
-            f'{old}->{new}: applied torque not from {new} right after the swap')
+        stray = [s for s in after[:50] if s[3] not in new_cmds]
+        assert not stray, (f'{old}->{new}: applied torques {[s[3] for s in stray[:5]]} right '
+                           f'after the swap are not from {new} and no watchdog trip explains '
+                           'them')
         assert before[-1][3] in old_cmds
-        # The torque jump at the swap: last applied by the old vs first by the new controller.
-        seq = [s for s in probe.states if s[0] * 1e-9 >= t_req - 0.05]
+        # The torque jump at the swap: the old controller's last applied torque against the new
+        # one's first (ticks the watchdog explains are skipped).
+        seq = [s for s in window if s[0] * 1e-9 >= t_req - 0.05 and s[0] not in tripped]
         k = next((i for i, s in enumerate(seq) if i > 0 and s[3] in new_cmds
                   and s[3] not in old_cmds), None)
         if k is None:  # both sent the same torques (e.g. both saturated): no jump at all
             jumps.append(0.0)
             continue
-        # Against the old controller's last applied torque: on a loaded machine a late command
-        # can leave a watchdog (safe torque) state just before the swap, which is the watchdog's
-        # behaviour (tested in test_faults), not a bump of the swap.
-        j = next((i for i in range(k - 1, -1, -1) if seq[i][3] in old_cmds), k - 1)
+        j = next((i for i in range(k - 1, -1, -1) if seq[i][3] in old_cmds), None)
+        assert j is not None, f'{old}->{new}: no torque of {old} applied before the swap'
         jumps.append(abs(seq[k][3] - seq[j][3]))
         # The plant kept ticking across the swap: no gap in the received stamps.
-        assert (seq[k][0] - seq[k - 1][0]) * 1e-9 < 0.02
-    print(f'swap torque jumps (N*m): {[round(j, 4) for j in jumps]}')
-    assert max(jumps) <= 2.0 * U_MAX
+        span = [s[0] for s in probe.states if seq[j][0] <= s[0] <= seq[k][0]]
+        assert np.all(np.diff(span) * 1e-9 < 0.02), f'{old}->{new}: a gap in the states'
+    print(f'swap torque jumps (N*m): {[round(j, 4) for j in jumps]}; '
+          f'{len(trips)} watchdog trips in the run')
     assert max(jumps) < U_MAX, f'torque jump at swap {max(jumps):.3f} N*m'
 
 

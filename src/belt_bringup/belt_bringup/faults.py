@@ -31,6 +31,7 @@ import time
 
 from belt_bringup.launcher import ros_environ
 from belt_bringup.launcher import Supervisor
+from belt_bringup.probe import PLANT_LOOP
 from belt_bringup.probe import Probe
 from belt_core import topics
 from belt_core.mpc_params import MpcParams
@@ -137,9 +138,6 @@ def watchdog_violations(probe, c, wall0, wall1, timeout_s=0.05):
 
 def _first(seq, pred):
     return next((x for x in seq if pred(x)), None)
-
-
-PLANT_LOOP = 'belt_plant: loop'
 
 
 def start_loop(procs, controller='smc', timeout='0.05', extra=()):

@@ -25,6 +25,16 @@ import time
 
 from belt_core import topics
 
+PLANT_LOOP = 'belt_plant: loop'  # the plant's /diagnostics status (belt_plant, belt_control)
+
+
+def _count(text):
+    """An integer diagnostics value; 0 when absent or not a number."""
+    try:
+        return int(text)
+    except (TypeError, ValueError):
+        return 0
+
 
 def stamp_ns(stamp):
     """builtin_interfaces/Time as integer nanoseconds."""
@@ -189,6 +199,19 @@ class Probe:
         start = {c: len(self.commands[c]) for c in controllers}
         self.spin_until(lambda: all(len(self.commands[c]) > start[c] + n for c in controllers),
                         timeout, f'commands from {list(controllers)}')
+
+    def wait_plant_heard(self, controllers, timeout=30.0):
+        """Until the plant's /diagnostics count commands received from each of ``controllers``.
+
+        That this probe receives a controller's commands says nothing about the plant: DDS
+        discovery matches each pair of processes on its own, and on a loaded machine the plant's
+        subscription can match a controller seconds after the probe's did (a swap to that
+        controller is then refused: the plant has heard nothing from it). Needs the plant's
+        diagnostics (period ``diagnostics_period``, 1 s by default)."""
+        def heard():
+            values = self.diag.get(PLANT_LOOP, (None, '', {}))[2]
+            return all(_count(values.get(f'commands_{c}')) > 0 for c in controllers)
+        self.spin_until(heard, timeout, f'the plant to receive commands from {list(controllers)}')
 
     def wait_graph(self, children=(), timeout=60.0, services=True, subscriber=None):
         """Until the plant's services exist and both controllers publish (the graph is up).
