@@ -21,8 +21,8 @@ import time
 
 import numpy as np
 
-sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), '..', 'src',
-                                'belt_core'))
+for _pkg in ('belt_core', 'belt_ros'):
+    sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), '..', 'src', _pkg))
 
 from belt_core.model import disturbance_accel  # noqa: E402
 from belt_core.mpc import augmented_model  # noqa: E402
@@ -32,6 +32,7 @@ from belt_core.mpc import MpcController  # noqa: E402
 from belt_core.params import PAPER_PLANT  # noqa: E402
 from belt_core.params import WRIST_BELT  # noqa: E402
 from belt_core.plant import PlantSim  # noqa: E402
+from belt_ros.gcpause import GcPauses  # noqa: E402 - no rclpy in it
 
 X0 = (math.pi / 3, -2.0)
 
@@ -52,23 +53,32 @@ def set_params(name, **changes):
     return plant, MPC_PRESETS[preset](plant).replace(ts=ts, **changes), x0
 
 
-def run_closed_loop(params, steps, public_api=False, plant=PAPER_PLANT, x0=X0):
-    """Closed loop; per-step wall time, the solver's own time, states, results."""
+def run_closed_loop(params, steps, public_api=False, plant=PAPER_PLANT, x0=X0, gc_pauses=None):
+    """Closed loop; per-step wall time, the solver's own time, states, results.
+
+    ``gc_pauses`` (a ``belt_ros.gcpause.GcPauses``): counts the garbage collections that ran
+    during the loop (the plant's steps included)."""
     ctrl = MpcController(plant, params)
     if public_api:
         ctrl.qp._ext = None
     sim = PlantSim(plant, x0, params.ts, substeps=10)
     wall, own, states, results = [], [], [], []
-    for _ in range(steps):
-        x = sim.measure()
-        u_prev = sim.u
-        t0 = time.perf_counter()
-        res = ctrl.compute(sim.t, x, u_prev)
-        wall.append(time.perf_counter() - t0)
-        own.append(ctrl.last_solution.solver_time)
-        states.append((x.copy(), u_prev))
-        results.append(res)
-        sim.step(res.u)
+    if gc_pauses is not None:
+        gc_pauses.install()
+    try:
+        for _ in range(steps):
+            x = sim.measure()
+            u_prev = sim.u
+            t0 = time.perf_counter()
+            res = ctrl.compute(sim.t, x, u_prev)
+            wall.append(time.perf_counter() - t0)
+            own.append(ctrl.last_solution.solver_time)
+            states.append((x.copy(), u_prev))
+            results.append(res)
+            sim.step(res.u)
+    finally:
+        if gc_pauses is not None:
+            gc_pauses.uninstall()
     return np.array(wall), np.array(own), states, results
 
 
@@ -122,17 +132,21 @@ def table_step(horizons, steps, cvx_steps):
           'preset recommended, Ts = 1 ms, x0 = [0.02, -2]. "solver own" is the backend\'s '
           'update + solve calls (DAQP: timed around them; OSQP: its reported update, solve and '
           'polish times); the full step adds linearisation, condensing / gathering and '
-          'extraction. "max |du - du_ref|": first move against DAQP in the same run.\n')
+          'extraction. "max |du - du_ref|": first move against DAQP in the same run. "gc": '
+          "Python's garbage collections during the row's closed loop (count, longest pause; "
+          'belt_ros.gcpause).\n')
     print('| set | solver | N | full step p50 / p99 / max (us) | solver own p50 / p99 (us) '
           '| full / own (p50) | cvxpy+OSQP p50 (us) | cvxpy / ours | max iter '
-          '| not solved | max abs(du - du_daqp) |')
-    print('|---|---|---|---|---|---|---|---|---|---|---|')
+          '| not solved | max abs(du - du_daqp) | gc |')
+    print('|---|---|---|---|---|---|---|---|---|---|---|---|')
     for name in SETS:
         for n_h in horizons:
             ref = None
             for solver in ('daqp', 'osqp'):
                 plant, params, x0 = set_params(name, horizon=n_h, solver=solver)
-                wall, own, states, results = run_closed_loop(params, steps, plant=plant, x0=x0)
+                pauses = GcPauses()
+                wall, own, states, results = run_closed_loop(params, steps, plant=plant, x0=x0,
+                                                             gc_pauses=pauses)
                 if ref is None:
                     ref = (states, results)
                     step = cvxpy_step_factory(params, plant)
@@ -152,7 +166,7 @@ def table_step(horizons, steps, cvx_steps):
                       f'/ {wall.max() * 1e6:.0f} | {pct(own, 50):.0f} / {pct(own, 99):.0f} '
                       f'| {pct(wall, 50) / pct(own, 50):.2f} | {pct(cvx, 50):.0f} '
                       f'| {pct(cvx, 50) / pct(wall, 50):.0f} | {its} | {failed} '
-                      f'| {diff:.1e} |')
+                      f'| {diff:.1e} | {sum(pauses.count)} ({max(pauses.max_s) * 1e3:.2f} ms) |')
     print()
 
 

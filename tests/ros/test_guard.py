@@ -125,3 +125,53 @@ def test_mutations_stay_non_empty_and_most_do_not_decode():
         except Exception:  # noqa: B902 - RMWError
             fails += 1
     assert fails > 100, fails  # most mutations are malformed; some decode (flipped values)
+
+
+def test_trip_log_round_trip_and_drains():
+    """The one 'stamp_ns:why;...' format both belt_plant and belt_control publish."""
+    import collections
+    from belt_ros.diagnostics import parse_trip_log
+    from belt_ros.diagnostics import take_trip_log
+    log = collections.deque([(5, 'command 0.051 s old'), (9, 'no command yet')], maxlen=64)
+    assert parse_trip_log(take_trip_log(log)) == [
+        (5, 'command 0.051 s old'), (9, 'no command yet')]
+    assert not log and take_trip_log(log) == ''
+    log.extend([(2, 'non-finite command')])  # keyed by tick, stamped by the caller's clock
+    assert parse_trip_log(take_trip_log(log, lambda tick: 1000 + tick)) == [
+        (1002, 'non-finite command')]
+    assert parse_trip_log('x:y;;7:ok') == [(7, 'ok')]  # malformed items are skipped
+
+
+def test_gc_pauses_count_and_time_each_generation():
+    """belt_ros.gcpause against the collector itself: gc.collect(g) runs exactly one collection
+    of generation g (its callbacks fire once), timed with a clock that advances 2 ms a call."""
+    import gc
+    from belt_ros import gcpause
+    ticks = iter(range(0, 10**6, 2))
+    pauses = gcpause.GcPauses(clock=lambda: next(ticks) * 1e-3).install()
+    try:
+        gc.collect(0)
+        gc.collect(2)
+        gc.collect(2)
+    finally:
+        pauses.uninstall()
+    assert pauses.count[0] >= 1 and pauses.count[2] == 2  # gen 0 may also run on its own
+    assert pauses.max_s[2] == pytest.approx(2e-3)
+    values = pauses.report()
+    assert values['gc_full_collections_total'] == 2
+    assert values['gc_full_pause_max_ms'] == pytest.approx(2.0)
+    assert pauses._callback not in gc.callbacks
+
+
+def test_gc_freeze_moves_the_heap_out_of_the_scans():
+    import gc
+    from belt_ros import gcpause
+    assert gcpause.freeze_wanted({}) and gcpause.freeze_wanted({'BELT_GC_FREEZE': '1'})
+    assert not gcpause.freeze_wanted({'BELT_GC_FREEZE': ' Off '})
+    before = gc.get_freeze_count()
+    try:
+        frozen = gcpause.freeze()
+        assert frozen > before and frozen == gc.get_freeze_count()
+        assert len(gc.get_objects()) < frozen  # a full collection now walks only the rest
+    finally:
+        gc.unfreeze()

@@ -54,6 +54,8 @@ CLK_TCK = os.sysconf('SC_CLK_TCK')
 SOAK_STALL_S = 0.05  # a stall of the soak process over this is recorded
 BEHIND = re.compile(r'\[(\d+\.\d+)\] \[[^\]]*\]: plant fell (\d+) ticks behind')
 ARRANGEMENTS = ('nodes', 'control')
+GC_KEYS = ('gc_full_collections_total', 'gc_full_pause_max_ms', 'gc_collections_total',
+           'gc_pause_max_ms', 'gc_pause_ms_total', 'gc_frozen_objects')  # belt_ros.gcpause
 
 
 def proc_sample(pid):
@@ -153,14 +155,14 @@ def main(argv=None):
     # SIGTERM as Ctrl-C: the processes started are stopped by PID either way (finally).
     signal.signal(signal.SIGTERM, _interrupt)
     try:
-        run, alive, rc = soak(args, files)
+        (run, collector), alive, rc = soak(args, files)
     except (TimeoutError, RuntimeError) as exc:
         print(f'belt_soak: error: {exc}', file=sys.stderr)
         return 1
     except KeyboardInterrupt:
         print('belt_soak: interrupted; every process it started was stopped', file=sys.stderr)
         return 130
-    return report(args, run, alive, rc)
+    return report(args, run, collector, alive, rc)
 
 
 def _interrupt(signum, frame):
@@ -253,13 +255,15 @@ def soak(args, files):
 
 def read_run(args, bag, t0_ns, t1_ns, fault_windows, events, samples, steal, soak_stalls,
              behind):
-    """The soak's ``belt_analysis.soak.Run`` from its bag and its own samples."""
+    """The soak's ``belt_analysis.soak.Run`` from its bag and its own samples, and the newest
+    garbage-collector figures of each loop's /diagnostics (``belt_ros.gcpause``)."""
     from belt_analysis.soak import Run
     from belt_core import topics
     from belt_mcap import bagio
     from belt_ros.diagnostics import parse_trip_log
     states, commands, misses, trips = [], {c: [] for c in topics.CONTROLLERS}, {}, []
     totals = []  # (log_ns, the plant's watchdog_trips_total, trips logged with it)
+    collector = {}  # diagnostics status -> its newest garbage-collector values (gcpause)
     cmd_topics = {'/' + topics.torque_cmd(c): c for c in topics.CONTROLLERS}
     state_topic = '/' + topics.JOINT_STATE  # as recorded (the nodes run in the root namespace)
     with bagio.BagReader(bag) as r:
@@ -273,6 +277,8 @@ def read_run(args, bag, t0_ns, t1_ns, fault_windows, events, samples, steal, soa
         for m in r.messages(topics=[topics.DIAGNOSTICS], decode=True):
             for st in m.decoded.status:
                 v = {kv.key: kv.value for kv in st.values}
+                if 'gc_full_collections_total' in v:
+                    collector[st.name] = {k: float(v[k]) for k in GC_KEYS if k in v}
                 if st.name == faults.PLANT_LOOP:
                     logged = parse_trip_log(v.get('watchdog_recent_trips', ''))
                     trips += logged
@@ -297,10 +303,10 @@ def read_run(args, bag, t0_ns, t1_ns, fault_windows, events, samples, steal, soa
                plant_dt_ns=faults.PLANT_DT_NS, faults=fault_windows, events=events,
                states=states, commands=commands, misses=misses, trips=trips,
                trips_total=trips_total, procs=samples, steal=steal,
-               soak_stalls=soak_stalls, behind=behind, cpus=os.cpu_count() or 1)
+               soak_stalls=soak_stalls, behind=behind, cpus=os.cpu_count() or 1), collector
 
 
-def report(args, run, alive, rc):
+def report(args, run, collector, alive, rc):
     from belt_analysis.soak import analyse
     from belt_analysis.soak import Limits
     minutes = (run.t1_ns - run.t0_ns) / 1e9 / 60.0
@@ -327,7 +333,15 @@ def report(args, run, alive, rc):
             f'({len(run.states) / max(span, 1e-9):.1f} Hz); injected faults '
             f'{len(run.faults)}; swaps and resets {len(run.events)}', '']
     ok = not failures
-    tail = ['', 'result: ' + ('pass' if ok else 'FAIL: ' + '; '.join(failures))]
+    gc_lines = ['', "Python's garbage collector per loop (belt_ros.gcpause; totals over the "
+                'run, longest pauses in ms):', '']
+    gc_lines += [f'- {name}: {v.get("gc_full_collections_total", 0):.0f} full collections '
+                 f'(longest {v.get("gc_full_pause_max_ms", 0):.1f} ms), '
+                 f'{v.get("gc_collections_total", 0):.0f} in all (longest '
+                 f'{v.get("gc_pause_max_ms", 0):.1f} ms, {v.get("gc_pause_ms_total", 0):.0f} ms '
+                 f'together); {v.get("gc_frozen_objects", 0):.0f} objects frozen at start-up'
+                 for name, v in sorted(collector.items())]
+    tail = gc_lines + ['', 'result: ' + ('pass' if ok else 'FAIL: ' + '; '.join(failures))]
     print('\n'.join(head + rep.lines + tail), flush=True)
     if args.json:
         with open(args.json, 'w') as f:
@@ -338,7 +352,8 @@ def report(args, run, alive, rc):
                        'rss_slopes_kb_min': rep.rss_slopes,
                        'trips': {'total': run.trips_total, 'logged': len(run.trips),
                                  'outside': [list(t) for t in rep.trips_outside]},
-                       'stalls': rep.stalls, 'soak_stalls': run.soak_stalls}, f, indent=1,
+                       'stalls': rep.stalls, 'soak_stalls': run.soak_stalls,
+                       'garbage_collector': collector}, f, indent=1,
                       default=str)
     return 0 if ok else 1
 

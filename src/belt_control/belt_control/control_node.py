@@ -56,9 +56,9 @@ from belt_plant_node.plant_node import build_config as build_plant_config
 from belt_plant_node.plant_node import plant_specs
 from belt_plant_node.plant_node import create_plant_publishers
 from belt_ros import diagnostics
+from belt_ros import gcpause
 from belt_ros.cdr import joint_state_patcher
 from belt_ros.guard import GuardedNode
-from belt_ros import qos
 from belt_ros.params import ParameterBridge
 from belt_ros.params import ParamSpec
 from belt_ros.runtime import autostart
@@ -66,14 +66,12 @@ from belt_ros.runtime import run_nodes
 from belt_ros.usage import node_usage
 from belt_smc_node.smc_node import SmcNode
 from builtin_interfaces.msg import Time
-from geometry_msgs.msg import WrenchStamped
 import numpy as np
 import rclpy
 from rclpy.lifecycle import LifecycleNode
 from rclpy.lifecycle import TransitionCallbackReturn
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
-from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
 CONTROL_NODE = 'belt_control'
@@ -92,27 +90,11 @@ def _hosted(cls):
             self.destroy_timer(self.diag_timer)  # belt_control publishes its diagnostics
             self.compute_stats = None
 
-        def on_configure(self, state):
-            if self.bridge.problem:
-                self.get_logger().error(f'configure failed: {self.bridge.problem}')
-                return TransitionCallbackReturn.FAILURE
-            cfg = self.bridge.config
-            self.bridge.take()
-            try:
-                self.controller = self._make_controller(cfg)
-            except Exception as exc:  # noqa: B902 - any build failure is a FAILURE
-                self.get_logger().error(f'configure failed: {exc}')
-                return TransitionCallbackReturn.FAILURE
-            self.cfg = cfg
-            self.stats = diagnostics.LoopStats(cfg.ts)
-            self.cmd_pub = self.create_lifecycle_publisher(
-                WrenchStamped, topics.torque_cmd(self.kind),
-                qos.copy_of(qos.COMMAND_QOS), qos_overriding_options=qos.publisher_options())
-            self.status_pub = self.create_lifecycle_publisher(
-                String, topics.controller_status(self.kind), qos.STATUS_QOS)
-            self.get_logger().info(f'configured {self.kind} preset={cfg.preset} at '
-                                   f'{cfg.rate_hz:g} Hz inside {CONTROL_NODE}')
-            return TransitionCallbackReturn.SUCCESS
+        def _subscribe_state(self, cfg):
+            """None: the loop thread hands each sample to the controller."""
+
+        def _configured_where(self, cfg):
+            return f' inside {CONTROL_NODE}'
 
         def on_activate(self, state):
             LifecycleNode.on_activate(self, state)
@@ -375,9 +357,7 @@ class ControlNode(GuardedNode, Node):
             'active_controller': loop.active, 'applied_source': loop.source,
             'applied_torque_nm': float(self.sim.u), 'watchdog_tripped': loop.watchdog_tripped,
             'watchdog_trips_total': loop.watchdog_trips,
-            # 'stamp_ns:why;...' as belt_plant gives it (diagnostics.parse_trip_log).
-            'watchdog_recent_trips': ';'.join(f'{self._stamp(tick)}:{why}'
-                                              for tick, why in self._drain(loop.trip_log)),
+            'watchdog_recent_trips': diagnostics.take_trip_log(loop.trip_log, self._stamp),
             'command_timeout_s': loop.command_timeout, 'swaps_total': loop.swaps,
             'resets_total': self.resets, 'sim_time_s': self.sim.t,
             'alpha_rad': float(self.sim.x[ALPHA]),
@@ -397,16 +377,6 @@ class ControlNode(GuardedNode, Node):
             statuses.append(self._controller_status(host))
         statuses.append(self._loop_status())
         self.diag_pub.publish(diagnostics.array(stamp, statuses))
-
-    @staticmethod
-    def _drain(log):
-        """Take the entries of a deque another thread appends to (popleft is atomic)."""
-        out = []
-        while True:
-            try:
-                out.append(log.popleft())
-            except IndexError:
-                return out
 
     def _controller_status(self, host):
         p50, p99, pmax = host.solve_times.take()
@@ -441,6 +411,7 @@ class ControlNode(GuardedNode, Node):
         # Mean time per cycle in each section of the loop thread, us (the rest of the cycle's
         # work is pacing and bookkeeping; the executor thread and DDS are outside it).
         values.update(self.sections.report())
+        values.update(gcpause.PAUSES.report())  # the collector's pauses in this process
         level, message = diagnostics.OK, 'running'
         if not self.thread.is_alive() and not self._stop.is_set():
             level, message = diagnostics.ERROR, 'loop thread stopped'

@@ -9,8 +9,8 @@ Thin shell around ``belt_core.plant.PlantSim`` (the class ``belt_core.simulate``
   instant;
 - it listens to ``belt/<c>/torque_cmd`` of every command source c (``WrenchStamped``,
   torque.z) and applies the one named by ``active_controller`` (``mpc`` | ``smc`` | ``excite``
-  (the identification input of belt_excite) | ``none``); a change takes effect at the next
-  tick;
+  (the identification input of belt_excitation, which belt_excite starts) | ``none``); a
+  change takes effect at the next tick;
 - watchdog: an active command whose stamp is older than ``command_timeout`` (or none at all)
   is replaced by SAFE_TORQUE; /diagnostics says so; fresh commands restore control by
   themselves.
@@ -61,6 +61,7 @@ from belt_core.plant import PlantSim
 from belt_core.scenario import PAPER_X0
 from belt_core.scenario import ticks_per
 from belt_ros import diagnostics
+from belt_ros import gcpause
 from belt_ros import qos
 from belt_ros.cdr import joint_state_patcher
 from belt_ros.guard import GuardedNode
@@ -251,7 +252,7 @@ class PlantNode(GuardedNode, Node):
         self.source = 'safe'  # what the last tick applied: a controller name or 'safe'
         self.watchdog_tripped = False
         self.watchdog_trips = 0
-        # The trips since the last diagnostics, each as 'stamp_ns:why' (bounded): a soak or an
+        # The trips since the last diagnostics, each (stamp_ns, why) (bounded): a soak or an
         # operator can tell a trip at an injected fault from one in normal running.
         self.watchdog_recent = collections.deque(maxlen=TRIP_LOG_LENGTH)
         self.swaps = 0
@@ -383,7 +384,7 @@ class PlantNode(GuardedNode, Node):
                        'non-finite command' if not math.isfinite(cmd.u) else
                        'command stamped in the future' if cmd.stamp_ns > stamp_ns else
                        f'command {(stamp_ns - cmd.stamp_ns) * 1e-9:.3f} s old')
-                self.watchdog_recent.append(f'{stamp_ns}:{why}')
+                self.watchdog_recent.append((stamp_ns, why))
                 # Throttled: under load the watchdog can trip and clear many times a second;
                 # every trip is counted (watchdog_trips_total), one line per period is logged.
                 self.guard.log('watchdog_trip', 'warning',
@@ -546,6 +547,7 @@ class PlantNode(GuardedNode, Node):
         values.update(self.guard.values())
         # Mean time per plant tick: the step (watchdog + RK4) and the state's publish, us.
         values.update(self.sections.report())
+        values.update(gcpause.PAUSES.report())  # the collector's pauses in this process
         st = diagnostics.status(f'{topics.PLANT_NODE}: loop', level, message, values,
                                 hardware_id=topics.JOINT_NAME)
         self.diag_pub.publish(diagnostics.array(self.get_clock().now().to_msg(), [st]))

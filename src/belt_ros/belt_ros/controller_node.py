@@ -64,6 +64,7 @@ from belt_core.params import check_positive
 from belt_core.params import PAPER_PLANT
 from belt_core.params import PlantParams
 from belt_ros import diagnostics
+from belt_ros import gcpause
 from belt_ros import qos
 from belt_ros import usage
 from belt_ros.cdr import wrench_torque_z_patcher
@@ -402,6 +403,15 @@ class ControllerNode(GuardedNode, LifecycleNode):
             qos_overriding_options=qos.publisher_options())
         self.status_pub = self.create_lifecycle_publisher(
             String, topics.controller_status(self.kind), qos.STATUS_QOS)
+        self._subscribe_state(cfg)
+        self.get_logger().info(
+            f'configured {self.kind} preset={cfg.preset} at {cfg.rate_hz:g} Hz '
+            f'(ts={cfg.ts:g} s){self._configured_where(cfg)}; '
+            f'{model_summary(cfg.plant, cfg.plant_set)}; params={cfg.params.as_dict()}')
+        return TransitionCallbackReturn.SUCCESS
+
+    def _subscribe_state(self, cfg):
+        """The state subscription (a host that hands the node its samples overrides this)."""
         if cfg.lockstep:  # every state may be a control instant: decode each one
             self.state_sub = self.create_subscription(JointState, topics.JOINT_STATE,
                                                       self._on_state, qos.STATE_QOS)
@@ -411,12 +421,10 @@ class ControllerNode(GuardedNode, LifecycleNode):
             self.state_sub = self.create_subscription(JointState, topics.JOINT_STATE,
                                                       self._on_state_raw, qos.STATE_QOS,
                                                       raw=True)
-        self.get_logger().info(
-            f'configured {self.kind} preset={cfg.preset} at {cfg.rate_hz:g} Hz '
-            f'(ts={cfg.ts:g} s), lockstep={cfg.lockstep}, delay_compensation='
-            f'{cfg.delay_compensation:g} s; '
-            f'{model_summary(cfg.plant, cfg.plant_set)}; params={cfg.params.as_dict()}')
-        return TransitionCallbackReturn.SUCCESS
+
+    def _configured_where(self, cfg):
+        """The tail of the 'configured' log line: how this node gets its samples."""
+        return f', lockstep={cfg.lockstep}, delay_compensation={cfg.delay_compensation:g} s'
 
     def _make_controller(self, cfg):
         ctrl = controllers.make_controller(self.kind, cfg.preset, cfg.plant,
@@ -701,6 +709,7 @@ class ControllerNode(GuardedNode, LifecycleNode):
         })
         values.update(self.guard.values())
         values.update(self.sections.report())
+        values.update(gcpause.PAUSES.report())  # the collector's pauses in this process
         values.update({f'status_{k}': v for k, v in window.items()})
         values.update({f'status_total_{k}': v for k, v in total.items()})
         if getattr(self, 'cfg', None) is not None:

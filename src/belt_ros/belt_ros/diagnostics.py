@@ -130,11 +130,20 @@ class StatusCounts:
         return out
 
 
-def take_trip_log(log):
-    """Drain a deque of 'stamp_ns:why' watchdog trips into one diagnostics value
-    ('stamp_ns:why;stamp_ns:why', empty when none; the deque's maxlen bounds it)."""
-    items = list(log)
-    log.clear()
+def take_trip_log(log, stamp_ns=None):
+    """Drain a deque of ``(key, why)`` watchdog trips into one diagnostics value.
+
+    The value is 'stamp_ns:why;stamp_ns:why' (empty when none; the deque's maxlen bounds it),
+    ``stamp_ns(key)`` turning a key into its stamp (the key is the stamp when None). Entries are
+    taken one by one with ``popleft``, so a control thread may append meanwhile.
+    """
+    items = []
+    while True:
+        try:
+            key, why = log.popleft()
+        except IndexError:
+            break
+        items.append(f'{key if stamp_ns is None else stamp_ns(key)}:{why}')
     return ';'.join(items)
 
 

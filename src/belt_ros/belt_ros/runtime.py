@@ -1,7 +1,8 @@
 """How every beltdrive executable runs: executor choice, spinning, start-up errors, shutdown.
 
 ``run_nodes(prog, build, args)`` is the body of each ``main()``: rclpy.init, build the nodes,
-spin them on one executor, shut down cleanly on SIGINT. A start-up problem (a parameter file
+spin them on one executor (the start-up heap frozen out of the garbage collector's scans,
+``belt_ros.gcpause``), shut down cleanly on SIGINT. A start-up problem (a parameter file
 rclpy cannot parse, a value of the wrong type or out of range, a set the core rejects) ends
 with one line ``<prog>: error: ...`` on stderr and exit code 2, never a traceback.
 """
@@ -10,6 +11,7 @@ import signal
 import sys
 
 from belt_core.params import ParameterError
+from belt_ros import gcpause
 from belt_ros.usage import print_help
 from belt_ros.usage import wants_help
 import rclpy
@@ -46,7 +48,13 @@ def spin_executor(executor):
     queue waits until ``steady_clock::time_point::max()``, which libstdc++ built for glibc 2.28
     turns into an already expired deadline) and starves every timer, subscription and the SIGINT
     wake-up. Bounded ``spin_once`` calls do not hit that path.
+
+    Before the first spin, the start-up heap is frozen out of the garbage collector's scans (a
+    full collection of it took 35 ms) and the collector's pauses are timed (``belt_ros.gcpause``).
     """
+    if gcpause.freeze_wanted():
+        gcpause.freeze()
+    gcpause.PAUSES.install()
     if isinstance(executor, SingleThreadedExecutor):
         executor.spin()
         return
