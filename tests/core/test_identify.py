@@ -35,10 +35,17 @@ def truth_of(p, tau_load=0.0):
             'tau_load': tau_load}
 
 
-def run(plant, x0, duration, excite, load=0.0):
+# RK4 steps per tick of the paper-set recordings and their fits. The truth is "the fit's
+# integrator is the plant's": that holds for any number of steps, and 2 instead of the plant's
+# 10 makes each of these fits five times cheaper (the re-simulation is one Python loop over
+# samples x steps). The wrist_belt tests and the ROS end-to-end test keep the default 10.
+FAST = 2
+
+
+def run(plant, x0, duration, excite, load=0.0, substeps=10):
     """A simulated recording; ``load`` N*m on the driven pulley from t = 0."""
     from belt_core.disturbance import Disturbance
-    sc = Scenario(plant=plant, x0=x0, duration=duration, name='id',
+    sc = Scenario(plant=plant, x0=x0, duration=duration, name='id', substeps=substeps,
                   disturbance=Disturbance(load_step_torque=load))
     return simulate(sc, ExcitationController(plant, excite))
 
@@ -79,11 +86,11 @@ def test_batch_integrator_equals_plant_integrator():
 @pytest.mark.parametrize('which', ['paper', 'wrist_belt'])
 def test_noise_free_recovers_coefficients_to_1e6(which):
     if which == 'paper':
-        plant, x0, dur, exc, load = PAPER_PLANT, (1.0, 0.0), 3.0, paper_excite(3.0), 0.3
+        plant, x0, dur, exc, load, n = PAPER_PLANT, (1.0, 0.0), 3.0, paper_excite(3.0), 0.3, FAST
     else:
-        plant, x0, dur, exc, load = WRIST, (0.05, 0.0), 1.0, WRIST_EXCITE, 0.05
-    data = idf.joint_data_from_sim(run(plant, x0, dur, exc, load))
-    fit, _ = idf.identify(data)
+        plant, x0, dur, exc, load, n = WRIST, (0.05, 0.0), 1.0, WRIST_EXCITE, 0.05, 10
+    data = idf.joint_data_from_sim(run(plant, x0, dur, exc, load, substeps=n))
+    fit, _ = idf.identify(data, substeps=n)
     truth = truth_of(plant, tau_load=plant.b_load * load / plant.b)
     err = idf.relative_errors(fit, truth)
     # Noise-free data and the plant's own integrator: the residual vanishes at the truth, so
@@ -95,11 +102,13 @@ def test_noise_free_recovers_coefficients_to_1e6(which):
 @pytest.mark.parametrize('which', ['paper', 'wrist_belt'])
 def test_noisy_estimates_within_their_intervals(which):
     if which == 'paper':
-        plant, x0, dur, exc, noise = PAPER_PLANT, (1.0, 0.0), 4.0, paper_excite(4.0), (1e-3, 1e-2)
+        plant, x0, dur, exc, noise, n = (PAPER_PLANT, (1.0, 0.0), 4.0, paper_excite(4.0),
+                                         (1e-3, 1e-2), FAST)
     else:
-        plant, x0, dur, exc, noise = WRIST, (0.05, 0.0), 1.0, WRIST_EXCITE, (1e-5, 1e-2)
-    data = idf.joint_data_from_sim(run(plant, x0, dur, exc), noise, np.random.default_rng(7))
-    fit, _ = idf.identify(data)
+        plant, x0, dur, exc, noise, n = WRIST, (0.05, 0.0), 1.0, WRIST_EXCITE, (1e-5, 1e-2), 10
+    data = idf.joint_data_from_sim(run(plant, x0, dur, exc, substeps=n), noise,
+                                   np.random.default_rng(7))
+    fit, _ = idf.identify(data, substeps=n)
     truth = truth_of(plant)
     for name, v in truth.items():
         # 1.5 x the 95 % half-width is 2.9 sigma: six coefficients all inside with
@@ -113,16 +122,17 @@ def test_noisy_estimates_within_their_intervals(which):
 
 
 def test_wrong_damping_convention_is_refused():
-    data = idf.joint_data_from_sim(run(PAPER_PLANT, (1.0, 0.0), 3.0, paper_excite(3.0)))
+    data = idf.joint_data_from_sim(run(PAPER_PLANT, (1.0, 0.0), 3.0, paper_excite(3.0),
+                                       substeps=FAST))
     with pytest.raises(idf.IdentificationError, match='other sign.*--damping physical'):
-        idf.identify(data, damping='as_printed')
+        idf.identify(data, damping='as_printed', substeps=FAST)
 
 
 def test_as_printed_plant_identified_with_its_convention():
     plant = PAPER_PLANT.replace(damping='as_printed', mu=0.2)
     exc = ExcitationParams(amplitude=1.0, decay_time=0.5, excite_time=2.0)
-    data = idf.joint_data_from_sim(run(plant, (0.2, 0.0), 3.0, exc))
-    fit, _ = idf.identify(data, damping='as_printed')
+    data = idf.joint_data_from_sim(run(plant, (0.2, 0.0), 3.0, exc, substeps=FAST))
+    fit, _ = idf.identify(data, damping='as_printed', substeps=FAST)
     err = idf.relative_errors(fit, truth_of(plant))
     assert max(err.values()) < 1e-6, err  # noise-free: the truth (see the test above)
 
@@ -180,11 +190,11 @@ def test_unidentifiable_bags_refused_in_one_line(tmp_path, capsys, case, match):
 def test_cli_on_a_bag_writes_yaml_plot_and_table(tmp_path, capsys):
     """The CLI path from a bag: the YAML loads as a PlantParams equal to the fit."""
     import yaml
-    res = run(PAPER_PLANT, (1.0, 0.0), 3.0, paper_excite(3.0), load=0.3)
+    res = run(PAPER_PLANT, (1.0, 0.0), 3.0, paper_excite(3.0), load=0.3, substeps=FAST)
     data = idf.joint_data_from_sim(res)
     path = _bag_of(tmp_path, 'run', data.t, data.alpha, data.alpha_dot, data.effort)
     out = tmp_path / 'out'
-    assert idf.main([path, '--out', str(out)]) == 0
+    assert idf.main([path, '--out', str(out), '--substeps', str(FAST)]) == 0
     text = capsys.readouterr().out
     assert '| omega0_sq | 25 |' in text
     doc = yaml.safe_load((out / 'identified.yaml').read_text())

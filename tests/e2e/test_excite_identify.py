@@ -12,7 +12,7 @@ from harness import wait_for
 import pytest
 import yaml
 
-pytestmark = [pytest.mark.ros, pytest.mark.e2e]
+pytestmark = [pytest.mark.ros, pytest.mark.e2e, pytest.mark.long]
 
 CONFIG = os.path.join(REPO, 'config')
 

@@ -31,6 +31,7 @@ def test_bootstrap_is_idempotent_and_quick():
     assert elapsed < 30.0, f'a no-op bootstrap took {elapsed:.1f} s'
 
 
+@pytest.mark.long
 def test_main_job_runs_end_to_end(tmp_path, domain_id):
     out = tmp_path / 'demo'
     env = harness.ros_environ(domain_id, tmp_path / 'roslog')

@@ -15,7 +15,7 @@ import sys
 from harness import next_domain_id
 import pytest
 
-pytestmark = [pytest.mark.ros, pytest.mark.e2e]
+pytestmark = [pytest.mark.ros, pytest.mark.e2e, pytest.mark.long]
 
 BIN = os.path.dirname(sys.executable)
 
