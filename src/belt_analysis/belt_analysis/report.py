@@ -42,6 +42,9 @@ from belt_analysis.paper import compare
 from belt_analysis.paper import format_comparison
 
 SWAP_WINDOW = (-0.010, 0.100)  # s around a swap where the applied-torque jump is measured
+# s: the new controller's commands this old at a swap may still be the newest the plant holds
+# (the plant's default command_timeout; an older one is replaced by the watchdog's torque)
+HOLD_LOOKBACK = 0.050
 MIN_SEGMENT_SAMPLES = 10
 REPORT_MD = 'report.md'
 REPORT_HTML = 'report.html'
@@ -102,16 +105,25 @@ def swap_jumps(data, events):
             continue
         sel = (t[1:] >= e.t + SWAP_WINDOW[0]) & (t[1:] <= e.t + SWAP_WINDOW[1])
         jump = float(du[sel].max()) if np.any(sel) else math.nan
-        gap = math.nan
+        gap = own = math.nan
         old = e.what.split()[1] if len(e.what.split()) > 1 else ''
         new = e.to
         if new in data.cmds and old in data.cmds:
             a, b = data.cmds[new], data.cmds[old]
             i, j = np.searchsorted(a['stamp'], e.t) - 1, np.searchsorted(b['stamp'], e.t) - 1
             if i >= 0 and j >= 0:
-                gap = float(abs(a['u'][i] - b['u'][j]))
+                # The plant applies the newest command of the new controller it has received,
+                # which a loaded machine delivers late: any of the last HOLD_LOOKBACK s of them.
+                i0 = min(np.searchsorted(a['stamp'], e.t - HOLD_LOOKBACK), i)
+                gap = float(np.max(np.abs(a['u'][i0:i + 1] - b['u'][j])))
+            # The new controller's own largest command step in the window (from its command
+            # before the window on): what the applied torque follows once it is in control.
+            k0 = max(np.searchsorted(a['stamp'], e.t + SWAP_WINDOW[0]) - 1, 0)
+            k1 = np.searchsorted(a['stamp'], e.t + SWAP_WINDOW[1], side='right')
+            steps = np.abs(np.diff(a['u'][k0:k1]))
+            own = float(steps.max()) if steps.size else 0.0
         out.append({'t': e.t, 'what': e.what, 'jump_nm': jump, 'normal_max_step_nm': normal,
-                    'command_gap_nm': gap})
+                    'command_gap_nm': gap, 'new_own_step_nm': own})
     return out
 
 
@@ -487,12 +499,18 @@ def _bag_section(an, index, out_dir, prefix):
                   f'Applied-torque jump: the largest tick-to-tick change of the applied torque '
                   f'within [{SWAP_WINDOW[0] * 1e3:+.0f}, {SWAP_WINDOW[1] * 1e3:+.0f}] ms of the '
                   'swap; next to the largest such change away from swaps and resets (what the '
-                  'controllers do by themselves) and the gap between the two commands at the '
-                  'swap (what a naive switch would apply as a step).', '',
+                  'controllers do by themselves), the gap between the two commands at the '
+                  "swap (what a naive switch would apply as a step; the new controller's "
+                  f'commands of the last {HOLD_LOOKBACK * 1e3:.0f} ms count, as the plant may '
+                  'still hold one of them) and the largest step of the '
+                  "new controller's own commands in the same window (what the applied torque "
+                  'follows once it is in control).', '',
                   '| t [s] | swap | torque jump [N*m] | largest step elsewhere [N*m] | '
-                  'command gap [N*m] |', '|---:|---|---:|---:|---:|']
+                  "command gap [N*m] | new controller's own step [N*m] |",
+                  '|---:|---|---:|---:|---:|---:|']
         lines += [f'| {j["t"] - data.t0:.3f} | {j["what"]} | {_f(j["jump_nm"], ".4f")} | '
-                  f'{_f(j["normal_max_step_nm"], ".4f")} | {_f(j["command_gap_nm"], ".4f")} |'
+                  f'{_f(j["normal_max_step_nm"], ".4f")} | {_f(j["command_gap_nm"], ".4f")} | '
+                  f'{_f(j.get("new_own_step_nm", math.nan), ".4f")} |'
                   for j in an.swaps]
     lines += ['', "### Against the paper's claims", '']
     if an.claim_runs:
