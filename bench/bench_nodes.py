@@ -46,12 +46,11 @@ import json
 import math
 import os
 import re
-import signal
-import subprocess
 import sys
 import tempfile
 import time
 
+from belt_bringup.launcher import Supervisor
 from belt_bringup.probe import Probe
 import numpy as np
 
@@ -90,53 +89,6 @@ def cpu_seconds(pid):
     except OSError:
         return None
     return (int(fields[11]) + int(fields[12])) / CLK_TCK  # fields 14, 15 of stat(5)
-
-
-class Procs:
-    """Node processes of one run, each in its own session; stopped by PID."""
-
-    def __init__(self, env, log_dir):
-        self.env = env
-        self.log_dir = log_dir
-        self.procs = {}
-
-    def start(self, name, argv):
-        out = open(os.path.join(self.log_dir, f'{name}.log'), 'wb')
-        p = subprocess.Popen(argv, env=self.env, stdout=out, stderr=subprocess.STDOUT,
-                             stdin=subprocess.DEVNULL, start_new_session=True)
-        self.procs[name] = (p, out)
-        return p
-
-    def stop_all(self, grace=4.0):
-        """SIGINT each (once more if OSQP swallowed it), then SIGKILL the group; {name: rc}.
-
-        OSQP's interrupt listener takes a SIGINT that arrives during a solve ('Solver
-        interrupted' in the log) and does not pass it on, so an MPC process may need a second
-        one; ``self.resent`` lists the processes that did.
-        """
-        self.resent = []
-        for p, _ in self.procs.values():
-            if p.poll() is None:
-                os.kill(p.pid, signal.SIGINT)
-        codes = {}
-        for name, (p, out) in self.procs.items():
-            for attempt in range(3):
-                try:
-                    p.wait(timeout=grace if attempt < 2 else 2.0)
-                    break
-                except subprocess.TimeoutExpired:
-                    if attempt == 0:
-                        self.resent.append(name)
-                        os.kill(p.pid, signal.SIGINT)
-                    else:
-                        try:
-                            os.killpg(p.pid, signal.SIGKILL)
-                        except ProcessLookupError:
-                            pass
-            p.wait(timeout=5.0)
-            codes[name] = p.returncode
-            out.close()
-        return codes
 
 
 def params_file(path, rate, mpc_preset, plant_set='paper', horizon=None):
@@ -241,13 +193,15 @@ def control_numbers(windows, t0, t1):
     }
 
 
-def recorder_numbers(log_path):
-    """(recorded, dropped) of belt_record's shutdown summary in its log; None if absent."""
-    try:
-        with open(log_path, errors='replace') as f:
-            text = f.read()
-    except OSError:
-        return None
+def recorder_numbers(log_paths):
+    """(recorded, dropped) of belt_record's shutdown summary in its logs; None if absent."""
+    text = ''
+    for path in log_paths:
+        try:
+            with open(path, errors='replace') as f:
+                text += f.read()
+        except OSError:
+            continue
     drops = re.findall(r'dropped total: (\d+)', text)
     kept = sum(int(n) for n in re.findall(r': (\d+) recorded, \d+ dropped', text))
     return (kept, int(drops[-1])) if drops else None
@@ -312,7 +266,7 @@ def run_one(arrangement, executor, rate, seconds, warmup, mpc_preset, log_root,
     common += ['--params-file', pfile, '-p', f'executor:={executor}']
     for override in variant[1]:
         common += ['-p', override]
-    procs = Procs(env, log_dir)
+    procs = Supervisor(env, log_dir)
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     probe = Probe(domain_id=domain, name='belt_bench_probe', watch_states=False,
                   watch_status=variant[2])
@@ -323,21 +277,22 @@ def run_one(arrangement, executor, rate, seconds, warmup, mpc_preset, log_root,
     try:
         pids = {}
         if recorder:
-            pids['record'] = procs.start('record', [
+            pids['record'] = procs.start([
                 os.path.join(VENV_BIN, 'belt_record'), '--ros-args', '-p',
-                f'output:={os.path.join(log_dir, "bench.mcap")}']).pid
+                f'output:={os.path.join(log_dir, "bench.mcap")}'], name='record').pid
         if arrangement == 'separate':
             pids.update({
-                'plant': procs.start('plant', [os.path.join(VENV_BIN, 'belt_plant')] + common).pid,
-                'mpc': procs.start('mpc', [os.path.join(VENV_BIN, 'belt_mpc')] + common).pid,
-                'smc': procs.start('smc', [os.path.join(VENV_BIN, 'belt_smc')] + common).pid,
+                'plant': procs.start([os.path.join(VENV_BIN, 'belt_plant')] + common,
+                                     name='plant').pid,
+                'mpc': procs.start([os.path.join(VENV_BIN, 'belt_mpc')] + common, name='mpc').pid,
+                'smc': procs.start([os.path.join(VENV_BIN, 'belt_smc')] + common, name='smc').pid,
             })
         elif arrangement == 'composed':
-            pids['all'] = procs.start('composed', [sys.executable, '-m',
-                                                   'belt_bringup.composed'] + common).pid
+            pids['all'] = procs.start([sys.executable, '-m', 'belt_bringup.composed'] + common,
+                                      name='composed').pid
         else:
-            pids['all'] = procs.start('control', [os.path.join(VENV_BIN, 'belt_control')]
-                                      + common).pid
+            pids['all'] = procs.start([os.path.join(VENV_BIN, 'belt_control')] + common,
+                                      name='control').pid
         try:
             probe.spin_until(lambda: all(len(probe.commands[c]) > 20 for c in CONTROLLERS)
                              and all(node_windows(probe, n) for n in nodes), 40.0, 'the loop')
@@ -377,13 +332,16 @@ def run_one(arrangement, executor, rate, seconds, warmup, mpc_preset, log_root,
         return out
     finally:
         probe.close()
-        codes = procs.stop_all()
+        # SIGINT to all at once; OSQP's interrupt listener can take a SIGINT that arrives
+        # during a solve ('Solver interrupted' in the log), so an MPC may need a second one.
+        codes = procs.stop_all(grace=4.0, together=True)
         out['exit_codes'] = codes
-        out['sigint_resent'] = procs.resent
+        out['sigint_resent'] = [c.name for c in procs.procs if c.resent]
         out['log_dir'] = log_dir
         out['load_after'] = os.getloadavg()
         if recorder:
-            out['recorder'] = recorder_numbers(os.path.join(log_dir, 'record.log'))
+            out['recorder'] = recorder_numbers([os.path.join(log_dir, f'record.{ext}')
+                                                for ext in ('err', 'out')])
 
 
 def fmt(x, digits=2):

@@ -62,6 +62,8 @@ class Child:
                                       stdin=subprocess.DEVNULL, start_new_session=True)
         self.pid = self.popen.pid
         self.returncode = None
+        self.resent = False  # stop() needed a second SIGINT
+        self._interrupted = False
 
     def alive(self):
         """True while the process runs."""
@@ -72,18 +74,30 @@ class Child:
         if self.alive():
             os.kill(self.pid, sig)
 
-    def stop(self, grace=8.0):
-        """SIGINT, wait ``grace`` s, then SIGKILL the process group; return the exit code."""
+    def interrupt(self):
+        """Ask the process to exit: SIGCONT (a stopped process cannot handle SIGINT), SIGINT."""
         if self.alive():
             try:
-                os.kill(self.pid, signal.SIGCONT)  # a stopped process cannot handle SIGINT
+                os.kill(self.pid, signal.SIGCONT)
                 os.kill(self.pid, signal.SIGINT)
+            except ProcessLookupError:
+                pass
+            self._interrupted = True
+
+    def stop(self, grace=8.0):
+        """SIGINT (unless ``interrupt`` sent it), wait ``grace`` s, then SIGKILL the process
+        group; return the exit code."""
+        if self.alive():
+            try:
+                if not self._interrupted:
+                    self.interrupt()
                 try:
                     self.popen.wait(timeout=min(2.0, grace))
                 except subprocess.TimeoutExpired:
                     # One more SIGINT: a library can take the first one for itself (OSQP ends
                     # its solve on SIGINT; the MPC re-raises it, this covers older builds).
                     os.kill(self.pid, signal.SIGINT)
+                    self.resent = True
                     self.popen.wait(timeout=max(0.0, grace - 2.0))
             except (ProcessLookupError, subprocess.TimeoutExpired):
                 pass
@@ -136,9 +150,16 @@ class Supervisor:
         self.procs.append(child)
         return child
 
-    def stop_all(self, grace=8.0):
-        """Stop every child still running (last started first); return {name: exit code}."""
+    def stop_all(self, grace=8.0, together=False):
+        """Stop every child still running (last started first); return {name: exit code}.
+
+        ``together``: SIGINT all of them first, then wait for each (a benchmark's graph stops
+        at once; otherwise each child is stopped before the next one is asked)."""
         codes = {}
+        if together:
+            for child in reversed(self.procs):
+                if child.returncode is None:
+                    child.interrupt()
         for child in reversed(self.procs):
             if child.returncode is None:
                 child.stop(grace)
