@@ -26,7 +26,7 @@ NODE_EXECUTABLES = (
     ('belt_smc_node', 'belt_smc', 'belt_smc'),
     ('belt_bag', 'belt_record', 'belt_record'),
     ('belt_control', 'belt_control', 'belt_control'),
-    ('belt_bringup', 'belt_excitation', 'belt_excite'),
+    ('belt_bringup', 'belt_excitation', 'belt_excitation'),
 )
 # Every executable (tools and nodes): --help prints usage and exits 0, starting nothing.
 CLI_EXECUTABLES = (

@@ -2,7 +2,7 @@
 
 Two executables (docs/identify.md):
 
-- ``belt_excitation``: the node ``belt_excite``, a thin shell around
+- ``belt_excitation``: the node of that name, a thin shell around
   ``belt_core.excitation.ExcitationController``. On every ``belt/joint_state`` sample whose stamp
   is a control instant (a multiple of ``ts`` after the first stamp it saw) it publishes the
   scheduled torque on ``belt/excite/torque_cmd``, stamped with that state's stamp, the way a
@@ -107,7 +107,7 @@ def make_node_class():
     from sensor_msgs.msg import JointState
 
     class ExcitationNode(Node):
-        """belt_excite: the schedule published as the 'excite' command source."""
+        """belt_excitation: the schedule published as the 'excite' command source."""
 
         def __init__(self, **kwargs):
             super().__init__(topics.EXCITE_NODE, **kwargs)
@@ -131,7 +131,7 @@ def make_node_class():
                 self.timer = self.create_timer(0.001, self._flush)
             q = cfg.excitation
             self.get_logger().info(
-                f'belt_excite: {q.signal} |u| <= {q.amplitude:g} N*m over {q.f_min:g}-'
+                f'{q.signal} |u| <= {q.amplitude:g} N*m over {q.f_min:g}-'
                 f'{q.f_max:g} Hz, free decay {q.decay_time:g} s, excitation {q.excite_time:g} s,'
                 f' ts {q.ts * 1e3:g} ms, u_max {cfg.plant.u_max:g} N*m')
 

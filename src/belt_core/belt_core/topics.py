@@ -12,10 +12,10 @@ RECORD_NODE = 'belt_record'
 REPLAY_NODE = 'belt_replay'
 
 CONTROLLERS = ('mpc', 'smc')  # the feedback controllers (nodes belt_mpc, belt_smc)
-EXCITATION = 'excite'  # the designed identification input (node belt_excite, docs/identify.md)
+EXCITATION = 'excite'  # the designed identification input (node belt_excitation, docs/identify.md)
 COMMAND_SOURCES = CONTROLLERS + (EXCITATION,)  # names usable as the plant's active_controller
 OPEN_LOOP = 'none'
-EXCITE_NODE = 'belt_excite'
+EXCITE_NODE = 'belt_excitation'  # node name = its executable's (belt_excite is the experiment)
 
 JOINT_STATE = 'belt/joint_state'  # sensor_msgs/msg/JointState: alpha, alpha_dot, applied torque
 JOINT_NAME = 'belt_torsion'  # JointState.name[0]
