@@ -42,9 +42,6 @@ from belt_analysis.paper import compare
 from belt_analysis.paper import format_comparison
 
 SWAP_WINDOW = (-0.010, 0.100)  # s around a swap where the applied-torque jump is measured
-# s: the new controller's commands this old at a swap may still be the newest the plant holds
-# (the plant's default command_timeout; an older one is replaced by the watchdog's torque)
-HOLD_LOOKBACK = 0.050
 MIN_SEGMENT_SAMPLES = 10
 REPORT_MD = 'report.md'
 REPORT_HTML = 'report.html'
@@ -91,6 +88,9 @@ def _max(v):
 
 def swap_jumps(data, events):
     """Per swap: the applied-torque jump near it, the largest step elsewhere, command gap."""
+    # A command of the new controller up to the plant's watchdog timeout old may still be the
+    # one the plant applies at the swap (older ones the watchdog replaces).
+    hold = baglog.command_timeout(data)
     s = data.state
     t, effort = s['stamp'], s['effort']
     du = np.abs(np.diff(effort))
@@ -113,8 +113,8 @@ def swap_jumps(data, events):
             i, j = np.searchsorted(a['stamp'], e.t) - 1, np.searchsorted(b['stamp'], e.t) - 1
             if i >= 0 and j >= 0:
                 # The plant applies the newest command of the new controller it has received,
-                # which a loaded machine delivers late: any of the last HOLD_LOOKBACK s of them.
-                i0 = min(np.searchsorted(a['stamp'], e.t - HOLD_LOOKBACK), i)
+                # which a loaded machine delivers late: any of those of the last ``hold`` s.
+                i0 = min(np.searchsorted(a['stamp'], e.t - hold), i)
                 gap = float(np.max(np.abs(a['u'][i0:i + 1] - b['u'][j])))
             # The new controller's own largest command step in the window (from its command
             # before the window on): what the applied torque follows once it is in control.
@@ -501,7 +501,7 @@ def _bag_section(an, index, out_dir, prefix):
                   'swap; next to the largest such change away from swaps and resets (what the '
                   'controllers do by themselves), the gap between the two commands at the '
                   "swap (what a naive switch would apply as a step; the new controller's "
-                  f'commands of the last {HOLD_LOOKBACK * 1e3:.0f} ms count, as the plant may '
+                  "commands up to the plant's command_timeout old count, as the plant may "
                   'still hold one of them) and the largest step of the '
                   "new controller's own commands in the same window (what the applied torque "
                   'follows once it is in control).', '',

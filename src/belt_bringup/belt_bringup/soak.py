@@ -54,8 +54,6 @@ CLK_TCK = os.sysconf('SC_CLK_TCK')
 SOAK_STALL_S = 0.05  # a stall of the soak process over this is recorded
 BEHIND = re.compile(r'\[(\d+\.\d+)\] \[[^\]]*\]: plant fell (\d+) ticks behind')
 ARRANGEMENTS = ('nodes', 'control')
-GC_KEYS = ('gc_full_collections_total', 'gc_full_pause_max_ms', 'gc_collections_total',
-           'gc_pause_max_ms', 'gc_pause_ms_total', 'gc_frozen_objects')  # belt_ros.gcpause
 
 
 def proc_sample(pid):
@@ -260,6 +258,7 @@ def read_run(args, bag, t0_ns, t1_ns, fault_windows, events, samples, steal, soa
     from belt_analysis.soak import Run
     from belt_core import topics
     from belt_mcap import bagio
+    from belt_ros import gcpause
     from belt_ros.diagnostics import parse_trip_log
     states, commands, misses, trips = [], {c: [] for c in topics.CONTROLLERS}, {}, []
     totals = []  # (log_ns, the plant's watchdog_trips_total, trips logged with it)
@@ -278,7 +277,7 @@ def read_run(args, bag, t0_ns, t1_ns, fault_windows, events, samples, steal, soa
             for st in m.decoded.status:
                 v = {kv.key: kv.value for kv in st.values}
                 if 'gc_full_collections_total' in v:
-                    collector[st.name] = {k: float(v[k]) for k in GC_KEYS if k in v}
+                    collector[st.name] = {k: float(v[k]) for k in gcpause.KEYS if k in v}
                 if st.name == faults.PLANT_LOOP:
                     logged = parse_trip_log(v.get('watchdog_recent_trips', ''))
                     trips += logged

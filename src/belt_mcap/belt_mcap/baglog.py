@@ -395,12 +395,7 @@ def find_events(data, events=None):
     if open_t is not None:
         out.append(Event(open_t, 'fault', 'watchdog (diagnostics)', 'bag', t_end=data.t_end))
     # faults: gaps in the active controller's command stream
-    timeout = DEFAULT_COMMAND_TIMEOUT
-    for _, _, _, vals in trips:
-        try:
-            timeout = float(vals['command_timeout_s'])
-        except (KeyError, ValueError):
-            pass
+    timeout = command_timeout(data)
     segs = _segments_from(out, data, active)
     for seg in segs:
         cmd = data.cmds.get(seg.controller)
@@ -523,6 +518,18 @@ def late_ticks(intervals, factor=1.5):
     if intervals.size == 0:
         return 0
     return int(np.count_nonzero(intervals > factor * float(np.median(intervals))))
+
+
+def command_timeout(data):
+    """The plant's watchdog timeout, s: its last /diagnostics ``command_timeout_s``, else
+    DEFAULT_COMMAND_TIMEOUT."""
+    timeout = DEFAULT_COMMAND_TIMEOUT
+    for _, _, _, vals in data.diag_values(topics.PLANT_NODE):
+        try:
+            timeout = float(vals['command_timeout_s'])
+        except (KeyError, ValueError):
+            pass
+    return timeout
 
 
 def node_info(data):

@@ -20,6 +20,9 @@ import os
 import time
 
 FREEZE_ENV = 'BELT_GC_FREEZE'
+# The /diagnostics values of GcPauses.report(), in its order (belt_soak reads them from bags).
+KEYS = ('gc_frozen_objects', 'gc_full_collections_total', 'gc_full_pause_max_ms',
+        'gc_collections_total', 'gc_pause_ms_total', 'gc_pause_max_ms')
 
 
 def freeze_wanted(environ=os.environ):
@@ -74,14 +77,9 @@ class GcPauses:
     def report(self):
         """Diagnostics values: totals and longest pauses since start (several nodes of one
         process may read them; a reader wanting a window differences two reports)."""
-        return {
-            'gc_frozen_objects': gc.get_freeze_count(),
-            'gc_full_collections_total': self.count[2],
-            'gc_full_pause_max_ms': self.max_s[2] * 1e3,
-            'gc_collections_total': sum(self.count),
-            'gc_pause_ms_total': sum(self.total_s) * 1e3,
-            'gc_pause_max_ms': max(self.max_s) * 1e3,
-        }
+        values = (gc.get_freeze_count(), self.count[2], self.max_s[2] * 1e3, sum(self.count),
+                  sum(self.total_s) * 1e3, max(self.max_s) * 1e3)
+        return dict(zip(KEYS, values))
 
 
 PAUSES = GcPauses()  # the process's one monitor (run_nodes installs it; nodes report it)
