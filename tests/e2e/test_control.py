@@ -162,11 +162,14 @@ def run_in_process(rclpy_context, seconds, slow_delay):
 
 def test_slow_controller_is_counted_as_overruns(rclpy_context):
     # 3 ms per SMC step on a 1 ms loop: every SMC step (100 Hz) overruns by >= 2 ms and the
-    # ticks it blocked are skipped.
+    # ticks it blocked are skipped. The most recent overrun need not be an SMC step: on a
+    # loaded machine any cycle may run a little past its period, so only its bookkeeping is
+    # checked here (its exact value is checked in tests/core/test_control_loop.py).
     control = run_in_process(rclpy_context, 1.5, 0.003)
     stats = control.cycle_stats
     assert stats.overruns_total >= 50, stats.overruns_total
-    assert stats.overrun_worst >= 0.002 and stats.overrun_last >= 0.002
+    assert stats.overrun_worst >= 0.002, stats.overrun_worst
+    assert 0.0 < stats.overrun_last <= stats.overrun_worst and stats.overrun_last_tick > 0
     assert stats.skipped_total >= 2 * 50
 
 
