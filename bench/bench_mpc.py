@@ -8,7 +8,10 @@ Prints Markdown tables:
    solver OSQP, same tolerances) replayed on the same states: ratios against ours.
 2. The step called once per 10 ms period with idle time in between (as an executor calls it).
 3. 'current' (paper) vs 'trajectory' (RTI-style) linearisation: quality and cost.
-4. Real-time factor of the headless closed loop (belt_core.simulate: plant at 1 kHz with 10
+4. Where the physical belt's step goes (wrist_belt preset, N = 20, Ts = 1 ms): each section's
+   wall and CPU time, the same QP repeated (the machine's own spread on identical work) and a
+   pure-Python reference loop (the interpreter's speed on this machine).
+5. Real-time factor of the headless closed loop (belt_core.simulate: plant at 1 kHz with 10
    RK4 sub-steps, MPC N = 20 at Ts = 10 ms and 1 ms), with the plant integrator's share.
 Timings depend on the machine; run it on a quiet one.
 """
@@ -24,6 +27,7 @@ import numpy as np
 for _pkg in ('belt_core', 'belt_ros'):
     sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), '..', 'src', _pkg))
 
+from belt_core import mpc as mpc_module  # noqa: E402
 from belt_core.model import disturbance_accel  # noqa: E402
 from belt_core.mpc import augmented_model  # noqa: E402
 from belt_core.mpc import lqr_delta_u  # noqa: E402
@@ -170,6 +174,112 @@ def table_step(horizons, steps, cvx_steps):
     print()
 
 
+class _Sections:
+    """Wall and thread-CPU time of each section of MpcController.compute (bench only).
+
+    Wraps the controller's QP (update, solve) and the module's stage_models; ``restore()``
+    puts them back. CPU time (CLOCK_THREAD_CPUTIME_ID) leaves out the time the thread was not
+    running: preemption, and on a VM the hypervisor's steal where the guest accounts it.
+    """
+
+    NAMES = ('linearise', 'condense', 'solver own', 'extract', 'rest of compute', 'full step')
+
+    def __init__(self, ctrl):
+        self.rows = []
+        self._cur = {}
+        self._ctrl = ctrl
+        qp = ctrl.qp
+        self._orig = (mpc_module.stage_models, qp.update, qp.solve)
+        sm, up, so = self._orig
+        cur = self._cur
+
+        def timed(key, fn):
+            def call(*a):
+                w, c = time.perf_counter(), time.thread_time()
+                out = fn(*a)
+                cur[key] = (time.perf_counter() - w, time.thread_time() - c)
+                return out
+            return call
+
+        mpc_module.stage_models = timed('linearise', sm)
+        qp.update = timed('condense', up)
+        qp.solve = timed('solve', so)
+
+    def step(self, t, x, u_prev):
+        w, c = time.perf_counter(), time.thread_time()
+        res = self._ctrl.compute(t, x, u_prev)
+        full = (time.perf_counter() - w, time.thread_time() - c)
+        cur = self._cur
+        own = self._ctrl.last_solution.solver_time
+        solve = cur['solve']
+        parts = (cur['linearise'], cur['condense'], (own, min(own, solve[1])),
+                 (solve[0] - own, max(solve[1] - own, 0.0)))
+        rest = (full[0] - sum(p[0] for p in parts), full[1] - sum(p[1] for p in parts))
+        self.rows.append(parts + (rest, full))
+        return res
+
+    def restore(self):
+        mpc_module.stage_models = self._orig[0]
+        for attr in ('update', 'solve'):  # the instance's wrappers; the class's methods return
+            self._ctrl.qp.__dict__.pop(attr, None)
+
+
+def table_sections(steps):
+    """The physical belt's step by section; the machine's spread and speed beside it."""
+    plant = WRIST_BELT.to_plant()
+    params = MPC_PRESETS['wrist_belt'](plant)
+    print(f"## Where the physical belt's step goes (preset wrist_belt, N = {params.horizon}, "
+          f'Ts = {params.ts * 1e3:g} ms)\n')
+    print(f'{steps} closed-loop steps from x0 = [0.02, -2]. Wall time (perf_counter) and the '
+          "thread's CPU time (thread_time: not counting preemption or the hypervisor's steal). "
+          '"solver own" is the update + solve of DAQP; "extract" the plan, slack and cost from '
+          'its answer; "rest" the controller around them (state checks, reference, result). '
+          '"same QP repeated": one warm state solved again and again, identical work each '
+          'call, so its p99 / p50 is the spread this machine adds by itself. "reference loop": '
+          '3,000 iterations of a pure-Python add: the speed of the interpreter here.\n')
+    ctrl = MpcController(plant, params)
+    sec = _Sections(ctrl)
+    sim = PlantSim(plant, (0.02, -2.0), params.ts, substeps=10)
+    try:
+        for _ in range(steps):
+            x = sim.measure()
+            res = sec.step(sim.t, x, sim.u)
+            sim.step(res.u)
+        rows = np.array(sec.rows)  # (steps, section, wall/cpu)
+        x_rep, u_rep = sim.measure(), sim.u
+        for _ in range(steps):
+            sec.step(0.0, x_rep, u_rep)
+        rep = np.array(sec.rows[steps:])
+    finally:
+        sec.restore()
+
+    def loop():
+        s = 0
+        for i in range(3000):
+            s += i
+        return s
+
+    ref = []
+    for _ in range(steps):
+        w, c = time.perf_counter(), time.thread_time()
+        loop()
+        ref.append((time.perf_counter() - w, time.thread_time() - c))
+    ref = np.array(ref)
+    print('| section | wall p50 / p99 (us) | CPU p50 / p99 (us) | share of the step (p50) |')
+    print('|---|---|---|---|')
+    full50 = pct(rows[:, -1, 0], 50)
+    for k, name in enumerate(_Sections.NAMES):
+        w, c = rows[:, k, 0], rows[:, k, 1]
+        print(f'| {name} | {pct(w, 50):.0f} / {pct(w, 99):.0f} | {pct(c, 50):.0f} / '
+              f'{pct(c, 99):.0f} | {pct(w, 50) / full50:.0%} |')
+    for name, arr in (('same QP repeated (full step)', rep[:, -1]),
+                      ('same QP repeated (solver own)', rep[:, 2]), ('reference loop', ref)):
+        print(f'| {name} | {pct(arr[:, 0], 50):.0f} / {pct(arr[:, 0], 99):.0f} | '
+              f'{pct(arr[:, 1], 50):.0f} / {pct(arr[:, 1], 99):.0f} | |')
+    print(f'\nfull / own (p50): {full50 / pct(rows[:, 2, 0], 50):.2f}; same QP repeated, '
+          f'p99 / p50 of the full step: {pct(rep[:, -1, 0], 99) / pct(rep[:, -1, 0], 50):.2f}\n')
+
+
 def table_idle(horizons, steps):
     print('## Step called once per 10 ms period (sleep to the next boundary, then compute)\n')
     print('| N | back-to-back p50 / p99 (us) | periodic p50 / p99 / max (us) |')
@@ -269,6 +379,7 @@ def main(argv=None):
     table_step(horizons, steps, cvx_steps)
     table_idle(horizons, idle_steps)
     table_linearisation(steps)
+    table_sections(steps)
     table_realtime(2.0 if args.quick else 10.0)
 
 
