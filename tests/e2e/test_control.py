@@ -93,9 +93,11 @@ def test_live_swap_is_bumpless_and_both_controllers_publish(procs, probe, tmp_pa
             # a sample, and skipped ticks of a late loop are not published: the 20 ms bound of
             # the separate nodes' test)
             assert (seq[k][0] - seq[k - 1][0]) * 1e-9 < 0.02
-    probe.spin_until(lambda: probe.diag_value('belt_plant: loop', 'active_controller')
-                     == 'mpc', 5.0, 'diagnostics after the swaps')
-    assert int(probe.diag_value('belt_plant: loop', 'swaps_total')) >= 2
+    # The newest diagnostics may still be from before the first swap (active mpc, 0 swaps):
+    # wait for one that counts both swaps.
+    probe.spin_until(lambda: int(probe.diag_value('belt_plant: loop', 'swaps_total', 0)) >= 2,
+                     5.0, 'diagnostics after the swaps')
+    assert probe.diag_value('belt_plant: loop', 'active_controller') == 'mpc'
     probe.spin_for(2.0)
     assert abs(probe.states[-1][1]) < 0.05  # the MPC settled the reset transient (1.1 s)
 

@@ -108,6 +108,7 @@ class Probe:
         self.own = set()  # bytes this probe published raw (not the graph's)
         self._raw_pubs = {}
         self._clients = {}
+        self.calls_resent = 0  # service requests sent again (``call``)
         self._subs = []
         if watch_states:
             self._subscribe(JointState, topics.JOINT_STATE, self._on_state, deep)
@@ -327,19 +328,34 @@ class Probe:
 
     # -- services ---------------------------------------------------------------------------
 
-    def call(self, srv_type, name, request, timeout=10.0):
-        """Call a service; TimeoutError if it is missing or does not answer in time."""
-        client = self.node.create_client(srv_type, name)
-        try:
-            if not client.wait_for_service(timeout_sec=timeout):
-                raise TimeoutError(f'service {name} not found')
+    def call(self, srv_type, name, request, timeout=10.0, resend_after=2.0):
+        """Call a service; TimeoutError if it is missing or does not answer in time.
+
+        The client is kept for the next call. A server answers on the client's response
+        topic, which DDS discovers separately from the request topic: ``wait_for_service``
+        can succeed while the server does not know the client's response reader yet, and
+        that first response is lost (seen under a busy 1 kHz loop). An unanswered request is
+        therefore sent again every ``resend_after`` s until ``timeout``. The parameter and
+        lifecycle services this probe calls are idempotent.
+        """
+        key = (name, srv_type)
+        client = self._clients.get(key)
+        if client is None:
+            client = self._clients[key] = self.node.create_client(srv_type, name)
+        deadline = time.monotonic() + timeout
+        if not client.wait_for_service(timeout_sec=timeout):
+            raise TimeoutError(f'service {name} not found')
+        while True:
             future = client.call_async(request)
-            self.executor.spin_until_future_complete(future, timeout_sec=timeout)
-            if not future.done():
+            left = deadline - time.monotonic()
+            self.executor.spin_until_future_complete(
+                future, timeout_sec=max(min(resend_after, left), 0.0))
+            if future.done():
+                return future.result()
+            client.remove_pending_request(future)
+            self.calls_resent += 1
+            if time.monotonic() >= deadline:
                 raise TimeoutError(f'no response from {name} within {timeout} s')
-            return future.result()
-        finally:
-            self.node.destroy_client(client)
 
     def set_params(self, node, atomically=False, **values):
         """Set parameters of ``node``: a list of SetParametersResult (one if atomically)."""
