@@ -184,10 +184,14 @@ class Recorder(GuardedNode, Node):
         self.get_logger().info(f'recording to {self.writer.path} (chunks of '
                                f'{p["chunk_size"]} B or {p["chunk_duration"]} s, '
                                f'{p["compression"]})')
-        self._discover()
-        self.create_timer(p['discovery_period'], self._discover)
-        self.create_timer(0.2, self._check_writer)
-        self.guard_existing()
+        try:
+            self._discover()
+            self.create_timer(p['discovery_period'], self._discover)
+            self.create_timer(0.2, self._check_writer)
+            self.guard_existing()
+        except BaseException:  # e.g. SIGINT shut the context down mid-start: a valid bag
+            self.finish()
+            raise
 
     def _check_writer(self):
         """A failed write (disk full, file gone) stops the recorder at once, loudly."""
@@ -359,6 +363,10 @@ def main(args=None):
         sys.stderr.write(f'belt_record: error: invalid parameters: {one_line(exc)}\n')
         rclpy.try_shutdown()
         return EXIT_BAD_CONFIG
+    except (RCLError, ExternalShutdownException):
+        if rclpy.ok():
+            raise
+        return 0  # stopped during start-up (SIGINT, SIGTERM); the recorder closed its bag
     executor = make_executor(node.cfg['executor'])
     executor.add_node(node)
     try:

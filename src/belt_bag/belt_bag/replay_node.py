@@ -25,6 +25,8 @@ from belt_ros.runtime import init_rclpy
 from belt_ros.runtime import one_line
 from belt_ros.runtime import STARTUP_ERRORS
 import rclpy
+from rclpy._rclpy_pybind11 import RCLError
+from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy
 from rclpy.qos import HistoryPolicy
@@ -225,8 +227,11 @@ def main(args=None):
     except bagio.BagError as exc:
         sys.stderr.write(f'belt_replay: error: {exc}\n')
         code = 2
-    except KeyboardInterrupt:
+    except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except RCLError:
+        if rclpy.ok():  # a publish or a wait racing the SIGINT shutdown is not an error
+            raise
     finally:
         if node is not None:
             if getattr(node, 'reader', None) is not None:
