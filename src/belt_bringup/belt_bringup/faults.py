@@ -1275,8 +1275,13 @@ def case_sim_time(env):
     return [r]
 
 
-def case_duplicate_plant(env, overlap_s=2.5):
-    """A second belt_plant with the same name beside the first (issue item 8)."""
+def case_duplicate_plant(env, overlap_s=2.5, detect_timeout_s=15.0):
+    """A second belt_plant with the same name beside the first (issue item 8).
+
+    The second plant runs at least ``overlap_s`` and until both controllers report it (at most
+    ``detect_timeout_s``): DDS discovers it pair by pair, so the probe may see it seconds
+    before a loaded controller process does.
+    """
     p = env.probe
     r = Result('a second belt_plant (same name) starts beside the first',
                'ERROR on /diagnostics of both controllers and the plant, logged; back to '
@@ -1289,14 +1294,20 @@ def case_duplicate_plant(env, overlap_s=2.5):
     p.spin_until(lambda: p.node.count_publishers(topics.JOINT_STATE) >= 2, 30.0,
                  'the second plant')
     t0 = time.time()
-    p.spin_for(overlap_s)
-    second.stop()
-    t1 = time.time()
-    p.spin_for(3.0)
 
     def errors(name, a, b):
         return [d for d in p.diag_log if d[1] == name and a <= d[0] <= b and d[2] == 2
                 and 'publishers on' in d[3]]
+
+    def both_report():
+        return all(errors(_loop_name(n), t0, math.inf) for n in ('belt_smc', 'belt_mpc'))
+    p.spin_for(overlap_s)
+    deadline = time.monotonic() + detect_timeout_s - overlap_s
+    while not both_report() and time.monotonic() < deadline:
+        p.spin_for(0.2)
+    second.stop()
+    t1 = time.time()
+    p.spin_for(3.0)
     seen = {n: errors(_loop_name(n), t0, t1 + 1.0) for n in ('belt_smc', 'belt_mpc')}
     cleared = {n: [d for d in p.diag_log if d[1] == _loop_name(n) and d[0] > t1 + 1.5
                    and 'publishers on' not in d[3]] for n in ('belt_smc', 'belt_mpc')}
