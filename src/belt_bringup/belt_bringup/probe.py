@@ -328,7 +328,7 @@ class Probe:
 
     # -- services ---------------------------------------------------------------------------
 
-    def call(self, srv_type, name, request, timeout=10.0, resend_after=2.0):
+    def call(self, srv_type, name, request, timeout=20.0, resend_after=2.0):
         """Call a service; TimeoutError if it is missing or does not answer in time.
 
         The client is kept for the next call. A server answers on the client's response
@@ -336,7 +336,8 @@ class Probe:
         can succeed while the server does not know the client's response reader yet, and
         that first response is lost (seen under a busy 1 kHz loop). An unanswered request is
         therefore sent again every ``resend_after`` s until ``timeout``. The parameter and
-        lifecycle services this probe calls are idempotent.
+        lifecycle services this probe calls are idempotent. ``timeout`` covers the discovery
+        of the service too, which took up to 5.4 s on the loaded 2-core machine.
         """
         key = (name, srv_type)
         client = self._clients.get(key)
