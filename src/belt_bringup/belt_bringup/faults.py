@@ -1090,7 +1090,7 @@ def _lifecycle(p, node, transition_id=0, label=''):
     from lifecycle_msgs.msg import Transition
     from lifecycle_msgs.srv import ChangeState
     req = ChangeState.Request(transition=Transition(id=transition_id, label=label))
-    return p.call(ChangeState, f'/{node}/change_state', req).success
+    return p.call(ChangeState, f'/{node}/change_state', req, resend_after=None).success
 
 
 def _lifecycle_state(p, node):

@@ -335,9 +335,11 @@ class Probe:
         topic, which DDS discovers separately from the request topic: ``wait_for_service``
         can succeed while the server does not know the client's response reader yet, and
         that first response is lost (seen under a busy 1 kHz loop). An unanswered request is
-        therefore sent again every ``resend_after`` s until ``timeout``. The parameter and
-        lifecycle services this probe calls are idempotent. ``timeout`` covers the discovery
-        of the service too, which took up to 5.4 s on the loaded 2-core machine.
+        therefore sent again every ``resend_after`` s until ``timeout``: right for idempotent
+        requests (getting and setting parameters). ``resend_after=None`` sends once (a
+        lifecycle transition: a second request would fail once the first one took effect).
+        ``timeout`` covers the discovery of the service too, which took up to 5.4 s on the
+        loaded 2-core machine.
         """
         key = (name, srv_type)
         client = self._clients.get(key)
@@ -348,15 +350,15 @@ class Probe:
             raise TimeoutError(f'service {name} not found')
         while True:
             future = client.call_async(request)
-            left = deadline - time.monotonic()
-            self.executor.spin_until_future_complete(
-                future, timeout_sec=max(min(resend_after, left), 0.0))
+            left = max(deadline - time.monotonic(), 0.0)
+            wait = left if resend_after is None else min(resend_after, left)
+            self.executor.spin_until_future_complete(future, timeout_sec=wait)
             if future.done():
                 return future.result()
             client.remove_pending_request(future)
-            self.calls_resent += 1
-            if time.monotonic() >= deadline:
+            if resend_after is None or time.monotonic() >= deadline:
                 raise TimeoutError(f'no response from {name} within {timeout} s')
+            self.calls_resent += 1
 
     def set_params(self, node, atomically=False, **values):
         """Set parameters of ``node``: a list of SetParametersResult (one if atomically)."""
