@@ -210,12 +210,11 @@ class _Sections:
         res = self._ctrl.compute(t, x, u_prev)
         full = (time.perf_counter() - w, time.thread_time() - c)
         cur = self._cur
-        own = self._ctrl.last_solution.solver_time
-        solve = cur['solve']
-        parts = (cur['linearise'], cur['condense'], (own, min(own, solve[1])),
-                 (solve[0] - own, max(solve[1] - own, 0.0)))
-        rest = (full[0] - sum(p[0] for p in parts), full[1] - sum(p[1] for p in parts))
-        self.rows.append(parts + (rest, full))
+        own = self._ctrl.last_solution.solver_time  # wall time only: CPU stays unsplit
+        lin, cond, solve = cur['linearise'], cur['condense'], cur['solve']
+        rest = tuple(f - a - b - c for f, a, b, c in zip(full, lin, cond, solve))
+        nan = float('nan')
+        self.rows.append((lin, cond, (own, nan), (solve[0] - own, nan), rest, full))
         return res
 
     def restore(self):
@@ -233,7 +232,8 @@ def table_sections(steps):
     print(f'{steps} closed-loop steps from x0 = [0.02, -2]. Wall time (perf_counter) and the '
           "thread's CPU time (thread_time: not counting preemption or the hypervisor's steal). "
           '"solver own" is the update + solve of DAQP; "extract" the plan, slack and cost from '
-          'its answer; "rest" the controller around them (state checks, reference, result). '
+          'its answer (CPU time "-": DAQP times its own part in wall time only); "rest" the '
+          'controller around them (state checks, reference, result). '
           '"same QP repeated": one warm state solved again and again, identical work each '
           'call, so its p99 / p50 is the spread this machine adds by itself. "reference loop": '
           '3,000 iterations of a pure-Python add: the speed of the interpreter here.\n')
@@ -270,10 +270,12 @@ def table_sections(steps):
     full50 = pct(rows[:, -1, 0], 50)
     for k, name in enumerate(_Sections.NAMES):
         w, c = rows[:, k, 0], rows[:, k, 1]
-        print(f'| {name} | {pct(w, 50):.0f} / {pct(w, 99):.0f} | {pct(c, 50):.0f} / '
-              f'{pct(c, 99):.0f} | {pct(w, 50) / full50:.0%} |')
-    for name, arr in (('same QP repeated (full step)', rep[:, -1]),
-                      ('same QP repeated (solver own)', rep[:, 2]), ('reference loop', ref)):
+        cpu = '-' if np.isnan(c).all() else f'{pct(c, 50):.0f} / {pct(c, 99):.0f}'
+        print(f'| {name} | {pct(w, 50):.0f} / {pct(w, 99):.0f} | {cpu} '
+              f'| {pct(w, 50) / full50:.0%} |')
+    print(f'| same QP repeated (solver own) | {pct(rep[:, 2, 0], 50):.0f} / '
+          f'{pct(rep[:, 2, 0], 99):.0f} | - | |')
+    for name, arr in (('same QP repeated (full step)', rep[:, -1]), ('reference loop', ref)):
         print(f'| {name} | {pct(arr[:, 0], 50):.0f} / {pct(arr[:, 0], 99):.0f} | '
               f'{pct(arr[:, 1], 50):.0f} / {pct(arr[:, 1], 99):.0f} | |')
     print(f'\nfull / own (p50): {full50 / pct(rows[:, 2, 0], 50):.2f}; same QP repeated, '

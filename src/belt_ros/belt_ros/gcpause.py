@@ -11,8 +11,8 @@ allocated since, and cycles made while running are still collected as before.
 
 ``GcPauses`` times every collection through ``gc.callbacks`` (per generation: count, total and
 longest pause) so that /diagnostics shows what the collector costs a running node.
-``run_nodes`` installs both once the nodes are built. ``BELT_GC_FREEZE=0`` in the environment
-leaves the heap unfrozen (for an A/B measurement; docs/benchmarks_nodes.md).
+``runtime.spin_executor`` does both before the first spin. ``BELT_GC_FREEZE=0`` in the
+environment leaves the heap unfrozen (for an A/B measurement; docs/reliability.md).
 """
 
 import gc
