@@ -4,8 +4,13 @@
 the plant's fast path: plain floats (no array allocation per stage), ``substeps`` RK4 steps over
 one hold interval, the disturbance evaluated at each stage time. Both are 4th order; the
 fast path inlines ``model.accel`` (tests check it against ``rk4_step`` on ``belt_dynamics``).
+Its ``step_impl='compiled'`` (the default) runs the same arithmetic as C (``belt_native``),
+operation for operation and without fused multiply-adds, so it returns the same bits
+(tests/core/test_native_plant.py); 'reference' runs the Python loop below, which defines it.
 """
 
+from belt_core import native
+from belt_core.disturbance import Disturbance
 from belt_core.model import ALPHA
 from belt_core.model import ALPHA_DOT
 
@@ -21,14 +26,40 @@ def rk4_step(f, t, x, h):
     return x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
 
 
-def integrate_hold(t, x, u, dt, p, substeps=10, disturbance=None):
+def rk4_args(dt, p, substeps, disturbance):
+    """The constant arguments of the compiled hold step (``belt_native`` rk4_hold after t, a,
+    v, u), or None when ``disturbance`` is not a plain ``Disturbance`` (then only the
+    reference can evaluate it)."""
+    if disturbance is None:
+        disturbance = _NO_DISTURBANCE
+    elif type(disturbance) is not Disturbance:
+        return None
+    dist = disturbance
+    return (float(dt), int(substeps), float(p.d), float(p.mu), float(p.omega0_sq), float(p.k2),
+            float(p.k3), float(p.b), float(p.b_load), 0 if dist.is_zero else 1,
+            float(dist.drive_sine_amplitude), float(dist.drive_sine_frequency),
+            float(dist.drive_sine_phase), float(dist.load_step_torque),
+            float(dist.load_step_time))
+
+
+_NO_DISTURBANCE = Disturbance()
+
+
+def integrate_hold(t, x, u, dt, p, substeps=10, disturbance=None, step_impl='compiled'):
     """Advance the plant from (t, x) by dt with torque u held; return the new state array.
 
     ``disturbance`` is a ``Disturbance`` (or None); its acceleration is evaluated at every RK4
-    stage, so a sinusoidal drive torque is resolved within the hold interval.
+    stage, so a sinusoidal drive torque is resolved within the hold interval. ``step_impl``:
+    'compiled' (C, the same bits; the reference where belt_native is not built) or 'reference'.
     """
     if substeps < 1:
         raise ValueError(f'substeps={substeps!r} is invalid: must be >= 1')
+    kern = native.resolve(step_impl)
+    if kern is not None:
+        args = rk4_args(dt, p, substeps, disturbance)
+        if args is not None:
+            return np.array(kern.rk4_hold(float(t), float(x[ALPHA]), float(x[ALPHA_DOT]),
+                                          float(u), *args))
     a = float(x[ALPHA])
     v = float(x[ALPHA_DOT])
     h = dt / substeps

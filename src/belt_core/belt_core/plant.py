@@ -5,6 +5,9 @@ holding the applied torque over each tick, evaluates the scenario's disturbance 
 tick, and adds measurement noise from a caller-owned Generator when asked for a measurement.
 The actuator saturates: the applied torque is clipped to [-u_max, u_max]; a non-finite command
 is replaced by the safe torque (the plant never integrates NaN).
+
+``step_impl`` (``belt_core.native``): 'compiled' (default) integrates in C with the same bits
+as the reference, 'reference' in Python (``integrators.integrate_hold``).
 """
 
 import math
@@ -15,7 +18,11 @@ from belt_core.controller import SAFE_TORQUE
 from belt_core.controller import saturate
 from belt_core.disturbance import Disturbance
 from belt_core.disturbance import MeasurementNoise
+from belt_core import native
 from belt_core.integrators import integrate_hold
+from belt_core.integrators import rk4_args
+from belt_core.model import ALPHA
+from belt_core.model import ALPHA_DOT
 from belt_core.params import check_positive
 
 
@@ -23,17 +30,58 @@ class PlantSim:
     """The belt joint in simulation: state, time, applied torque."""
 
     def __init__(self, params, x0, dt, substeps=10, disturbance=None, noise=None, rng=None,
-                 t0=0.0):
+                 t0=0.0, step_impl='compiled'):
         check_positive('dt', dt)
         if int(substeps) != substeps or substeps < 1:
             raise ValueError(f'substeps={substeps!r} is invalid: must be an integer >= 1')
-        self.params = params
-        self.dt = float(dt)
-        self.substeps = int(substeps)
+        self._kern = native.resolve(step_impl)
+        self.step_impl = step_impl if self._kern is not None else 'reference'
+        self._params = params
+        self._dt = float(dt)
+        self._substeps = int(substeps)
+        self._args = None
         self.disturbance = disturbance if disturbance is not None else Disturbance()
         self.noise = noise if noise is not None else MeasurementNoise()
         self.rng = rng if rng is not None else np.random.default_rng(0)
         self.reset(x0, t0)
+
+    # The integration settings: assigning one (a node swaps the disturbance) renews the
+    # compiled step's arguments.
+    @property
+    def params(self):
+        return self._params
+
+    @params.setter
+    def params(self, value):
+        self._params = value
+        self._args = None
+
+    @property
+    def dt(self):
+        return self._dt
+
+    @dt.setter
+    def dt(self, value):
+        self._dt = float(value)
+        self._args = None
+
+    @property
+    def substeps(self):
+        return self._substeps
+
+    @substeps.setter
+    def substeps(self, value):
+        self._substeps = int(value)
+        self._args = None
+
+    @property
+    def disturbance(self):
+        return self._disturbance
+
+    @disturbance.setter
+    def disturbance(self, value):
+        self._disturbance = value
+        self._args = None
 
     def reset(self, x0, t0=0.0):
         """Back to state x0 at time t0 with zero applied torque."""
@@ -55,8 +103,17 @@ class PlantSim:
     def step(self, u):
         """Apply command u for one tick of length dt; return the new true state."""
         self.u = self.actuate(u)
-        self.x = integrate_hold(self.t, self.x, self.u, self.dt, self.params, self.substeps,
-                                self.disturbance)
+        args = self._args
+        if args is None and self._kern is not None:
+            args = self._args = rk4_args(self._dt, self._params, self._substeps,
+                                         self._disturbance) or ()
+        if args:
+            x = self.x
+            self.x = np.array(self._kern.rk4_hold(self.t, float(x[ALPHA]), float(x[ALPHA_DOT]),
+                                                  self.u, *args))
+        else:
+            self.x = integrate_hold(self.t, self.x, self.u, self._dt, self._params,
+                                    self._substeps, self._disturbance, 'reference')
         self.ticks += 1
         # Time from the tick count: no drift from summing dt.
         self.t = self._t0 + self.ticks * self.dt

@@ -80,7 +80,7 @@ def controller_ts(controller, ctrl_ts=None):
     return float(ts)
 
 
-def simulate(scenario, controller=None, ctrl_ts=None):
+def simulate(scenario, controller=None, ctrl_ts=None, plant_step_impl='compiled'):
     """Run ``scenario`` in closed loop with ``controller`` (None: open loop, u = 0).
 
     Rates: the plant ticks every ``scenario.plant_dt`` (RK4, ``scenario.substeps`` steps per
@@ -112,7 +112,8 @@ def simulate(scenario, controller=None, ctrl_ts=None):
     the loop above exactly. ``belt_core.delay.compensated(controller, plant, d, plant_dt,
     substeps)`` gives a controller that predicts over the delay. Open loop: no control steps,
     u = 0 throughout. The final sample's u[K-1] repeats the last applied torque (the hold
-    continues).
+    continues). ``plant_step_impl`` is the PlantSim's ``step_impl`` ('compiled': the same bits
+    as 'reference', belt_core.native); the controller's own is in its params.
     """
     sc = scenario
     n_ticks = sc.n_ticks
@@ -124,7 +125,7 @@ def simulate(scenario, controller=None, ctrl_ts=None):
         m = 0
     rng = np.random.default_rng(sc.seed)
     plant = PlantSim(sc.plant, np.array(sc.x0), sc.plant_dt, sc.substeps, sc.disturbance,
-                     sc.noise, rng=rng)
+                     sc.noise, rng=rng, step_impl=plant_step_impl)
     n_ctrl = 0 if controller is None else (n_ticks - 1) // m + 1
     t = np.arange(n_ticks + 1) * sc.plant_dt
     x = np.empty((n_ticks + 1, 2))

@@ -1,0 +1,521 @@
+/* Compiled kernels of beltdrive's control loop (see belt_native/__init__.py).
+ *
+ * rk4_hold: the plant's RK4 hold step, operation for operation the arithmetic of
+ *   belt_core.integrators.integrate_hold (built with -ffp-contract=off, so it rounds the same).
+ * MpcKernel: the condensed delta-u QP of belt_core.mpc_qp_daqp around DAQP, on arrays the
+ *   Python backend owns (DAQP's Model reads H, f, A and the bounds from those same arrays):
+ *   linearise() writes the stage models, condense() the QP, extract() the plan and its cost.
+ *
+ * Plain Python C API and the buffer protocol only (no numpy headers): the arrays are handed
+ * over once, as float64 C-contiguous buffers of checked sizes, and kept for the object's life.
+ */
+#define PY_SSIZE_T_CLEAN
+#include <Python.h>
+#include <math.h>
+#include <string.h>
+
+#ifndef BELT_KERNELS_SHA256
+#define BELT_KERNELS_SHA256 "" /* built outside setup.py: belt_native treats it as stale */
+#endif
+
+#define CANCEL_LIMIT 1e-6 /* |s| Ts^2 below which the closed-form ZOH loses digits (linearize.py) */
+
+/* ------------------------------------------------------------------ plant: RK4 hold step */
+
+static int get_doubles(PyObject *const *args, Py_ssize_t n, double *out)
+{
+    for (Py_ssize_t i = 0; i < n; i++) {
+        out[i] = PyFloat_AsDouble(args[i]);
+        if (out[i] == -1.0 && PyErr_Occurred())
+            return -1;
+    }
+    return 0;
+}
+
+/* rk4_hold(t, a, v, u, dt, substeps, d, mu, omega0_sq, k2, k3, b, b_load,
+ *          disturbed, amp, freq, phase, load_torque, load_time) -> (a, v)
+ * disturbed = 0: the branch of integrate_hold without a disturbance (also for is_zero);
+ * else the Disturbance's accel(): b * drive_torque(t) + b_load * load_torque(t). */
+static PyObject *rk4_hold(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    (void)self;
+    if (nargs != 19) {
+        PyErr_SetString(PyExc_TypeError, "rk4_hold takes 19 arguments");
+        return NULL;
+    }
+    double t, a, v, u, dt;
+    double q[8], dist[5];
+    long substeps, disturbed;
+    double head[5];
+    if (get_doubles(args, 5, head) < 0)
+        return NULL;
+    t = head[0]; a = head[1]; v = head[2]; u = head[3]; dt = head[4];
+    substeps = PyLong_AsLong(args[5]);
+    if (substeps == -1 && PyErr_Occurred())
+        return NULL;
+    if (substeps < 1) {
+        PyErr_Format(PyExc_ValueError, "substeps=%ld is invalid: must be >= 1", substeps);
+        return NULL;
+    }
+    if (get_doubles(args + 6, 7, q) < 0)
+        return NULL;
+    disturbed = PyLong_AsLong(args[13]);
+    if (disturbed == -1 && PyErr_Occurred())
+        return NULL;
+    if (get_doubles(args + 14, 5, dist) < 0)
+        return NULL;
+    const double d = q[0], mu = q[1], w2 = q[2], k2 = q[3], k3 = q[4], b = q[5], b_load = q[6];
+    const double h = dt / (double)substeps;
+    const double hh = 0.5 * h;
+    const double h6 = h / 6.0;
+    const double c = 2.0 * d * mu;
+    const double bu = b * u;
+    if (!disturbed) {
+        for (long i = 0; i < substeps; i++) {
+            double k1v = bu - c * v - a * (w2 + a * (k2 + a * k3));
+            double a2 = a + hh * v, v2 = v + hh * k1v;
+            double k2v = bu - c * v2 - a2 * (w2 + a2 * (k2 + a2 * k3));
+            double a3 = a + hh * v2, v3 = v + hh * k2v;
+            double k3v = bu - c * v3 - a3 * (w2 + a3 * (k2 + a3 * k3));
+            double a4 = a + h * v3, v4 = v + h * k3v;
+            double k4v = bu - c * v4 - a4 * (w2 + a4 * (k2 + a4 * k3));
+            a += h6 * (v + 2.0 * v2 + 2.0 * v3 + v4);
+            v += h6 * (k1v + 2.0 * k2v + 2.0 * k3v + k4v);
+        }
+    } else {
+        const double amp = dist[0], freq = dist[1], phase = dist[2];
+        const double load = dist[3], t_load = dist[4];
+        const double pi = 3.141592653589793; /* math.pi */
+        for (long i = 0; i < substeps; i++) {
+            double tt[3], f[3];
+            double ts = t + (double)i * h;
+            tt[0] = ts;
+            tt[1] = ts + hh;
+            tt[2] = ts + h;
+            for (int j = 0; j < 3; j++) {
+                double drive = (amp == 0.0) ? 0.0 : amp * sin(2.0 * pi * freq * tt[j] + phase);
+                double lt = (tt[j] >= t_load) ? load : 0.0;
+                f[j] = bu + (b * drive + b_load * lt);
+            }
+            double k1v = f[0] - c * v - a * (w2 + a * (k2 + a * k3));
+            double a2 = a + hh * v, v2 = v + hh * k1v;
+            double k2v = f[1] - c * v2 - a2 * (w2 + a2 * (k2 + a2 * k3));
+            double a3 = a + hh * v2, v3 = v + hh * k2v;
+            double k3v = f[1] - c * v3 - a3 * (w2 + a3 * (k2 + a3 * k3));
+            double a4 = a + h * v3, v4 = v + h * k3v;
+            double k4v = f[2] - c * v4 - a4 * (w2 + a4 * (k2 + a4 * k3));
+            a += h6 * (v + 2.0 * v2 + 2.0 * v3 + v4);
+            v += h6 * (k1v + 2.0 * k2v + 2.0 * k3v + k4v);
+        }
+    }
+    return Py_BuildValue("(dd)", a, v);
+}
+
+/* ------------------------------------------------------------------ MPC kernel */
+
+enum { B_WTERM, B_XR, B_MA, B_MB, B_ME, B_GM, B_XF, B_H, B_F, B_A, B_BL, B_BU, N_BUF };
+static const char *const BUF_NAMES[N_BUF] = {
+    "w_term", "xi_ref", "a_d", "b_d", "e_d", "g", "xf", "h", "f", "a", "b_lower", "b_upper"};
+
+typedef struct {
+    PyObject_HEAD
+    int n;          /* horizon N */
+    int euler;      /* discretisation: 0 zoh, 1 euler */
+    double ts, w2, k2, k3, c, b;         /* sample time, plant coefficients */
+    double qa, qad, r2, u_max, y_max[2], rho;
+    double c0;      /* constant part of the cost of the last condense() */
+    Py_buffer buf[N_BUF];
+    int nbuf;       /* how many buffers are held */
+} MpcKernel;
+
+static void kernel_release(MpcKernel *k)
+{
+    for (int i = 0; i < k->nbuf; i++)
+        PyBuffer_Release(&k->buf[i]);
+    k->nbuf = 0;
+}
+
+static void kernel_dealloc(MpcKernel *k)
+{
+    kernel_release(k);
+    Py_TYPE(k)->tp_free((PyObject *)k);
+}
+
+/* A float64 C-contiguous writable buffer of exactly `count` items into view. */
+static int take_buffer(PyObject *obj, Py_buffer *view, Py_ssize_t count, const char *name,
+                       int writable)
+{
+    int flags = PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | (writable ? PyBUF_WRITABLE : 0);
+    if (PyObject_GetBuffer(obj, view, flags) < 0)
+        return -1;
+    const char *fmt = view->format ? view->format : "B";
+    if (view->itemsize != 8 || !(strcmp(fmt, "d") == 0 || strcmp(fmt, "<d") == 0 ||
+                                 strcmp(fmt, "=d") == 0)) {
+        PyErr_Format(PyExc_TypeError, "%s must be a float64 array", name);
+        PyBuffer_Release(view);
+        return -1;
+    }
+    if (view->len != count * 8) {
+        PyErr_Format(PyExc_ValueError, "%s must have %zd elements, not %zd", name, count,
+                     view->len / 8);
+        PyBuffer_Release(view);
+        return -1;
+    }
+    return 0;
+}
+
+static int kernel_init(MpcKernel *k, PyObject *args, PyObject *kwds)
+{
+    PyObject *obj[N_BUF];
+    (void)kwds;
+    kernel_release(k);
+    if (!PyArg_ParseTuple(args, "iidddddddddddddOOOOOOOOOOOO", &k->n, &k->euler, &k->ts,
+                          &k->w2, &k->k2, &k->k3, &k->c, &k->b, &k->qa, &k->qad, &k->r2,
+                          &k->u_max, &k->y_max[0], &k->y_max[1], &k->rho,
+                          &obj[0], &obj[1], &obj[2], &obj[3], &obj[4], &obj[5], &obj[6],
+                          &obj[7], &obj[8], &obj[9], &obj[10], &obj[11]))
+        return -1;
+    if (k->n < 1) {
+        PyErr_SetString(PyExc_ValueError, "horizon must be >= 1");
+        return -1;
+    }
+    const Py_ssize_t n = k->n;
+    const Py_ssize_t sizes[N_BUF] = {9, 3 * n, 4 * n, 2 * n, 2 * n, 3 * n * n, 3 * n, n * n, n,
+                                     3 * n * n, 4 * n, 4 * n};
+    for (int i = 0; i < N_BUF; i++) {
+        if (take_buffer(obj[i], &k->buf[i], sizes[i], BUF_NAMES[i], i != B_WTERM && i != B_XR)
+            < 0) {
+            kernel_release(k);
+            return -1;
+        }
+        k->nbuf = i + 1;
+    }
+    k->c0 = 0.0;
+    return 0;
+}
+
+#define BUF(k, i) ((double *)(k)->buf[i].buf)
+
+/* Closed-form ZOH of the 2x2 model (linearize._zoh_columns / discretize), same arithmetic. */
+static void zoh(double s, double c, double e2, double b, double ts, double *ad, double *bd,
+                double *ed)
+{
+    double sigma = -0.5 * c;
+    double disc = 0.25 * c * c - s;
+    double cc, ss;
+    if (disc < 0.0) {
+        double om = sqrt(-disc);
+        cc = cos(om * ts);
+        ss = sin(om * ts) / om;
+    } else if (disc > 0.0) {
+        double om = sqrt(disc);
+        cc = cosh(om * ts);
+        ss = sinh(om * ts) / om;
+    } else {
+        cc = 1.0;
+        ss = ts;
+    }
+    double ex = exp(sigma * ts);
+    double p00 = ex * (cc - sigma * ss);
+    double p01 = ex * ss;
+    double p10 = -ex * s * ss;
+    double p11 = ex * (cc + sigma * ss);
+    double g0 = (1.0 - p11 - c * p01) / s;
+    double g1 = p01;
+    ad[0] = p00; ad[1] = p01; ad[2] = p10; ad[3] = p11;
+    bd[0] = g0 * b; bd[1] = g1 * b;
+    ed[0] = g0 * e2; ed[1] = g1 * e2;
+}
+
+/* linearise(alpha0, w, plan) -> k: the stage models about alpha0 (k = 1) or, when plan (an
+ * (N+1, 3) float64 array) is given, stage i > 0 about plan[i + 1, 0] (k = N). Returns -1
+ * without writing a complete set when a stage needs the matrix exponential (|s| Ts^2 tiny). */
+static PyObject *kernel_linearise(MpcKernel *k, PyObject *const *args, Py_ssize_t nargs)
+{
+    if (nargs != 3) {
+        PyErr_SetString(PyExc_TypeError, "linearise(alpha0, w, plan) takes 3 arguments");
+        return NULL;
+    }
+    double alpha0 = PyFloat_AsDouble(args[0]);
+    if (alpha0 == -1.0 && PyErr_Occurred())
+        return NULL;
+    double w = PyFloat_AsDouble(args[1]);
+    if (w == -1.0 && PyErr_Occurred())
+        return NULL;
+    const int n = k->n;
+    Py_buffer pv;
+    const double *plan = NULL;
+    int held = 0;
+    if (args[2] != Py_None) {
+        if (take_buffer(args[2], &pv, 3 * (Py_ssize_t)(n + 1), "plan", 0) < 0)
+            return NULL;
+        plan = (const double *)pv.buf;
+        held = 1;
+    }
+    const int stages = plan ? n : 1;
+    double *ma = BUF(k, B_MA), *mb = BUF(k, B_MB), *me = BUF(k, B_ME);
+    const double ts = k->ts, c = k->c;
+    int result = stages;
+    for (int i = 0; i < stages; i++) {
+        double al = (i == 0) ? alpha0 : plan[3 * (i + 1)];
+        double s = k->w2 + al * (2.0 * k->k2 + 3.0 * k->k3 * al);
+        double e2 = al * al * (k->k2 + 2.0 * k->k3 * al) + w;
+        double *ad = ma + 4 * i, *bd = mb + 2 * i, *ed = me + 2 * i;
+        if (k->euler) {
+            ad[0] = 1.0; ad[1] = ts; ad[2] = -ts * s; ad[3] = 1.0 - ts * c;
+            bd[0] = 0.0; bd[1] = ts * k->b;
+            ed[0] = 0.0; ed[1] = ts * e2;
+        } else {
+            if (fabs(s) * ts * ts < CANCEL_LIMIT) {
+                result = -1;
+                break;
+            }
+            zoh(s, c, e2, k->b, ts, ad, bd, ed);
+        }
+    }
+    if (held)
+        PyBuffer_Release(&pv);
+    return PyLong_FromLong(result);
+}
+
+/* condense(k, alpha0, alpha_dot0, u0) -> c0: G, xf, H, f, the constraint rows of G and the
+ * bounds from the k stage models (k = 1: one model over the horizon; k = N: stage i's). */
+static PyObject *kernel_condense(MpcKernel *k, PyObject *const *args, Py_ssize_t nargs)
+{
+    if (nargs != 4) {
+        PyErr_SetString(PyExc_TypeError, "condense(k, alpha0, alpha_dot0, u0) takes 4 arguments");
+        return NULL;
+    }
+    long stages = PyLong_AsLong(args[0]);
+    if (stages == -1 && PyErr_Occurred())
+        return NULL;
+    double xi0[3];
+    if (get_doubles(args + 1, 3, xi0) < 0)
+        return NULL;
+    const int n = k->n;
+    if (stages != 1 && stages != n) {
+        PyErr_Format(PyExc_ValueError, "k=%ld is invalid: must be 1 or N=%d", stages, n);
+        return NULL;
+    }
+    const double *ma = BUF(k, B_MA), *mb = BUF(k, B_MB), *me = BUF(k, B_ME);
+    const double *pt = BUF(k, B_WTERM), *xr = BUF(k, B_XR);
+    double *g = BUF(k, B_GM), *xf = BUF(k, B_XF), *h = BUF(k, B_H), *f = BUF(k, B_F);
+    double *am = BUF(k, B_A), *bl = BUF(k, B_BL), *bu = BUF(k, B_BU);
+    const int cols = n;
+    /* G[3i + r][j]: block (i, j) = Abar_i ... Abar_{j+1} Bbar_j for j <= i, else 0. */
+    double fr[3] = {xi0[0], xi0[1], xi0[2]};
+    for (int i = 0; i < n; i++) {
+        int st = (stages == 1) ? 0 : i;
+        const double *ad = ma + 4 * st, *bd = mb + 2 * st, *ed = me + 2 * st;
+        double *row0 = g + (size_t)(3 * i) * cols, *row1 = row0 + cols, *row2 = row1 + cols;
+        if (i == 0) {
+            memset(row0, 0, sizeof(double) * 3 * cols);
+        } else {
+            const double *p0 = row0 - 3 * cols, *p1 = p0 + cols, *p2 = p1 + cols;
+            for (int j = 0; j < i; j++) {
+                double x0 = p0[j], x1 = p1[j], x2 = p2[j];
+                row0[j] = ad[0] * x0 + ad[1] * x1 + bd[0] * x2;
+                row1[j] = ad[2] * x0 + ad[3] * x1 + bd[1] * x2;
+                row2[j] = x2;
+            }
+            for (int j = i; j < cols; j++)
+                row0[j] = row1[j] = row2[j] = 0.0;
+        }
+        row0[i] = bd[0];
+        row1[i] = bd[1];
+        row2[i] = 1.0;
+        double f0 = ad[0] * fr[0] + ad[1] * fr[1] + bd[0] * fr[2] + ed[0];
+        double f1 = ad[2] * fr[0] + ad[3] * fr[1] + bd[1] * fr[2] + ed[1];
+        fr[0] = f0;
+        fr[1] = f1;
+        xf[3 * i] = f0;
+        xf[3 * i + 1] = f1;
+        xf[3 * i + 2] = fr[2];
+    }
+    /* H = 2 (G' W G + r_du I), W = diag(q_alpha, q_alpha_dot, 0) per stage, w_term last. */
+    const double qa = k->qa, qad = k->qad;
+    const int last = n - 1;
+    const double *t0 = g + (size_t)(3 * last) * cols, *t1 = t0 + cols, *t2 = t1 + cols;
+    double dxn[3], pdx[3];
+    for (int r = 0; r < 3; r++)
+        dxn[r] = xf[3 * last + r] - xr[3 * last + r];
+    for (int r = 0; r < 3; r++)
+        pdx[r] = pt[3 * r] * dxn[0] + pt[3 * r + 1] * dxn[1] + pt[3 * r + 2] * dxn[2];
+    for (int j = 0; j < cols; j++) {
+        /* P g_j of the terminal block column j */
+        double pg0 = pt[0] * t0[j] + pt[1] * t1[j] + pt[2] * t2[j];
+        double pg1 = pt[3] * t0[j] + pt[4] * t1[j] + pt[5] * t2[j];
+        double pg2 = pt[6] * t0[j] + pt[7] * t1[j] + pt[8] * t2[j];
+        for (int i = 0; i <= j; i++) {
+            double acc = t0[i] * pg0 + t1[i] * pg1 + t2[i] * pg2;
+            for (int s = j; s < last; s++) {
+                const double *r0 = g + (size_t)(3 * s) * cols, *r1 = r0 + cols;
+                acc += qa * r0[i] * r0[j] + qad * r1[i] * r1[j];
+            }
+            acc *= 2.0;
+            h[(size_t)i * cols + j] = acc;
+            h[(size_t)j * cols + i] = acc;
+        }
+        h[(size_t)j * cols + j] += k->r2;
+        /* f = 2 G' W dx */
+        double acc = pg0 * dxn[0] + pg1 * dxn[1] + pg2 * dxn[2];
+        for (int s = j; s < last; s++) {
+            const double *r0 = g + (size_t)(3 * s) * cols, *r1 = r0 + cols;
+            acc += qa * r0[j] * (xf[3 * s] - xr[3 * s]) + qad * r1[j] * (xf[3 * s + 1] - xr[3 * s + 1]);
+        }
+        f[j] = 2.0 * acc;
+    }
+    double c0 = dxn[0] * pdx[0] + dxn[1] * pdx[1] + dxn[2] * pdx[2];
+    for (int s = 0; s < last; s++) {
+        double d0 = xf[3 * s] - xr[3 * s], d1 = xf[3 * s + 1] - xr[3 * s + 1];
+        c0 += qa * d0 * d0 + qad * d1 * d1;
+    }
+    k->c0 = c0;
+    /* The rows of A below the cumulative-sum rows: alpha_i and alpha_dot_i of G. */
+    for (int s = 0; s < n; s++) {
+        memcpy(am + (size_t)(n + 2 * s) * cols, g + (size_t)(3 * s) * cols, sizeof(double) * cols);
+        memcpy(am + (size_t)(n + 2 * s + 1) * cols, g + (size_t)(3 * s + 1) * cols,
+               sizeof(double) * cols);
+    }
+    const double u0 = xi0[2];
+    for (int i = 0; i < n; i++) {
+        bl[n + i] = -k->u_max - u0;
+        bu[n + i] = k->u_max - u0;
+    }
+    for (int s = 0; s < n; s++) {
+        for (int r = 0; r < 2; r++) {
+            bl[2 * n + 2 * s + r] = -k->y_max[r] - xf[3 * s + r];
+            bu[2 * n + 2 * s + r] = k->y_max[r] - xf[3 * s + r];
+        }
+    }
+    return PyFloat_FromDouble(c0);
+}
+
+/* extract(x, pred, alpha0, alpha_dot0, u0) -> (cost, slack): the plan pred ((N+1, 3), row 0 =
+ * xi0) = xf + G x, the sparse QP's objective at it (slacks at their optimal values) and the
+ * largest slack max(|y| - y_max, 0). */
+static PyObject *kernel_extract(MpcKernel *k, PyObject *const *args, Py_ssize_t nargs)
+{
+    if (nargs != 5) {
+        PyErr_SetString(PyExc_TypeError, "extract(x, pred, alpha0, alpha_dot0, u0) takes 5 "
+                                         "arguments");
+        return NULL;
+    }
+    const int n = k->n;
+    double xi0[3];
+    if (get_doubles(args + 2, 3, xi0) < 0)
+        return NULL;
+    Py_buffer xv, pv;
+    if (take_buffer(args[0], &xv, n, "x", 0) < 0)
+        return NULL;
+    if (take_buffer(args[1], &pv, 3 * (Py_ssize_t)(n + 1), "pred", 1) < 0) {
+        PyBuffer_Release(&xv);
+        return NULL;
+    }
+    const double *x = (const double *)xv.buf;
+    double *pred = (double *)pv.buf;
+    const double *g = BUF(k, B_GM), *xf = BUF(k, B_XF), *xr = BUF(k, B_XR), *pt = BUF(k, B_WTERM);
+    const int cols = n;
+    pred[0] = xi0[0];
+    pred[1] = xi0[1];
+    pred[2] = xi0[2];
+    double cost = 0.0, ssum = 0.0, ssq = 0.0, smax = 0.0;
+    for (int s = 0; s < n; s++) {
+        double *out = pred + 3 * (s + 1);
+        for (int r = 0; r < 3; r++) {
+            const double *row = g + (size_t)(3 * s + r) * cols;
+            double acc = 0.0;
+            for (int j = 0; j <= s; j++)
+                acc += row[j] * x[j];
+            out[r] = acc + xf[3 * s + r];
+        }
+        for (int r = 0; r < 2; r++) {
+            double v = fabs(out[r]) - k->y_max[r];
+            double sl = v > 0.0 ? v : 0.0;
+            ssum += sl;
+            ssq += sl * sl;
+            if (sl > smax)
+                smax = sl;
+        }
+        double d0 = out[0] - xr[3 * s], d1 = out[1] - xr[3 * s + 1], d2 = out[2] - xr[3 * s + 2];
+        if (s < n - 1) {
+            cost += k->qa * d0 * d0 + k->qad * d1 * d1;
+        } else {
+            cost += d0 * (pt[0] * d0 + pt[1] * d1 + pt[2] * d2)
+                  + d1 * (pt[3] * d0 + pt[4] * d1 + pt[5] * d2)
+                  + d2 * (pt[6] * d0 + pt[7] * d1 + pt[8] * d2);
+        }
+    }
+    double xx = 0.0;
+    for (int j = 0; j < n; j++)
+        xx += x[j] * x[j];
+    cost += 0.5 * k->r2 * xx + k->rho * (ssum + ssq);
+    PyBuffer_Release(&xv);
+    PyBuffer_Release(&pv);
+    return Py_BuildValue("(dd)", cost, smax);
+}
+
+static PyObject *kernel_get_c0(MpcKernel *k, void *closure)
+{
+    (void)closure;
+    return PyFloat_FromDouble(k->c0);
+}
+
+static PyMethodDef kernel_methods[] = {
+    {"linearise", (PyCFunction)(void (*)(void))kernel_linearise, METH_FASTCALL,
+     "linearise(alpha0, w, plan) -> k (1, N, or -1: a stage needs the matrix exponential)"},
+    {"condense", (PyCFunction)(void (*)(void))kernel_condense, METH_FASTCALL,
+     "condense(k, alpha0, alpha_dot0, u0) -> c0, the constant part of the cost"},
+    {"extract", (PyCFunction)(void (*)(void))kernel_extract, METH_FASTCALL,
+     "extract(x, pred, alpha0, alpha_dot0, u0) -> (cost, largest slack)"},
+    {NULL, NULL, 0, NULL}};
+
+static PyGetSetDef kernel_getset[] = {
+    {"c0", (getter)kernel_get_c0, NULL, "constant part of the cost of the last condense()", NULL},
+    {NULL, NULL, NULL, NULL, NULL}};
+
+static PyTypeObject MpcKernelType = {
+    PyVarObject_HEAD_INIT(NULL, 0)
+    .tp_name = "belt_native._kernels.MpcKernel",
+    .tp_basicsize = sizeof(MpcKernel),
+    .tp_dealloc = (destructor)kernel_dealloc,
+    .tp_flags = Py_TPFLAGS_DEFAULT,
+    .tp_doc = "MpcKernel(N, euler, ts, omega0_sq, k2, k3, c, b, q_alpha, q_alpha_dot, 2 r_du, "
+              "u_max, alpha_max, alpha_dot_max, rho, w_term, xi_ref, a_d, b_d, e_d, g, xf, h, "
+              "f, a, b_lower, b_upper): the condensed QP's kernels on these float64 arrays",
+    .tp_methods = kernel_methods,
+    .tp_getset = kernel_getset,
+    .tp_init = (initproc)kernel_init,
+    .tp_new = PyType_GenericNew,
+};
+
+static PyMethodDef module_methods[] = {
+    {"rk4_hold", (PyCFunction)(void (*)(void))rk4_hold, METH_FASTCALL,
+     "rk4_hold(t, a, v, u, dt, substeps, d, mu, omega0_sq, k2, k3, b, b_load, disturbed, amp, "
+     "freq, phase, load_torque, load_time) -> (a, v)"},
+    {NULL, NULL, 0, NULL}};
+
+static struct PyModuleDef module_def = {
+    PyModuleDef_HEAD_INIT, "belt_native._kernels",
+    "Compiled kernels of beltdrive's control loop (see belt_native).", -1, module_methods,
+    NULL, NULL, NULL, NULL};
+
+PyMODINIT_FUNC PyInit__kernels(void)
+{
+    if (PyType_Ready(&MpcKernelType) < 0)
+        return NULL;
+    PyObject *m = PyModule_Create(&module_def);
+    if (m == NULL)
+        return NULL;
+    if (PyModule_AddStringConstant(m, "SOURCE_SHA256", BELT_KERNELS_SHA256) < 0) {
+        Py_DECREF(m);
+        return NULL;
+    }
+    Py_INCREF(&MpcKernelType);
+    if (PyModule_AddObject(m, "MpcKernel", (PyObject *)&MpcKernelType) < 0) {
+        Py_DECREF(&MpcKernelType);
+        Py_DECREF(m);
+        return NULL;
+    }
+    return m;
+}

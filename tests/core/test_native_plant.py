@@ -1,0 +1,134 @@
+"""The compiled plant step (belt_native rk4_hold) against the reference: the same bits.
+
+The C kernel does the arithmetic of ``integrators.integrate_hold`` operation for operation,
+built without fused multiply-adds, and calls the same libm functions (sin) as ``math``, so
+every result must be identical, not merely close: the tests compare bit patterns (NaN of a
+diverging step included), on random states, inputs, hold intervals and disturbances, and on
+whole closed loops of ``simulate``.
+"""
+
+import math
+
+import numpy as np
+import pytest
+
+from belt_core import native
+from belt_core.controllers import make_controller
+from belt_core.disturbance import Disturbance
+from belt_core.integrators import integrate_hold
+from belt_core.params import PAPER_PLANT
+from belt_core.params import WRIST_BELT
+from belt_core.plant import PlantSim
+from belt_core.scenario import paper_scenario
+from belt_core.simulate import simulate
+
+needs_kernels = pytest.mark.skipif(native.kernels() is None, reason=native.unavailable())
+PLANTS = {'paper': PAPER_PLANT, 'wrist_belt': WRIST_BELT.to_plant()}
+
+
+def same_bits(a, b):
+    """True when two float arrays hold identical values (NaN equal to NaN)."""
+    a = np.ascontiguousarray(a, dtype=float)
+    b = np.ascontiguousarray(b, dtype=float)
+    return a.shape == b.shape and a.tobytes() == b.tobytes()
+
+
+def random_disturbance(rng, kind):
+    if kind == 'none':
+        return None
+    return Disturbance(load_step_torque=rng.normal(), load_step_time=rng.uniform(0.0, 2.0),
+                       drive_sine_amplitude=0.0 if kind == 'load' else rng.normal(),
+                       drive_sine_frequency=rng.uniform(0.0, 80.0),
+                       drive_sine_phase=rng.uniform(-3.0, 3.0))
+
+
+@needs_kernels
+@pytest.mark.parametrize('plant', sorted(PLANTS))
+@pytest.mark.parametrize('kind', ['none', 'load', 'load_and_sine'])
+def test_rk4_hold_is_bit_identical_to_the_reference(plant, kind):
+    p = PLANTS[plant]
+    rng = np.random.default_rng(22)
+    scale = np.array([0.05, 5.0]) if plant == 'wrist_belt' else np.array([1.0, 5.0])
+    for _ in range(3000):
+        x = rng.normal(0.0, 1.0, 2) * scale
+        u = rng.normal(0.0, 3.0)
+        t = rng.uniform(0.0, 2.0)
+        dt = 10.0 ** rng.uniform(-4.0, -2.0)
+        substeps = int(rng.integers(1, 20))
+        dist = random_disturbance(rng, kind)
+        ref = integrate_hold(t, x, u, dt, p, substeps, dist, step_impl='reference')
+        got = integrate_hold(t, x, u, dt, p, substeps, dist, step_impl='compiled')
+        assert same_bits(got, ref), (x, u, t, dt, substeps, dist, got, ref)
+
+
+@needs_kernels
+def test_a_diverging_step_is_nan_on_both_paths():
+    p = PLANTS['wrist_belt']  # the cubic spring term overflows: inf - inf in the stages
+    x = np.array([1e80, -1e80])
+    ref = integrate_hold(0.0, x, 1.0, 0.02, p, 1, step_impl='reference')
+    got = integrate_hold(0.0, x, 1.0, 0.02, p, 1, step_impl='compiled')
+    assert not np.isfinite(ref).all()
+    assert same_bits(got, ref)
+
+
+@needs_kernels
+def test_plant_sim_follows_a_swapped_disturbance():
+    """Assigning sim.disturbance (as the plant node does) reaches the compiled step."""
+    p = PLANTS['paper']
+    sims = {impl: PlantSim(p, [0.3, -1.0], 0.001, step_impl=impl)
+            for impl in ('reference', 'compiled')}
+    assert sims['compiled'].step_impl == 'compiled'
+    for k in range(300):
+        if k == 100:
+            for s in sims.values():
+                s.disturbance = Disturbance(load_step_torque=0.7, load_step_time=0.15,
+                                            drive_sine_amplitude=0.2, drive_sine_frequency=9.0)
+        if k == 200:
+            for s in sims.values():
+                s.disturbance = Disturbance()
+        xs = [s.step(math.sin(0.01 * k)) for s in sims.values()]
+        assert same_bits(xs[0], xs[1]), k
+    moved = PlantSim(p, [0.3, -1.0], 0.001, step_impl='compiled')
+    for k in range(300):
+        moved.step(math.sin(0.01 * k))
+    assert not same_bits(moved.x, sims['compiled'].x)  # the swap did change the trajectory
+
+
+class _Custom(Disturbance):
+    """A Disturbance subclass: only the reference can evaluate its accel()."""
+
+    def accel(self, t, p):
+        return 3.0 * math.cos(7.0 * t)
+
+
+def test_an_unknown_disturbance_runs_the_reference():
+    p = PLANTS['paper']
+    dist = _Custom(load_step_torque=1.0)
+    ref = integrate_hold(0.1, [0.2, 0.0], 0.5, 0.01, p, 10, dist, step_impl='reference')
+    got = integrate_hold(0.1, [0.2, 0.0], 0.5, 0.01, p, 10, dist, step_impl='compiled')
+    assert same_bits(got, ref)
+    plain = integrate_hold(0.1, [0.2, 0.0], 0.5, 0.01, p, 10, Disturbance(load_step_torque=1.0),
+                           step_impl='reference')
+    assert not same_bits(got, plain)
+
+
+def test_an_unknown_step_impl_is_refused():
+    with pytest.raises(ValueError, match='step_impl'):
+        integrate_hold(0.0, [0.0, 0.0], 0.0, 0.01, PAPER_PLANT, step_impl='fast')
+
+
+@needs_kernels
+@pytest.mark.parametrize('controller', ['open_loop', 'smc', 'mpc'])
+def test_headless_closed_loop_is_bit_identical(controller):
+    """simulate() with the compiled plant step reproduces the reference run exactly."""
+    sc = paper_scenario(duration=0.5)
+    sc = sc.replace(disturbance=Disturbance(load_step_torque=0.5, load_step_time=0.2,
+                                            drive_sine_amplitude=0.1,
+                                            drive_sine_frequency=5.0))
+    runs = {}
+    for impl in ('reference', 'compiled'):
+        ctrl = None if controller == 'open_loop' else make_controller(controller, 'paper',
+                                                                      sc.plant)
+        runs[impl] = simulate(sc, ctrl, plant_step_impl=impl)
+    assert same_bits(runs['compiled'].x, runs['reference'].x)
+    assert same_bits(runs['compiled'].u, runs['reference'].u)
