@@ -18,7 +18,8 @@ pytestmark = [pytest.mark.ros, pytest.mark.e2e]
 
 WORKSPACE = os.path.join(harness.REPO, 'ros2_ws')
 PACKAGES = ('belt_core', 'belt_mcap', 'belt_analysis', 'belt_ros', 'belt_plant_node',
-            'belt_mpc_node', 'belt_smc_node', 'belt_bag', 'belt_bringup', 'belt_control')
+            'belt_mpc_node', 'belt_smc_node', 'belt_bag', 'belt_bringup', 'belt_control',
+            'belt_native', 'belt_live')
 # (package, executable, node name): started with --ros-args, must appear in the graph.
 NODE_EXECUTABLES = (
     ('belt_plant_node', 'belt_plant', 'belt_plant'),
@@ -47,6 +48,7 @@ CLI_EXECUTABLES = (
     ('belt_bag', 'belt_replay'),
     ('belt_bringup', 'belt_excite'),
     ('belt_bringup', 'belt_excitation'),
+    ('belt_live', 'belt_live'),
 )
 
 

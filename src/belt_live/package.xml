@@ -1,0 +1,27 @@
+<?xml version="1.0"?>
+<?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
+<package format="3">
+  <name>belt_live</name>
+  <version>0.1.0</version>
+  <description>belt_live: the running beltdrive graph on a local Foxglove WebSocket (foxglove-sdk): live channels, parameters and the reset service for Foxglove and Lichtblick.</description>
+  <maintainer email="maintainers@beltdrive.invalid">beltdrive maintainers</maintainer>
+  <license>Apache-2.0</license>
+
+  <exec_depend>rclpy</exec_depend>
+  <exec_depend>belt_core</exec_depend>
+  <exec_depend>belt_mcap</exec_depend>
+  <exec_depend>belt_ros</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
+  <exec_depend>diagnostic_msgs</exec_depend>
+  <exec_depend>geometry_msgs</exec_depend>
+  <exec_depend>sensor_msgs</exec_depend>
+  <exec_depend>std_msgs</exec_depend>
+  <exec_depend>std_srvs</exec_depend>
+  <!-- foxglove-sdk comes from the Python package registry (requirements.in), not from rosdep. -->
+
+  <test_depend>python3-pytest</test_depend>
+
+  <export>
+    <build_type>ament_python</build_type>
+  </export>
+</package>
