@@ -1,5 +1,6 @@
 """Fixtures shared by all test tiers (see harness.py for the isolation rules)."""
 
+import json
 import os
 
 import pytest
@@ -43,16 +44,78 @@ def rclpy_context(domain_id, tmp_path):
     rclpy.try_shutdown(context=ctx)
 
 
-def pytest_collection_modifyitems(config, items):
-    """Give each multi-process test one retry, visibly.
+# -- quarantine and the outcome record ----------------------------------------------------------
+# No test is retried by default. A test with evidence of flakiness that is not yet fixed carries
+# ``@pytest.mark.quarantine(reason='...')``: it gets one rerun (pytest-rerunfailures), and
+# every rerun and every quarantined result is listed, by test id, at the end of pytest's output
+# and in tools/test's closing summary. A rerun of a test that is not quarantined (``--reruns``,
+# or a ``flaky`` marker) fails the session. ``BELT_TEST_RERUNS=0`` turns the quarantine's rerun
+# off, to see why a test needed it. BELT_TEST_OUTCOMES=PATH writes what happened as JSON
+# (tools/test reads it: the junit XML does not record reruns).
 
-    Real DDS between processes on a 2-core machine sees scheduler stalls of tens of ms (and,
-    rarely, a whole process paused for longer); a test that fails twice in a row is a failure,
-    a single retry is listed as 'R' in the summary (-ra) so it is never silent.
-    ``BELT_TEST_RERUNS=0`` turns the retry off, to see why a test needed it.
-    """
-    reruns = int(os.environ.get('BELT_TEST_RERUNS', '1'))
+QUARANTINE_RERUNS = 1
+_quarantined = {}    # nodeid -> reason
+_reruns = []         # [nodeid], one entry per rerun
+_final = {}          # nodeid -> 'passed' | 'failed' | 'skipped' (the last attempt)
+_durations = {}      # nodeid -> seconds, setup + call + teardown of every attempt
+
+
+def pytest_collection_modifyitems(config, items):
+    reruns = int(os.environ.get('BELT_TEST_RERUNS', str(QUARANTINE_RERUNS)))
     for item in items:
-        if reruns > 0 and (item.get_closest_marker('e2e') is not None
-                           or '/e2e/' in str(item.fspath)):
+        mark = item.get_closest_marker('quarantine')
+        if mark is None:
+            continue
+        reason = mark.kwargs.get('reason') or (mark.args[0] if mark.args else '')
+        if not reason:
+            raise pytest.UsageError(f'{item.nodeid}: quarantine needs reason=...')
+        _quarantined[item.nodeid] = reason
+        if reruns > 0:
             item.add_marker(pytest.mark.flaky(reruns=reruns, reruns_delay=1))
+
+
+def pytest_runtest_logreport(report):
+    nodeid = report.nodeid
+    _durations[nodeid] = _durations.get(nodeid, 0.0) + report.duration
+    if report.outcome == 'rerun':
+        _reruns.append(nodeid)
+        _final.pop(nodeid, None)
+    elif report.failed:
+        _final[nodeid] = 'failed'
+    elif report.skipped:
+        _final.setdefault(nodeid, 'skipped')
+    elif report.when == 'call':
+        _final.setdefault(nodeid, 'passed')
+
+
+def _unquarantined_reruns():
+    return sorted({n for n in _reruns if n not in _quarantined})
+
+
+def pytest_terminal_summary(terminalreporter):
+    tr = terminalreporter
+    ran = [n for n in _quarantined if n in _final]
+    if ran:
+        tr.write_sep('=', 'quarantined tests (tests/conftest.py)', yellow=True)
+        for n in ran:
+            tr.write_line(f'{_final[n].upper()} {n}: {_reruns.count(n)} rerun; '
+                          f'{_quarantined[n]}')
+    bad = _unquarantined_reruns()
+    if bad:
+        tr.write_sep('=', 'RERUN OF A TEST THAT IS NOT QUARANTINED: the session fails', red=True)
+        for n in bad:
+            tr.write_line(n, red=True)
+
+
+@pytest.hookimpl(trylast=True)
+def pytest_sessionfinish(session, exitstatus):
+    if _unquarantined_reruns() and session.exitstatus == 0:
+        session.exitstatus = 1
+    path = os.environ.get('BELT_TEST_OUTCOMES')
+    if path:
+        with open(path, 'w') as f:
+            json.dump({'reruns': _reruns, 'quarantined': {
+                n: {'reason': r, 'outcome': _final.get(n, 'not run')}
+                for n, r in _quarantined.items()},
+                'unquarantined_reruns': _unquarantined_reruns(),
+                'durations': _durations}, f, indent=1)

@@ -71,8 +71,33 @@ def test_every_claim_is_judged_with_the_full_run_keys():
 
     runs = {k: M() for k in ('smc', 'mpc', *paper.SWEEP_KEYS.values())}
     rows = paper.compare(runs)
-    assert len(rows) == len(paper.CLAIMS) and all(r.verdict in ('yes', 'partly', 'no')
-                                                  for r in rows)
+    # Every metric 1.0 (settling times 1 s, peaks 1, u(0) 1 N*m, the SMC - MPC differences
+    # 0 s), judged by hand with the rules of paper.judge: 'about' is yes within
+    # tol = max(abs_tol, 20 % of the claim), partly within 2.5 tol; 'within' is yes up to 1.1x
+    # the claim, partly up to 2x; a 'diff' of 0 s has no sign, so no; mu_best is the first
+    # sweep key of the tie (0.5), not 2.5.
+    want = {
+        'smc_angle_settle': 'no',         # 1 vs 6.1 s, tol 1.22
+        'mpc_angle_settle': 'yes',        # 1 vs 1.2 s, tol 0.24
+        'smc_vel_settle': 'no',           # 1 vs 3.7 s, tol 0.74
+        'mpc_vel_settle': 'yes',
+        'smc_torque_settle': 'no',        # 1 vs 5 s, tol 1
+        'mpc_torque_settle': 'no',        # 1 vs 2.6 s, tol 0.52: off by 1.6 > 1.3
+        'smc_angle_peak': 'partly',       # 1 vs 1.5 rad, tol 0.3: off by 0.5 <= 0.75
+        'smc_angle_peak_time': 'yes',     # 1 vs 0.9 s, tol 0.2
+        'smc_vel_max': 'partly',          # 1 vs 1.3 rad/s, tol 0.26
+        'smc_vel_max_time': 'partly',     # 1 vs 1.8 s, tol 0.36: off by 0.8 <= 0.9
+        'smc_torque_peak': 'partly',      # 1 vs 1.34 N*m, tol 0.268
+        'mpc_torque_start': 'no',         # 1 vs 5 N*m, tol 1: off by 4 > 2.5
+        'abstract_angle': 'no', 'abstract_velocity': 'no',
+        'mu0.5_angle': 'yes', 'mu0.5_vel': 'yes', 'mu0.5_torque': 'yes',
+        'mu2.5_angle': 'yes', 'mu2.5_vel': 'yes', 'mu2.5_torque': 'yes',
+        'mu6_undershoot': 'no',           # 1 vs -0.025 rad
+        'mu6_angle': 'yes', 'mu6_torque': 'yes',
+        'mu_best': 'no',
+    }
+    assert {r.claim.key: r.verdict for r in rows} == want
+    assert len(rows) == len(paper.CLAIMS) == len(want)
     assert all(r.verdict == 'n/a' for r in paper.compare({}))
 
 

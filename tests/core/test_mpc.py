@@ -242,6 +242,14 @@ def test_reset_forgets_plan_and_bumpless_takeover():
     ctrl.compute(0.0, [1.0, 0.0], 0.0)
     ctrl.reset(3.0)
     res = ctrl.compute(0.0, [0.0, 0.0], 3.0)
-    # Taking over while 3 N*m is applied at rest: the move starts from 3, within du_max.
-    assert res.u == pytest.approx(3.0 + res.du)
+    # Reset forgets the plan and the warm start: the first command is the one a new
+    # controller reset to the same torque computes (same QP; the default solver is DAQP's
+    # exact active set, so up to round-off).
+    fresh = MpcController(PAPER_PLANT, MpcParams())
+    fresh.reset(3.0)
+    ref = fresh.compute(0.0, [0.0, 0.0], 3.0)
+    assert res.u == pytest.approx(ref.u, abs=1e-9) and res.du == pytest.approx(ref.du, abs=1e-9)
+    # Taking over while 3 N*m is applied at rest at the target: the move starts from 3 and goes
+    # towards the equilibrium torque 0 (3 N*m twists the belt away), by at most du_max.
+    assert -MpcParams().du_max <= res.du < 0.0 and res.u < 3.0
     assert res.predicted.shape == (6, 3) and res.predicted[0, 2] == 3.0

@@ -80,7 +80,11 @@ def test_replace_validates():
         PAPER_PLANT.replace(mu=-1.0)
 
 
-# model.md 6.2, "Derived values": (quantity, printed value, relative tolerance of the digits)
+# The wrist_belt set's derived values as the model specification the project implements
+# prints them (its table "Derived values" of the wrist_belt set; docs/model.md section 6
+# repeats omega0 = 436.7 rad/s = 69.5 Hz), each to the digits printed: (quantity, printed value,
+# relative tolerance of those digits). test_wrist_belt_formulas_independently derives them
+# from the formulas instead.
 WRIST_DERIVED = [
     ('belt_length', 1.2587, 1e-4), ('K1', 7.945e4, 1e-3), ('S', 1.2, 1e-12),
     ('omega0_sq', 1.907e5, 1e-3), ('omega0', 436.7, 1e-3), ('omega0_hz', 69.5, 1e-3),

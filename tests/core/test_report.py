@@ -10,6 +10,7 @@ plant's watchdog tripped in /diagnostics. Serialized with rosbags, written with 
 import json
 import math
 import os
+import re
 
 from belt_mcap import bagio
 from belt_mcap import baglog
@@ -253,7 +254,17 @@ def test_report_has_every_plot_and_table(reported):
         assert row in md, row
     assert 'swap mpc -> smc' in md and 'command gap (smc' in md and 'watchdog' in md
     assert 'SMC angle stabilises at zero around 6.1 s' in md  # a claim row
-    assert 'headless twin' in md or 'headless' in md
+    # One line per reset segment against its headless twin. The bag's segments are those
+    # headless runs (write_demo_bag; test_headless_twin_matches_bag: equal to 1e-9 sample by
+    # sample), but the report interpolates the twin onto the bag's stamps, which moves the
+    # figure to ~1e-6 rad (1.4e-6 and 1.2e-6 here): bounded at 1e-5 rad and 1e-4 rad/s, five
+    # orders below the 1 rad transient, and a real mismatch (another preset or initial state)
+    # is of order 0.1 rad.
+    twins = re.findall(r'ROS run vs headless twin, segment (.+?) \(paper, Ts 10 ms, same '
+                       r'initial state\): max \|delta alpha\| = (\S+) rad, max \|delta '
+                       r'alpha_dot\| = (\S+) rad/s', md)
+    assert len(twins) == 2, [ln for ln in md.splitlines() if 'twin' in ln]
+    assert all(float(da) < 1e-5 and float(dv) < 1e-4 for _, da, dv in twins), twins
     html_text = open(path).read()
     assert html_text.count('data:image/png;base64,') == 7 and '<table' in html_text
     summary = report.summary_of(str(out))

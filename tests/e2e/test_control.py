@@ -115,13 +115,13 @@ def test_phase_locked_controller_computes_once_per_control_instant(procs, probe)
     buckets = [s // 10_000_000 for s in stamps]
     assert len(stamps) > 100
     assert len(set(buckets)) == len(buckets), 'two computations in one control period'
-    # Each period's computation is from its first state: the same phase in every period (the
-    # depth-1 subscription may drop that state under load: then the next one, a tick later).
+    # Which state of its period a computation comes from (the first, or a later one when the
+    # depth-1 subscription dropped it or the scheduler was late) is timing, not behaviour:
+    # printed, not asserted (README.md, Tests). Every period computed has exactly one.
     offsets = [s % 10_000_000 for s in stamps]
     first = min(offsets)
     share = sum(o == first for o in offsets) / len(offsets)
     print(f'phase-locked: {share:.1%} of the computations from the first state of the period')
-    assert share > 0.5
 
 
 class Slow:

@@ -25,11 +25,22 @@ def assert_rows(rows):
     assert rows and not bad, bad
 
 
-@pytest.mark.parametrize('composed', [False, True], ids=['separate', 'composed'])
+# Quarantined (tests/conftest.py, README.md "Tests"): docs/reliability.md records the composed
+# malformed-bytes row seeing no rejection and the lifecycle rows missing the one safe command
+# under load, and a quiet fresh-clone run of 2026-12-20 needed one rerun of a test of this file
+# (the old blanket retry did not say which).
+QUARANTINE_LOAD = pytest.mark.quarantine(
+    reason='docs/reliability.md: failed under load (a rejection or the one safe command of a '
+           'depth-1 writer missed by the probe); fix the probe, then lift')
+
+
+@pytest.mark.parametrize('composed', [False, pytest.param(True, marks=QUARANTINE_LOAD)],
+                         ids=['separate', 'composed'])
 def test_malformed_bytes_are_counted_and_kill_nothing(env, composed):
     assert_rows(faults.case_malformed_bytes(env, seconds=1.0, composed=composed))
 
 
+@QUARANTINE_LOAD
 def test_lifecycle_invalid_transition_shutdown_and_swaps(env):
     rows = faults.case_lifecycle(env)
     assert len(rows) == 3

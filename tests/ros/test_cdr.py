@@ -9,6 +9,7 @@ may differ in their padding bytes.)
 
 import math
 import random
+import struct
 
 from belt_ros.cdr import CdrPatcher
 from belt_ros.cdr import joint_state_patcher
@@ -70,10 +71,22 @@ def test_wrench_bytes_deserialize_to_the_values():
 
 def test_out_of_range_values_raise_instead_of_wrapping():
     patcher = wrench_torque_z_patcher('belt_torsion')
-    with pytest.raises(Exception):
-        patcher.bytes_for(2**31, 0, 0.0)  # int32 overflow: never a wrapped stamp
-    with pytest.raises(Exception):
+    # builtin_interfaces/Time: sec is an int32, nanosec a uint32; struct's range check, not a
+    # wrapped stamp (any other exception, or none, fails here).
+    with pytest.raises(struct.error, match='-2147483648 <= number <= 2147483647'):
+        patcher.bytes_for(2**31, 0, 0.0)
+    with pytest.raises(struct.error, match='-2147483648 <= number <= 2147483647'):
+        patcher.bytes_for(-2**31 - 1, 0, 0.0)
+    with pytest.raises(struct.error, match='argument out of range'):
         patcher.bytes_for(0, -1, 0.0)
+    with pytest.raises(struct.error, match='0 <= number <= 4294967295'):
+        patcher.bytes_for(0, 2**32, 0.0)
+    # The extremes of each range are exact, also right after a refused value.
+    back = deserialize_message(patcher.bytes_for(2**31 - 1, 2**32 - 1, -1.5), WrenchStamped)
+    assert (back.header.stamp.sec, back.header.stamp.nanosec) == (2**31 - 1, 2**32 - 1)
+    assert back.wrench.torque.z == -1.5
+    back = deserialize_message(patcher.bytes_for(-2**31, 0, 0.0), WrenchStamped)
+    assert back.header.stamp.sec == -2**31
 
 
 def test_a_slot_the_patcher_cannot_find_is_refused():
