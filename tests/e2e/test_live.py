@@ -27,14 +27,16 @@ from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(__file__)), 'live_client'))
+from rawws import channels_of  # noqa: E402
+from rawws import messages  # noqa: E402
 from rawws import RawWS  # noqa: E402
+from rawws import subscribe  # noqa: E402
 
 pytestmark = [pytest.mark.ros, pytest.mark.e2e]
 
 CONFIG = os.path.join(harness.REPO, 'config', 'paper.yaml')
 LIVE_STATUS = 'belt_live: server'
-OP_MESSAGE_DATA = 1  # server binary opcodes (ws-protocol spec)
-OP_SERVICE_RESPONSE = 3
+OP_SERVICE_RESPONSE = 3  # server binary opcode (ws-protocol spec)
 OP_SERVICE_REQUEST = 2  # client binary opcode
 
 
@@ -82,34 +84,6 @@ def graph(tmp_path_factory):
     assert codes.get('belt_live') == 0, g.live.tail(30)
     _, err = g.live.output()
     assert 'Traceback' not in err, err[-3000:]
-
-
-def channels_of(c):
-    """{topic: channel} from the handshake's advertise."""
-    c.recv_json('serverInfo')
-    return {ch['topic']: ch for ch in c.recv_json('advertise')['channels']}
-
-
-def subscribe(c, chans, topics_, first_id=1):
-    subs = {}
-    for i, t in enumerate(topics_):
-        subs[first_id + i] = t
-    c.send_json({'op': 'subscribe', 'subscriptions': [
-        {'id': sid, 'channelId': chans[t]['id']} for sid, t in subs.items()]})
-    return subs
-
-
-def messages(c, n, limit=100000):
-    """n message-data frames: [(subscription id, log time ns, payload)]."""
-    out = []
-    for _ in range(limit):
-        code, data = c.recv_frame()
-        if code == 0x2 and data[0] == OP_MESSAGE_DATA:
-            sid, t_ns = struct.unpack_from('<IQ', data, 1)
-            out.append((sid, t_ns, bytes(data[13:])))
-            if len(out) == n:
-                return out
-    raise AssertionError(f'{len(out)} of {n} messages in {limit} frames')
 
 
 def test_subprotocols_foxglove_sdk_v1_only(graph):

@@ -12,6 +12,8 @@ import os
 import socket
 import struct
 
+OP_MESSAGE_DATA = 1  # server binary opcode of a message (ws-protocol spec)
+
 
 class RawWS:
     """One connection; ``status_line`` and ``protocol`` tell how the handshake went."""
@@ -108,3 +110,30 @@ class RawWS:
             self.sock.close()
         except OSError:
             pass
+
+
+def channels_of(c):
+    """{topic: channel} from the handshake's advertise."""
+    c.recv_json('serverInfo')
+    return {ch['topic']: ch for ch in c.recv_json('advertise')['channels']}
+
+
+def subscribe(c, chans, names, first_id=1):
+    """Subscribe to the channels of topics ``names``; {subscription id: topic}."""
+    subs = {first_id + i: t for i, t in enumerate(names)}
+    c.send_json({'op': 'subscribe', 'subscriptions': [
+        {'id': sid, 'channelId': chans[t]['id']} for sid, t in subs.items()]})
+    return subs
+
+
+def messages(c, n, limit=100000):
+    """n message-data frames: [(subscription id, log time ns, payload)]."""
+    out = []
+    for _ in range(limit):
+        code, data = c.recv_frame()
+        if code == 0x2 and data[0] == OP_MESSAGE_DATA:
+            sid, t_ns = struct.unpack_from('<IQ', data, 1)
+            out.append((sid, t_ns, bytes(data[13:])))
+            if len(out) == n:
+                return out
+    raise AssertionError(f'{len(out)} of {n} messages in {limit} frames')

@@ -52,8 +52,12 @@ ARGUMENTS = (
     ('record', 'false', 'true: also run belt_record (every topic) into bag_output.'),
     ('bag_output', '', 'Bag directory belt_record creates (must not exist); empty: '
      'bags/belt_<date>_<time> in the working directory.'),
+    ('live', 'false', 'true: also run belt_live, the graph on a Foxglove WebSocket for '
+     'Foxglove or Lichtblick (docs/reports.md, Watching live).'),
+    ('live_port', '', 'TCP port of belt_live (loopback only); empty: 8765.'),
     ('log_level', 'info', 'Log level of every node (debug, info, warn, error).'),
 )
+LIVE_NODE = 'belt_live'  # the node and executable of package belt_live
 ARGUMENT_NAMES = tuple(a[0] for a in ARGUMENTS)
 
 
@@ -121,6 +125,12 @@ def overrides(values):
     if sim_time is not None:
         for node in (topics.MPC_NODE, topics.SMC_NODE):
             out[node]['use_sim_time'] = sim_time
+    port = values.get('live_port', '').strip()
+    if port:
+        if not port.isdigit() or not 0 <= int(port) <= 65535:
+            raise LaunchArgumentError(f'launch argument live_port:={port!r}: must be a TCP '
+                                      'port 0-65535 (or empty)')
+        out[LIVE_NODE] = {'port': int(port)}
     return {node: params for node, params in out.items() if params}
 
 
@@ -146,6 +156,7 @@ def processes(values, override_file=None):
     """The processes of one launch, in start order (validates every argument)."""
     arrangement = _choice(values, 'arrangement', ARRANGEMENTS) or 'nodes'
     record = _bool(values, 'record', allow_empty=False) if values.get('record') else False
+    live = _bool(values, 'live', allow_empty=False) if values.get('live') else False
     overrides(values)  # validate before anything starts
     files = tuple(f for f in (values.get('params_file'), values.get('extra_params_file'),
                               override_file) if f)
@@ -161,4 +172,7 @@ def processes(values, override_file=None):
         out += [Process('belt_plant_node', 'belt_plant', topics.PLANT_NODE, (), files),
                 Process('belt_mpc_node', 'belt_mpc', topics.MPC_NODE, (), files),
                 Process('belt_smc_node', 'belt_smc', topics.SMC_NODE, (), files)]
+    if live:  # last: it serves what the others publish (only the override file is its own)
+        out.append(Process('belt_live', 'belt_live', LIVE_NODE, (),
+                           (override_file,) if override_file else ()))
     return out

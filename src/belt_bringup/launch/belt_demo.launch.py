@@ -6,6 +6,7 @@
     ros2 launch belt_bringup belt_demo.launch.py lockstep:=true       # the whole graph
     ros2 launch belt_bringup belt_demo.launch.py arrangement:=composed namespace:=joint1 \
         record:=true bag_output:=bags/run1
+    ros2 launch belt_bringup belt_demo.launch.py live:=true           # watch in Foxglove
     ros2 launch belt_bringup belt_demo.launch.py --show-args          # every argument
 
 Every argument that is given wins over params_file (default config/paper.yaml); an argument

@@ -2,6 +2,7 @@
 
     ros2 launch belt_bringup belt_wrist.launch.py
     ros2 launch belt_bringup belt_wrist.launch.py arrangement:=nodes mpc_preset:=recommended
+    ros2 launch belt_bringup belt_wrist.launch.py live:=true live_port:=8766   # Foxglove
     ros2 launch belt_bringup belt_wrist.launch.py params_file:=/path/to/my_wrist.yaml
 
 Defaults: params_file config/wrist_belt.yaml (the physical set, docs/model.md 6.2), then
