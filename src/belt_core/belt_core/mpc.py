@@ -81,6 +81,9 @@ class MpcController:
             self._ref_key = None
             self._xi0 = np.zeros(3)
             self.qp = make_qp(plant, p)
+            # The DAQP backend's compiled step (step_impl='compiled', built): one call per step.
+            self._fused = getattr(self.qp, 'step_impl', 'reference') == 'compiled'
+            self._traj = p.linearization == 'trajectory'
             self._set_reference(_DEFAULT_REF)
         self.reset()
 
@@ -145,10 +148,15 @@ class MpcController:
         self._set_reference(ref)
         w = disturbance_accel(self.plant, load_torque=ref.load_torque)
         fresh = self._plan if (self._plan_age == 0 and self._n_h > 1) else None
-        k = stage_models(self.plant, self.params, xi0, w, fresh, self._models)
-        a, b, e = self._models
-        self.qp.update(xi0, a[:k], b[:k], e[:k])
-        sol = self.last_solution = self.qp.solve()  # QpSolution (solver_time: benchmarks)
+        sol = None
+        if self._fused:
+            sol = self.qp.step(xi0, w, fresh if self._traj else None)
+        if sol is None:
+            k = stage_models(self.plant, self.params, xi0, w, fresh, self._models)
+            a, b, e = self._models
+            self.qp.update(xi0, a[:k], b[:k], e[:k])
+            sol = self.qp.solve()
+        self.last_solution = sol  # QpSolution (solver_time: benchmarks)
         if sol.status and math.isfinite(sol.du0):
             return self._from_solution(t_start, sol, u0, u_prev)
         return self._fallback(t_start, xi0, u0, u_prev, sol)

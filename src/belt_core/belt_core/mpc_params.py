@@ -5,7 +5,9 @@ name to a function plant -> MpcParams. ``solver`` picks the QP backend (``belt_c
 'daqp' (condensed delta-u QP, dual active set: exact up to round-off) or 'osqp' (the sparse QP
 on OSQP's ADMM, accurate to eps_abs / eps_rel). eps_abs, eps_rel and polishing are OSQP's
 settings; max_iter, time_limit and warm_start apply to both. Each preset's default solver was
-chosen by measurement (docs/mpc.md, "Solvers").
+chosen by measurement (docs/mpc.md, "Solvers"). ``step_impl`` (belt_core.native) picks who runs
+the DAQP backend's linearisation, condensing and extraction: 'compiled' (C, belt_native; equal
+to the reference to round-off, tests/core/test_native_mpc.py) or 'reference' (numpy).
 """
 
 from dataclasses import dataclass
@@ -16,6 +18,7 @@ import math
 import numpy as np
 
 from belt_core.linearize import DISCRETIZATIONS
+from belt_core.native import STEP_IMPLS
 from belt_core.params import check_choice
 from belt_core.params import check_nonnegative
 from belt_core.params import check_positive
@@ -70,6 +73,7 @@ class MpcParams:
     time_limit: float = 0.0  # s, solver time limit per solve; 0 = none
     polishing: bool = False  # OSQP solution polishing
     warm_start: bool = True  # warm start from the previous solution (OSQP) / active set (DAQP)
+    step_impl: str = 'compiled'  # DAQP backend's step: 'compiled' (C) or 'reference' (numpy)
     # Adaptive 'time-domain parameter switching' (docs/adaptive_mpc.md); ignored when 'fixed'.
     schedule: str = 'fixed'  # 'fixed' (one QP) or 'adaptive' (far/near entries, hysteresis)
     near_horizon: int = 5  # samples, N of the 'near' entry (<= horizon, the 'far' entry's N)
@@ -106,6 +110,7 @@ class MpcParams:
                                  f'<= ts = {self.ts:g} s (0 = no limit)')
         _check_bool('polishing', self.polishing)
         _check_bool('warm_start', self.warm_start)
+        check_choice('step_impl', self.step_impl, STEP_IMPLS)
         check_choice('schedule', self.schedule, SCHEDULES)
         _check_int('near_horizon', self.near_horizon, 1, MAX_HORIZON)
         check_positive('near_r_du_scale', self.near_r_du_scale)

@@ -20,6 +20,13 @@ Clarabel at 1e-13). Warm start: DAQP keeps its working set from the previous sol
 Per step, for one model, the powers Abar^k come from log2(N) batched products (doubling), G is
 gathered by one np.take from the N vectors Abar^k Bbar, and H, f, A are written into arrays
 allocated once; DAQP's update() refactorises H and the constraint matrix in C.
+
+``step_impl='compiled'`` (MpcParams; belt_native's MpcKernel on these same arrays): the
+linearisation, condensing (G by its recursion, H in O(N^2) for one model) and extraction in C,
+and ``step()``, which does the whole step, DAQP's update() and solve() included, in one call
+from Python. The numpy code here stays the reference; both agree to round-off
+(tests/core/test_native_mpc.py). Where a stage needs the matrix exponential (|s| Ts^2 tiny)
+the step runs on the reference path.
 """
 
 import time
@@ -28,6 +35,7 @@ import daqp
 import numpy as np
 
 from belt_core import controller as ctl
+from belt_core import native
 from belt_core.mpc_qp import QpSolution
 
 SOFT = 8  # DAQP sense flag of a soft constraint
@@ -86,6 +94,19 @@ class DaqpCondensedQp:
         self._xi0 = np.zeros(3)
         self._model = None  # set up by the first update (it needs H and A)
         self._warm = False
+        self._kern = None
+        kern = native.resolve(p.step_impl)
+        if kern is not None:
+            self._ma = np.zeros((n_h, 2, 2))
+            self._mb = np.zeros((n_h, 2))
+            self._me = np.zeros((n_h, 2))
+            self._kern = kern.MpcKernel(
+                n_h, int(p.discretization == 'euler'), p.ts, plant.omega0_sq, plant.k2,
+                plant.k3, 2.0 * plant.d * plant.mu, plant.b, p.q_alpha, p.q_alpha_dot,
+                self._r2, plant.u_max, p.alpha_max, p.alpha_dot_max, self._rho, self._w_term,
+                self._xr, self._ma, self._mb, self._me, self._gm, self._xf, self._h, self._f,
+                self._a, self._bl, self._bu)
+        self.step_impl = 'compiled' if self._kern is not None else 'reference'
 
     def set_reference(self, xi_ref, w_term):
         """Target xi_ref (tiled over the horizon) and the terminal weight w_term (3x3)."""
@@ -96,6 +117,13 @@ class DaqpCondensedQp:
         """Condense this step's model(s) into H, f, A and the bounds (module docstring)."""
         n_h = self._n_h
         self._xi0[:] = xi0
+        if self._kern is not None:
+            k = len(a) if a.ndim == 3 else 1
+            self._ma[:k] = a
+            self._mb[:k] = b
+            self._me[:k] = e
+            self._c0 = self._kern.condense(k, float(xi0[0]), float(xi0[1]), float(xi0[2]))
+            return
         gm, xf = self._gm, self._xf
         if a.ndim == 3 and len(a) > 1:
             self._condense_stages(xi0, a, b, e)
@@ -170,6 +198,9 @@ class DaqpCondensedQp:
             ones = np.ones(4 * n_h)
             self._model.soft_weights(ones / (2.0 * self._rho), ones / (2.0 * self._rho),
                                      ones * self._rho, ones * self._rho)
+            if self._kern is not None:
+                warm = dict(H=self._h, f=self._f, A=self._a, bupper=self._bu, blower=self._bl)
+                self._kern.bind(self._model, warm, dict(warm, sense=self._sense0))
         elif self._warm and p.warm_start:
             self._model.update(H=self._h, f=self._f, A=self._a, bupper=self._bu,
                                blower=self._bl)
@@ -190,6 +221,13 @@ class DaqpCondensedQp:
                                       f'({own:.3g} s)')
         self._warm = True
         pred = np.empty((n_h + 1, 3))
+        if self._kern is not None:
+            xi0 = self._xi0
+            cost, slack = self._kern.extract(x, pred, float(xi0[0]), float(xi0[1]),
+                                             float(xi0[2]))
+            if slack <= SLACK_TOL:
+                slack = 0.0
+            return QpSolution(ctl.STATUS_SOLVED, float(x[0]), pred, slack, cost, its, own, '')
         pred[0] = self._xi0
         np.matmul(self._gm, x, out=pred[1:].reshape(-1))
         pred[1:] += self._xf
@@ -204,6 +242,34 @@ class DaqpCondensedQp:
         if slack <= SLACK_TOL:  # round-off of a kept bound, not a relaxed one
             slack = 0.0
         return QpSolution(ctl.STATUS_SOLVED, float(x[0]), pred, slack, cost, its, own, '')
+
+    def step(self, xi0, w, plan):
+        """The whole step in C (step_impl='compiled'): linearise about xi0 (or, given ``plan``,
+        stage i > 0 about its row i + 1), condense, DAQP's update and solve, extract. Returns
+        the QpSolution, or None where the reference path must run (the first solve, which
+        sets DAQP up; a stage that needs the matrix exponential)."""
+        if self._model is None:
+            return None
+        p = self.params
+        pred = np.empty((self._n_h + 1, 3))
+        out = self._kern.step(xi0[0], xi0[1], xi0[2], w, plan, self._warm and p.warm_start,
+                              pred)
+        if out is None:
+            return None
+        flag, its, own, du0, cost, slack = out
+        if flag <= 0 or du0 != du0:  # not solved, or a non-finite x (du0 is nan then)
+            self._warm = False
+            why = _EXIT.get(flag, 'not solved')
+            return QpSolution('', iterations=its, solver_time=own,
+                              message=f'DAQP exit flag {flag} ({why}) after {its} iterations')
+        if 0.0 < p.time_limit < own:
+            return QpSolution('', iterations=its, solver_time=own,
+                              message=f'DAQP: time limit {p.time_limit:g} s exceeded '
+                                      f'({own:.3g} s)')
+        self._warm = True
+        if slack <= SLACK_TOL:
+            slack = 0.0
+        return QpSolution(ctl.STATUS_SOLVED, du0, pred, slack, cost, its, own, '')
 
     def limit_iterations(self, max_iter):
         """Change the iteration limit in place (fault injection; a rebuild restores it)."""

@@ -4,15 +4,17 @@
  *   belt_core.integrators.integrate_hold (built with -ffp-contract=off, so it rounds the same).
  * MpcKernel: the condensed delta-u QP of belt_core.mpc_qp_daqp around DAQP, on arrays the
  *   Python backend owns (DAQP's Model reads H, f, A and the bounds from those same arrays):
- *   linearise() writes the stage models, condense() the QP, extract() the plan and its cost.
+ *   linearise() writes the stage models, condense() the QP, extract() the plan and its cost;
+ *   step() does all of it around DAQP's update() and solve() (bind()'s Model) in one call.
  *
  * Plain Python C API and the buffer protocol only (no numpy headers): the arrays are handed
  * over once, as float64 C-contiguous buffers of checked sizes, and kept for the object's life.
  */
-#define PY_SSIZE_T_CLEAN
+#define PY_SSIZE_T_CLEAN /* Python.h comes first; it also declares POSIX (clock_gettime) */
 #include <Python.h>
 #include <math.h>
 #include <string.h>
+#include <time.h>
 
 #ifndef BELT_KERNELS_SHA256
 #define BELT_KERNELS_SHA256 "" /* built outside setup.py: belt_native treats it as stale */
@@ -126,6 +128,9 @@ typedef struct {
     double c0;      /* constant part of the cost of the last condense() */
     Py_buffer buf[N_BUF];
     int nbuf;       /* how many buffers are held */
+    /* bind(): DAQP's Model.update and Model.solve, and update's keyword arguments (the same
+     * arrays as the buffers above) for a warm and a cold start */
+    PyObject *update, *solve, *kw_warm, *kw_cold, *no_args;
 } MpcKernel;
 
 static void kernel_release(MpcKernel *k)
@@ -135,8 +140,18 @@ static void kernel_release(MpcKernel *k)
     k->nbuf = 0;
 }
 
+static void kernel_unbind(MpcKernel *k)
+{
+    Py_CLEAR(k->update);
+    Py_CLEAR(k->solve);
+    Py_CLEAR(k->kw_warm);
+    Py_CLEAR(k->kw_cold);
+    Py_CLEAR(k->no_args);
+}
+
 static void kernel_dealloc(MpcKernel *k)
 {
+    kernel_unbind(k);
     kernel_release(k);
     Py_TYPE(k)->tp_free((PyObject *)k);
 }
@@ -168,6 +183,7 @@ static int kernel_init(MpcKernel *k, PyObject *args, PyObject *kwds)
 {
     PyObject *obj[N_BUF];
     (void)kwds;
+    kernel_unbind(k);
     kernel_release(k);
     if (!PyArg_ParseTuple(args, "iidddddddddddddOOOOOOOOOOOO", &k->n, &k->euler, &k->ts,
                           &k->w2, &k->k2, &k->k3, &k->c, &k->b, &k->qa, &k->qad, &k->r2,
@@ -227,35 +243,15 @@ static void zoh(double s, double c, double e2, double b, double ts, double *ad, 
     ed[0] = g0 * e2; ed[1] = g1 * e2;
 }
 
-/* linearise(alpha0, w, plan) -> k: the stage models about alpha0 (k = 1) or, when plan (an
- * (N+1, 3) float64 array) is given, stage i > 0 about plan[i + 1, 0] (k = N). Returns -1
- * without writing a complete set when a stage needs the matrix exponential (|s| Ts^2 tiny). */
-static PyObject *kernel_linearise(MpcKernel *k, PyObject *const *args, Py_ssize_t nargs)
+/* The stage models about alpha0 (k = 1) or, with a plan ((N+1) x 3, row-major), stage i > 0
+ * about plan[i + 1][0] (k = N), as linearize.linearize + discretize. Returns k, or -1 (nothing
+ * usable written) when a stage needs the matrix exponential (|s| Ts^2 tiny: the reference's
+ * discretize_expm). */
+static int do_linearise(MpcKernel *k, double alpha0, double w, const double *plan)
 {
-    if (nargs != 3) {
-        PyErr_SetString(PyExc_TypeError, "linearise(alpha0, w, plan) takes 3 arguments");
-        return NULL;
-    }
-    double alpha0 = PyFloat_AsDouble(args[0]);
-    if (alpha0 == -1.0 && PyErr_Occurred())
-        return NULL;
-    double w = PyFloat_AsDouble(args[1]);
-    if (w == -1.0 && PyErr_Occurred())
-        return NULL;
-    const int n = k->n;
-    Py_buffer pv;
-    const double *plan = NULL;
-    int held = 0;
-    if (args[2] != Py_None) {
-        if (take_buffer(args[2], &pv, 3 * (Py_ssize_t)(n + 1), "plan", 0) < 0)
-            return NULL;
-        plan = (const double *)pv.buf;
-        held = 1;
-    }
-    const int stages = plan ? n : 1;
+    const int stages = plan ? k->n : 1;
     double *ma = BUF(k, B_MA), *mb = BUF(k, B_MB), *me = BUF(k, B_ME);
     const double ts = k->ts, c = k->c;
-    int result = stages;
     for (int i = 0; i < stages; i++) {
         double al = (i == 0) ? alpha0 : plan[3 * (i + 1)];
         double s = k->w2 + al * (2.0 * k->k2 + 3.0 * k->k3 * al);
@@ -266,43 +262,27 @@ static PyObject *kernel_linearise(MpcKernel *k, PyObject *const *args, Py_ssize_
             bd[0] = 0.0; bd[1] = ts * k->b;
             ed[0] = 0.0; ed[1] = ts * e2;
         } else {
-            if (fabs(s) * ts * ts < CANCEL_LIMIT) {
-                result = -1;
-                break;
-            }
+            if (fabs(s) * ts * ts < CANCEL_LIMIT)
+                return -1;
             zoh(s, c, e2, k->b, ts, ad, bd, ed);
         }
     }
-    if (held)
-        PyBuffer_Release(&pv);
-    return PyLong_FromLong(result);
+    return stages;
 }
 
-/* condense(k, alpha0, alpha_dot0, u0) -> c0: G, xf, H, f, the constraint rows of G and the
- * bounds from the k stage models (k = 1: one model over the horizon; k = N: stage i's). */
-static PyObject *kernel_condense(MpcKernel *k, PyObject *const *args, Py_ssize_t nargs)
+/* G, xf, H, f, the soft rows of A and the bounds from the `stages` stage models (1: one model
+ * over the horizon; N: stage i's), as DaqpCondensedQp.update. Returns c0 (the cost's
+ * constant part). */
+static double do_condense(MpcKernel *k, int stages, const double *xi0)
 {
-    if (nargs != 4) {
-        PyErr_SetString(PyExc_TypeError, "condense(k, alpha0, alpha_dot0, u0) takes 4 arguments");
-        return NULL;
-    }
-    long stages = PyLong_AsLong(args[0]);
-    if (stages == -1 && PyErr_Occurred())
-        return NULL;
-    double xi0[3];
-    if (get_doubles(args + 1, 3, xi0) < 0)
-        return NULL;
     const int n = k->n;
-    if (stages != 1 && stages != n) {
-        PyErr_Format(PyExc_ValueError, "k=%ld is invalid: must be 1 or N=%d", stages, n);
-        return NULL;
-    }
     const double *ma = BUF(k, B_MA), *mb = BUF(k, B_MB), *me = BUF(k, B_ME);
     const double *pt = BUF(k, B_WTERM), *xr = BUF(k, B_XR);
     double *g = BUF(k, B_GM), *xf = BUF(k, B_XF), *h = BUF(k, B_H), *f = BUF(k, B_F);
     double *am = BUF(k, B_A), *bl = BUF(k, B_BL), *bu = BUF(k, B_BU);
     const int cols = n;
-    /* G[3i + r][j]: block (i, j) = Abar_i ... Abar_{j+1} Bbar_j for j <= i, else 0. */
+    /* G[3i + r][j]: block (i, j) = Abar_i ... Abar_{j+1} Bbar_j for j <= i, else 0; row block
+     * i from row block i - 1 by Abar_i, plus Bbar_i in column i. xf: the free response. */
     double fr[3] = {xi0[0], xi0[1], xi0[2]};
     for (int i = 0; i < n; i++) {
         int st = (stages == 1) ? 0 : i;
@@ -332,7 +312,11 @@ static PyObject *kernel_condense(MpcKernel *k, PyObject *const *args, Py_ssize_t
         xf[3 * i + 1] = f1;
         xf[3 * i + 2] = fr[2];
     }
-    /* H = 2 (G' W G + r_du I), W = diag(q_alpha, q_alpha_dot, 0) per stage, w_term last. */
+    /* H = 2 (G' W G + r_du I) and f = 2 G' W dx, W = diag(q_alpha, q_alpha_dot, 0) on stages
+     * 0..N-2 and w_term (P, full 3x3) on the last. With one model G is block Toeplitz
+     * (block (s, j) = g_{s-j}), and the stage part S(i, j) = sum_{s >= max(i, j)}^{N-2}
+     * g_{s-i}' Q g_{s-j} obeys S(i, j) = S(i+1, j+1) + g_{N-2-i}' Q g_{N-2-j}: O(N^2). With
+     * stage models the sum is written out: O(N^3). */
     const double qa = k->qa, qad = k->qad;
     const int last = n - 1;
     const double *t0 = g + (size_t)(3 * last) * cols, *t1 = t0 + cols, *t2 = t1 + cols;
@@ -341,29 +325,51 @@ static PyObject *kernel_condense(MpcKernel *k, PyObject *const *args, Py_ssize_t
         dxn[r] = xf[3 * last + r] - xr[3 * last + r];
     for (int r = 0; r < 3; r++)
         pdx[r] = pt[3 * r] * dxn[0] + pt[3 * r + 1] * dxn[1] + pt[3 * r + 2] * dxn[2];
+    if (stages == 1) {
+        /* h[i][j] (i <= j) = S(i, j), diagonal by diagonal from the bottom right */
+        for (int d = 0; d < n; d++) {
+            for (int i = last - d; i >= 0; i--) {
+                int j = i + d;
+                double acc = 0.0;
+                if (j < last) {
+                    const double *ga = g + (size_t)(3 * (last - 1 - i)) * cols;
+                    const double *gb = g + (size_t)(3 * (last - 1 - j)) * cols;
+                    acc = h[(size_t)(i + 1) * cols + j + 1] /* S(i+1, j+1); 0 at j+1 = N-1 */
+                        + qa * ga[0] * gb[0] + qad * ga[cols] * gb[cols];
+                }
+                h[(size_t)i * cols + j] = acc;
+            }
+        }
+    }
     for (int j = 0; j < cols; j++) {
-        /* P g_j of the terminal block column j */
+        /* P g_j, g_j the terminal block's column j */
         double pg0 = pt[0] * t0[j] + pt[1] * t1[j] + pt[2] * t2[j];
         double pg1 = pt[3] * t0[j] + pt[4] * t1[j] + pt[5] * t2[j];
         double pg2 = pt[6] * t0[j] + pt[7] * t1[j] + pt[8] * t2[j];
         for (int i = 0; i <= j; i++) {
             double acc = t0[i] * pg0 + t1[i] * pg1 + t2[i] * pg2;
-            for (int s = j; s < last; s++) {
-                const double *r0 = g + (size_t)(3 * s) * cols, *r1 = r0 + cols;
-                acc += qa * r0[i] * r0[j] + qad * r1[i] * r1[j];
+            if (stages == 1) {
+                acc += h[(size_t)i * cols + j];
+            } else {
+                for (int s = j; s < last; s++) {
+                    const double *r0 = g + (size_t)(3 * s) * cols, *r1 = r0 + cols;
+                    acc += qa * r0[i] * r0[j] + qad * r1[i] * r1[j];
+                }
             }
-            acc *= 2.0;
-            h[(size_t)i * cols + j] = acc;
-            h[(size_t)j * cols + i] = acc;
+            h[(size_t)i * cols + j] = 2.0 * acc;
         }
-        h[(size_t)j * cols + j] += k->r2;
-        /* f = 2 G' W dx */
         double acc = pg0 * dxn[0] + pg1 * dxn[1] + pg2 * dxn[2];
         for (int s = j; s < last; s++) {
             const double *r0 = g + (size_t)(3 * s) * cols, *r1 = r0 + cols;
-            acc += qa * r0[j] * (xf[3 * s] - xr[3 * s]) + qad * r1[j] * (xf[3 * s + 1] - xr[3 * s + 1]);
+            acc += qa * r0[j] * (xf[3 * s] - xr[3 * s])
+                 + qad * r1[j] * (xf[3 * s + 1] - xr[3 * s + 1]);
         }
         f[j] = 2.0 * acc;
+    }
+    for (int j = 0; j < cols; j++) { /* the lower triangle, then r_du on the diagonal */
+        for (int i = 0; i < j; i++)
+            h[(size_t)j * cols + i] = h[(size_t)i * cols + j];
+        h[(size_t)j * cols + j] += k->r2;
     }
     double c0 = dxn[0] * pdx[0] + dxn[1] * pdx[1] + dxn[2] * pdx[2];
     for (int s = 0; s < last; s++) {
@@ -371,7 +377,7 @@ static PyObject *kernel_condense(MpcKernel *k, PyObject *const *args, Py_ssize_t
         c0 += qa * d0 * d0 + qad * d1 * d1;
     }
     k->c0 = c0;
-    /* The rows of A below the cumulative-sum rows: alpha_i and alpha_dot_i of G. */
+    /* The rows of A below the cumulative-sum rows (constant): alpha_i, alpha_dot_i of G. */
     for (int s = 0; s < n; s++) {
         memcpy(am + (size_t)(n + 2 * s) * cols, g + (size_t)(3 * s) * cols, sizeof(double) * cols);
         memcpy(am + (size_t)(n + 2 * s + 1) * cols, g + (size_t)(3 * s + 1) * cols,
@@ -388,32 +394,16 @@ static PyObject *kernel_condense(MpcKernel *k, PyObject *const *args, Py_ssize_t
             bu[2 * n + 2 * s + r] = k->y_max[r] - xf[3 * s + r];
         }
     }
-    return PyFloat_FromDouble(c0);
+    return c0;
 }
 
-/* extract(x, pred, alpha0, alpha_dot0, u0) -> (cost, slack): the plan pred ((N+1, 3), row 0 =
- * xi0) = xf + G x, the sparse QP's objective at it (slacks at their optimal values) and the
- * largest slack max(|y| - y_max, 0). */
-static PyObject *kernel_extract(MpcKernel *k, PyObject *const *args, Py_ssize_t nargs)
+/* The plan pred ((N+1) x 3, row 0 = xi0) = xf + G x, the sparse QP's objective at it (slacks
+ * at their optimal values) into *cost and the largest slack max(|y| - y_max, 0) into *smax,
+ * as DaqpCondensedQp.solve. */
+static void do_extract(MpcKernel *k, const double *x, double *pred, const double *xi0,
+                       double *cost_out, double *smax_out)
 {
-    if (nargs != 5) {
-        PyErr_SetString(PyExc_TypeError, "extract(x, pred, alpha0, alpha_dot0, u0) takes 5 "
-                                         "arguments");
-        return NULL;
-    }
     const int n = k->n;
-    double xi0[3];
-    if (get_doubles(args + 2, 3, xi0) < 0)
-        return NULL;
-    Py_buffer xv, pv;
-    if (take_buffer(args[0], &xv, n, "x", 0) < 0)
-        return NULL;
-    if (take_buffer(args[1], &pv, 3 * (Py_ssize_t)(n + 1), "pred", 1) < 0) {
-        PyBuffer_Release(&xv);
-        return NULL;
-    }
-    const double *x = (const double *)xv.buf;
-    double *pred = (double *)pv.buf;
     const double *g = BUF(k, B_GM), *xf = BUF(k, B_XF), *xr = BUF(k, B_XR), *pt = BUF(k, B_WTERM);
     const int cols = n;
     pred[0] = xi0[0];
@@ -449,10 +439,211 @@ static PyObject *kernel_extract(MpcKernel *k, PyObject *const *args, Py_ssize_t 
     double xx = 0.0;
     for (int j = 0; j < n; j++)
         xx += x[j] * x[j];
-    cost += 0.5 * k->r2 * xx + k->rho * (ssum + ssq);
+    *cost_out = cost + 0.5 * k->r2 * xx + k->rho * (ssum + ssq);
+    *smax_out = smax;
+}
+
+static int get_plan(MpcKernel *k, PyObject *obj, Py_buffer *view, const double **plan)
+{
+    *plan = NULL;
+    if (obj == Py_None)
+        return 0;
+    if (take_buffer(obj, view, 3 * (Py_ssize_t)(k->n + 1), "plan", 0) < 0)
+        return -1;
+    *plan = (const double *)view->buf;
+    return 1;
+}
+
+/* linearise(alpha0, w, plan) -> k (1, N, or -1: a stage needs the matrix exponential) */
+static PyObject *kernel_linearise(MpcKernel *k, PyObject *const *args, Py_ssize_t nargs)
+{
+    if (nargs != 3) {
+        PyErr_SetString(PyExc_TypeError, "linearise(alpha0, w, plan) takes 3 arguments");
+        return NULL;
+    }
+    double v[2];
+    if (get_doubles(args, 2, v) < 0)
+        return NULL;
+    Py_buffer pv;
+    const double *plan;
+    int held = get_plan(k, args[2], &pv, &plan);
+    if (held < 0)
+        return NULL;
+    int result = do_linearise(k, v[0], v[1], plan);
+    if (held)
+        PyBuffer_Release(&pv);
+    return PyLong_FromLong(result);
+}
+
+/* condense(k, alpha0, alpha_dot0, u0) -> c0 */
+static PyObject *kernel_condense(MpcKernel *k, PyObject *const *args, Py_ssize_t nargs)
+{
+    if (nargs != 4) {
+        PyErr_SetString(PyExc_TypeError, "condense(k, alpha0, alpha_dot0, u0) takes 4 arguments");
+        return NULL;
+    }
+    long stages = PyLong_AsLong(args[0]);
+    if (stages == -1 && PyErr_Occurred())
+        return NULL;
+    double xi0[3];
+    if (get_doubles(args + 1, 3, xi0) < 0)
+        return NULL;
+    if (stages != 1 && stages != k->n) {
+        PyErr_Format(PyExc_ValueError, "k=%ld is invalid: must be 1 or N=%d", stages, k->n);
+        return NULL;
+    }
+    return PyFloat_FromDouble(do_condense(k, (int)stages, xi0));
+}
+
+/* extract(x, pred, alpha0, alpha_dot0, u0) -> (cost, largest slack) */
+static PyObject *kernel_extract(MpcKernel *k, PyObject *const *args, Py_ssize_t nargs)
+{
+    if (nargs != 5) {
+        PyErr_SetString(PyExc_TypeError, "extract(x, pred, alpha0, alpha_dot0, u0) takes 5 "
+                                         "arguments");
+        return NULL;
+    }
+    double xi0[3], cost, smax;
+    if (get_doubles(args + 2, 3, xi0) < 0)
+        return NULL;
+    Py_buffer xv, pv;
+    if (take_buffer(args[0], &xv, k->n, "x", 0) < 0)
+        return NULL;
+    if (take_buffer(args[1], &pv, 3 * (Py_ssize_t)(k->n + 1), "pred", 1) < 0) {
+        PyBuffer_Release(&xv);
+        return NULL;
+    }
+    do_extract(k, (const double *)xv.buf, (double *)pv.buf, xi0, &cost, &smax);
     PyBuffer_Release(&xv);
     PyBuffer_Release(&pv);
     return Py_BuildValue("(dd)", cost, smax);
+}
+
+/* bind(model, kw_warm, kw_cold): DAQP's set-up Model and the keyword arguments of its update()
+ * for a warm start (the working set kept) and a cold one (sense reset). */
+static PyObject *kernel_bind(MpcKernel *k, PyObject *const *args, Py_ssize_t nargs)
+{
+    if (nargs != 3 || !PyDict_Check(args[1]) || !PyDict_Check(args[2])) {
+        PyErr_SetString(PyExc_TypeError, "bind(model, kw_warm, kw_cold): two dicts");
+        return NULL;
+    }
+    PyObject *update = PyObject_GetAttrString(args[0], "update");
+    if (update == NULL)
+        return NULL;
+    PyObject *solve = PyObject_GetAttrString(args[0], "solve");
+    if (solve == NULL) {
+        Py_DECREF(update);
+        return NULL;
+    }
+    PyObject *no_args = PyTuple_New(0);
+    if (no_args == NULL) {
+        Py_DECREF(update);
+        Py_DECREF(solve);
+        return NULL;
+    }
+    kernel_unbind(k);
+    k->update = update;
+    k->solve = solve;
+    k->no_args = no_args;
+    Py_INCREF(args[1]);
+    k->kw_warm = args[1];
+    Py_INCREF(args[2]);
+    k->kw_cold = args[2];
+    Py_RETURN_NONE;
+}
+
+static double now_s(void)
+{
+    struct timespec t;
+    clock_gettime(CLOCK_MONOTONIC, &t);
+    return (double)t.tv_sec + 1e-9 * (double)t.tv_nsec;
+}
+
+/* step(alpha0, alpha_dot0, u0, w, plan, warm, pred) -> None when a stage needs the matrix
+ * exponential (the caller runs the reference step), else (flag, iterations, own, du0, cost,
+ * slack): linearise, condense, DAQP's update and solve (through the bound Model, timed as
+ * `own` like the reference times them), and on success (flag > 0, finite x) the plan into
+ * pred, its cost and largest slack (du0, cost, slack nan when not solved or x not finite). */
+static PyObject *kernel_step(MpcKernel *k, PyObject *const *args, Py_ssize_t nargs)
+{
+    if (nargs != 7) {
+        PyErr_SetString(PyExc_TypeError,
+                        "step(alpha0, alpha_dot0, u0, w, plan, warm, pred) takes 7 arguments");
+        return NULL;
+    }
+    if (k->update == NULL) {
+        PyErr_SetString(PyExc_RuntimeError, "step() before bind()");
+        return NULL;
+    }
+    double v[4];
+    if (get_doubles(args, 4, v) < 0)
+        return NULL;
+    int warm = PyObject_IsTrue(args[5]);
+    if (warm < 0)
+        return NULL;
+    Py_buffer plv, prv;
+    const double *plan;
+    int held = get_plan(k, args[4], &plv, &plan);
+    if (held < 0)
+        return NULL;
+    int stages = do_linearise(k, v[0], v[3], plan);
+    if (held)
+        PyBuffer_Release(&plv);
+    if (stages < 0)
+        Py_RETURN_NONE;
+    const double xi0[3] = {v[0], v[1], v[2]};
+    do_condense(k, stages, xi0);
+    double t0 = now_s();
+    PyObject *r = PyObject_Call(k->update, k->no_args, warm ? k->kw_warm : k->kw_cold);
+    if (r == NULL)
+        return NULL;
+    Py_DECREF(r);
+    PyObject *res = PyObject_Call(k->solve, k->no_args, NULL);
+    if (res == NULL)
+        return NULL;
+    double own = now_s() - t0;
+    if (!PyTuple_Check(res) || PyTuple_GET_SIZE(res) < 4) {
+        Py_DECREF(res);
+        PyErr_SetString(PyExc_TypeError, "DAQP's solve() did not return (x, fval, flag, info)");
+        return NULL;
+    }
+    long flag = PyLong_AsLong(PyTuple_GET_ITEM(res, 2));
+    if (flag == -1 && PyErr_Occurred()) {
+        Py_DECREF(res);
+        return NULL;
+    }
+    PyObject *info = PyTuple_GET_ITEM(res, 3);
+    PyObject *its_obj = PyDict_Check(info) ? PyDict_GetItemString(info, "iterations") : NULL;
+    long its = its_obj ? PyLong_AsLong(its_obj) : -1;
+    if (its == -1 && PyErr_Occurred()) {
+        Py_DECREF(res);
+        return NULL;
+    }
+    double du0 = NAN, cost = NAN, smax = NAN;
+    if (flag > 0) {
+        Py_buffer xv;
+        if (take_buffer(PyTuple_GET_ITEM(res, 0), &xv, k->n, "x", 0) < 0) {
+            Py_DECREF(res);
+            return NULL;
+        }
+        const double *x = (const double *)xv.buf;
+        int finite = 1;
+        for (int j = 0; j < k->n; j++)
+            finite &= isfinite(x[j]) != 0;
+        if (finite) { /* else du0 stays nan: the caller's failed-solve branch */
+            if (take_buffer(args[6], &prv, 3 * (Py_ssize_t)(k->n + 1), "pred", 1) < 0) {
+                PyBuffer_Release(&xv);
+                Py_DECREF(res);
+                return NULL;
+            }
+            du0 = x[0];
+            do_extract(k, x, (double *)prv.buf, xi0, &cost, &smax);
+            PyBuffer_Release(&prv);
+        }
+        PyBuffer_Release(&xv);
+    }
+    Py_DECREF(res);
+    return Py_BuildValue("(lldddd)", flag, its, own, du0, cost, smax);
 }
 
 static PyObject *kernel_get_c0(MpcKernel *k, void *closure)
@@ -468,6 +659,11 @@ static PyMethodDef kernel_methods[] = {
      "condense(k, alpha0, alpha_dot0, u0) -> c0, the constant part of the cost"},
     {"extract", (PyCFunction)(void (*)(void))kernel_extract, METH_FASTCALL,
      "extract(x, pred, alpha0, alpha_dot0, u0) -> (cost, largest slack)"},
+    {"bind", (PyCFunction)(void (*)(void))kernel_bind, METH_FASTCALL,
+     "bind(model, kw_warm, kw_cold): DAQP's Model and its update() keywords"},
+    {"step", (PyCFunction)(void (*)(void))kernel_step, METH_FASTCALL,
+     "step(alpha0, alpha_dot0, u0, w, plan, warm, pred) -> None or (flag, iterations, own, "
+     "du0, cost, slack)"},
     {NULL, NULL, 0, NULL}};
 
 static PyGetSetDef kernel_getset[] = {
