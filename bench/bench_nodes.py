@@ -31,6 +31,10 @@ warm-up, it measures for ``--seconds``:
   counts k - 1 lost instants (a skipped tick, or two ticks on the same state);
 - CPU: utime+stime from /proc/<pid>/stat over the window, in % of one core.
 
+- floor: before each run, the machine's own floor at the plant's 1 kHz and the run's policy
+  (``belt_core.floor``: the project's bare ``Pacer`` loop and, where rt-tests is installed,
+  ``cyclictest``; the same window), so every missed share is printed beside what a loop that
+  does nothing loses in the same minutes, and as a ratio to it;
 - profile: the nodes' ``section_<name>_us`` (mean time per tick of each timed part of a tick,
   belt_core.control_loop.Sections; median over the windows) beside the process CPU per tick;
   the difference is what the timed sections do not cover (executor, DDS threads, diagnostics).
@@ -46,12 +50,14 @@ import json
 import math
 import os
 import re
+import subprocess
 import sys
 import tempfile
 import time
 
 from belt_bringup.launcher import Supervisor
 from belt_bringup.probe import Probe
+from belt_core import realtime
 import numpy as np
 
 HERE = os.path.dirname(os.path.abspath(__file__))
@@ -246,6 +252,51 @@ def parse_variant(text):
     return label_, overrides, probe_status
 
 
+def run_priority(variant):
+    """The SCHED_FIFO priority the run's loop asks for (its -p realtime_priority, else the
+    nodes' default)."""
+    for override in variant[1]:
+        name, _, value = override.partition(':=')
+        if name.split(':')[-1] == 'realtime_priority':
+            return int(value)
+    return realtime.DEFAULT_PRIORITY
+
+
+def measure_floor(seconds, priority):
+    """The floor probes at 1 kHz (the plant tick) for ``seconds`` each, in a child process
+    (its own GIL, as the nodes have)."""
+    cmd = [sys.executable, '-m', 'belt_core.floor', '--json', '--rate', '1000', '--seconds',
+           f'{seconds:g}', '--priority', str(priority)]
+    try:
+        p = subprocess.run(cmd, capture_output=True, text=True, timeout=3 * seconds + 60)
+        return json.loads(p.stdout) if p.returncode == 0 else []
+    except (OSError, subprocess.TimeoutExpired, ValueError):
+        return []
+
+
+def vs_floor(x, run):
+    """'a / b': ``x`` (%) as a ratio to the run's bare-loop and cyclictest floors ('floor 0'
+    where a probe lost nothing)."""
+    parts = []
+    for name in ('bare loop', 'cyclictest'):
+        base = floor_share(run, name)
+        if math.isnan(base) or x is None or math.isnan(x):
+            parts.append('n/a')
+        elif base == 0.0:
+            parts.append('floor 0')
+        else:
+            parts.append(f'{x / base:.2f}x')
+    return ' / '.join(parts)
+
+
+def floor_share(run, probe_name):
+    """The missed share (%) of the run's floor probe ``probe_name``; nan without one."""
+    for f in run.get('floor', []):
+        if f['probe'] == probe_name and f['deadlines']:
+            return 100.0 * f['share']
+    return math.nan
+
+
 def run_one(arrangement, executor, rate, seconds, warmup, mpc_preset, log_root,
             plant_set='paper', horizon=None, recorder=False, variant=('', [], True)):
     domain = next_domain()
@@ -396,8 +447,9 @@ def print_tables(results, baseline=('separate', 'single_threaded')):
 
     print('\n### Commands: state-to-command latency at the probe, lost control instants\n')
     print(HEAD + ' mpc latency p50/p99 ms | mpc p99 vs base | '
-          'mpc lost (%) | smc latency p50/p99 ms | smc p99 vs base | smc lost (%) |')
-    print(RULE + '---|---|---|---|---|---|')
+          'mpc lost (%) | mpc lost vs floor (bare / cyclictest) | smc latency p50/p99 ms | '
+          'smc p99 vs base | smc lost (%) |')
+    print(RULE + '---|---|---|---|---|---|---|')
     for r in results:
         if not r['ok']:
             continue
@@ -407,8 +459,8 @@ def print_tables(results, baseline=('separate', 'single_threaded')):
         bs = b['cmd']['smc']['lat99'] if b else None
         print(f"| {label(r)} | {fmt(m['lat50'])} / {fmt(m['lat99'])} | "
               f"{ratio(m['lat99'], bm)} | {m['lost']} ({fmt(m['lost_pct'])}) | "
-              f"{fmt(s['lat50'])} / {fmt(s['lat99'])} | {ratio(s['lat99'], bs)} | "
-              f"{s['lost']} ({fmt(s['lost_pct'])}) |")
+              f"{vs_floor(m['lost_pct'], r)} | {fmt(s['lat50'])} / {fmt(s['lat99'])} | "
+              f"{ratio(s['lat99'], bs)} | {s['lost']} ({fmt(s['lost_pct'])}) |")
 
     print('\n### CPU over the window (% of one core; utime+stime from /proc/<pid>/stat)\n')
     print(HEAD + ' plant | mpc | smc | one process (all 3) | '
@@ -432,20 +484,36 @@ def print_tables(results, baseline=('separate', 'single_threaded')):
               f"{ratio(total, nodes_cpu(b) if b else None)} | {fmt(c.get('record'), 0)} | "
               f"{rec_text} | {fmt(c['probe'], 0)} |")
 
+    floored = [r for r in results if r.get('floor')]
+    if floored:
+        print("\n### The machine's floor before each run (belt_core.floor, 1 kHz, the run's "
+              'policy, the same window)\n')
+        print('A deadline is missed by the bare loop when its wake-up is later than half a '
+              'period (a cycle working half its period would overrun) or when it passed during '
+              'a stall; cyclictest: wake-ups later than half a period.\n')
+        print(HEAD + ' probe | policy | deadlines | missed | missed % | late p50 / p99 / max ms |')
+        print(RULE + '---|---|---|---|---|---|')
+        for r in floored:
+            for f in r['floor']:
+                print(f"| {label(r)} | {f['probe']} | {f['policy']} | {f['deadlines']} | "
+                      f"{f['missed']} | {fmt(100 * f['share'], 3)} | "
+                      f"{fmt(f['late_p50_ms'], 3)} / {fmt(f['late_p99_ms'], 3)} / "
+                      f"{fmt(f['late_max_ms'])} |")
     ctl = [r for r in results if r['ok'] and r.get('control')]
     if ctl:
         print('\n### belt_control loop (from its `belt_control: loop` /diagnostics)\n')
         print('missed = overruns (a cycle ended past its period) + skipped ticks (deadlines '
               'that got no cycle), % of the deadlines; lateness = cycle start - deadline; '
               'p99: median (max) over the 0.5 s windows; worst: largest single value.\n')
-        print(HEAD + ' deadlines | missed % | overruns | skipped | start lateness p50 / p99 '
-              '(max p99) ms | lateness worst ms | work p50 / p99 ms | work worst ms | '
-              'scheduling |')
-        print(RULE + '---|---|---|---|---|---|---|---|---|')
+        print(HEAD + ' deadlines | missed % | vs floor (bare loop / cyclictest) | overruns | '
+              'skipped | start lateness p50 / p99 (max p99) ms | lateness worst ms | '
+              'work p50 / p99 ms | work worst ms | scheduling |')
+        print(RULE + '---|---|---|---|---|---|---|---|---|---|')
         for r in ctl:
             k = r['control']
+            vs = vs_floor(k['missed_pct'], r)
             print(f"| {label(r)} | {k['cycles'] + k['skipped']} | {fmt(k['missed_pct'], 3)} | "
-                  f"{k['overruns']} | {k['skipped']} | {fmt(k['late50'], 3)} / "
+                  f"{vs} | {k['overruns']} | {k['skipped']} | {fmt(k['late50'], 3)} / "
                   f"{fmt(k['late99'], 3)} ({fmt(k['late99_max'], 3)}) | {fmt(k['late_max'])} | "
                   f"{fmt(k['work50'], 3)} / {fmt(k['work99'], 3)} | {fmt(k['work_max'])} | "
                   f"{k['scheduling']} |")
@@ -516,6 +584,8 @@ def main():
                     help='run every arrangement once per variant, with these node parameters '
                          '(-p); probe_status:=false keeps the probe off the status topics; '
                          "repeatable; 'base=' is the plain run")
+    ap.add_argument('--no-floor', dest='floor', action='store_false',
+                    help="skip the machine's floor probes before each run")
     ap.add_argument('--json', default=None, help='also write the raw results here')
     args = ap.parse_args()
     try:
@@ -554,10 +624,14 @@ def main():
                 for executor, variant in itertools.product(args.executors.split(','),
                                                            variants):
                     t = time.monotonic()
+                    floors = measure_floor(control_seconds if arrangement == 'control'
+                                           else seconds, run_priority(variant)) \
+                        if args.floor else []
                     r = run_one(arrangement, executor, rate,
                                 control_seconds if arrangement == 'control' else seconds,
                                 warmup, args.mpc_preset, log_root, plant_set, args.horizon,
                                 args.recorder, variant)
+                    r['floor'] = floors
                     results.append(r)
                     print(f'  {label(r)}: {"ok" if r["ok"] else r.get("error")} '
                           f'({time.monotonic() - t:.1f} s, exit {r["exit_codes"]}, second '

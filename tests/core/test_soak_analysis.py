@@ -114,6 +114,28 @@ def test_a_trip_outside_a_fault_fails_with_its_cause():
     assert rep.windows[1]['trips outside'] == 1 and rep.windows[0]['trips at faults'] == 1
 
 
+def test_trips_outside_are_judged_by_the_floor_probe_beside_the_graph():
+    faults = [(T0 + 30 * NS, T0 + 30 * NS + 200 * MS)]
+    trips = [(T0 + 30 * NS + 60 * MS, 'command 0.051 s old'),  # at the fault
+             (T0 + 100 * NS, 'command 0.052 s old'),  # the probe stalled 70 ms, 0.4 s before
+             (T0 + 140 * NS, 'command 0.051 s old')]  # the probe woke only 20 ms late
+    floor = [(T0 + 100 * NS - 400 * MS, 0.070), (T0 + 140 * NS, 0.020),
+             (T0 + 150 * NS, 0.300)]  # a stall with no trip next to it: nothing to explain
+    run = make_run(minutes=3, faults=faults, trips=trips)
+    run.floor_stalls = floor
+    rep = analyse(run, LIMITS)
+    assert len(rep.trips_outside) == 2
+    causes = {stamp: cause for stamp, _, cause in rep.trips_outside}
+    assert 'floor probe woke 70 ms late within 1 s (machine)' in causes[T0 + 100 * NS]
+    assert 'floor probe' not in causes[T0 + 140 * NS]  # 20 ms < the 50 ms command timeout
+    assert rep.failures == ['1 watchdog trips outside the fault windows with no stall of the '
+                            'floor probe in the same second (1 more had one)']
+    run.floor_stalls = floor + [(T0 + 140 * NS + 900 * MS, 0.060)]  # within the second
+    assert analyse(run, LIMITS).ok
+    run.floor_stalls = floor + [(T0 + 141 * NS + 100 * MS, 0.060)]  # 1.1 s after: not
+    assert not analyse(run, LIMITS).ok
+
+
 def test_an_injected_fault_that_trips_nothing_fails():
     faults = [(T0 + 30 * NS, T0 + 30 * NS + 200 * MS)]
     rep = analyse(make_run(minutes=2, faults=faults), LIMITS)

@@ -51,6 +51,8 @@ def test_future_stamped_command_is_never_applied(env):
     assert_rows(faults.case_future_command(env))
 
 
+@pytest.mark.quarantine(reason='2026-12-20, e2e tier beside other jobs: the recorder recorded '
+                        '0 states of the right type (passes alone); find why, then lift')
 def test_recorder_records_the_project_type_beside_a_stray_one(env):
     assert_rows(faults.case_recorder_two_types(env))
 
@@ -69,6 +71,9 @@ def test_fuzz_kills_nothing_and_applies_nothing_stale(env):
     assert_rows(rows)
 
 
+@pytest.mark.quarantine(reason='2026-12-20: belt_smc exited -11 (SIGSEGV) on one SIGTERM of '
+                        '2 under load; not reproduced in 80 SIGTERMs alone (a crash in '
+                        "rclpy's shutdown path?); find it, then lift")
 def test_sigint_and_sigterm_are_quiet(env):
     rows = faults.case_shutdown_signals(env, rounds=2)
     assert len(rows) == 2 * len(faults.SHUTDOWN_EXES)

@@ -12,6 +12,7 @@ import time
 from belt_core import topics
 from belt_core.params import PAPER_PLANT
 from belt_core.params import ParameterError
+from belt_core.status import expand
 from belt_mpc_node.mpc_node import MpcNode
 from belt_plant_node import plant_node
 from belt_core.smc import SMC_PRESETS
@@ -140,13 +141,15 @@ def test_smc_set_validated_as_a_whole(rclpy_context):
 
 
 def test_controller_lifecycle_and_safe_outputs(rclpy_context, executor):
-    node = SmcNode(context=rclpy_context)
+    # A status per step (status_rate_hz = rate_hz), so the newest status is the newest step.
+    node = SmcNode(context=rclpy_context,
+                   parameter_overrides=[Parameter('status_rate_hz', value=100.0)])
     probe = Node('probe', context=rclpy_context)
     cmds, statuses = [], []
     probe.create_subscription(WrenchStamped, topics.torque_cmd('smc'),
                               lambda m: cmds.append(m.wrench.torque.z), 100)
     probe.create_subscription(String, topics.controller_status('smc'),
-                              lambda m: statuses.append(json.loads(m.data)), 100)
+                              lambda m: statuses.extend(expand(json.loads(m.data))), 100)
     state_pub = probe.create_publisher(JointState, topics.JOINT_STATE, 10)
     executor.add_node(node)
     executor.add_node(probe)
@@ -251,7 +254,7 @@ def test_mpc_solver_parameter_is_validated_and_live(rclpy_context):
         assert node.controller.qp.name == 'daqp'
         (res,) = node.set_parameters([Parameter('solver', value='osqp')])
         assert res.successful, res.reason
-        node._apply_pending()  # what the next tick does first
+        node.apply_pending()  # what the next tick does first
         assert node.controller.params.solver == 'osqp' and node.controller.qp.name == 'osqp'
     finally:
         node.destroy_node()

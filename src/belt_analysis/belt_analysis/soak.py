@@ -24,6 +24,7 @@ and the soak's samples are the wall clock), so the streams line up to about a mi
 from dataclasses import dataclass
 from dataclasses import field
 import math
+from typing import Optional
 
 import numpy as np
 
@@ -52,6 +53,11 @@ class Run:
     soak_stalls: list = field(default_factory=list)  # [(start_ns, length_s)] of the soak itself
     behind: list = field(default_factory=list)  # [(t_ns, ticks)]: 'fell N ticks behind' lines
     cpus: int = 1
+    # [(wall ns, late s)]: wake-ups of the floor probe (belt_core.floor.watch, the loop's
+    # rate and priority, beside the graph) later than the watchdog's command timeout; None
+    # when no probe ran (then a trip outside a fault is a failure whatever its cause).
+    floor_stalls: Optional[list] = None
+    command_timeout_s: float = 0.05
 
 
 @dataclass
@@ -238,14 +244,24 @@ def analyse(run, limits=Limits()):
             stalls.append({'start_ns': la, 'length_ms': (lb - la) / 1e6, 'missing': missing,
                            'source': attribute_stall(run, la, lb, missing)})
     trips_outside = []
+    trips_floor = 0  # of those, the ones the floor probe explains
     for stamp, why in trips_out:
         near = [s for s in stalls if s['start_ns'] - NS <= stamp <= s['start_ns']
                 + s['length_ms'] * 1e6 + NS]
         ev = [f'{what} {abs(stamp - t) / 1e6:.0f} ms {"before" if t > stamp else "after"}'
               for t, what in run.events if abs(stamp - t) < 2 * NS]
         soak = [d for s, d in run.soak_stalls if abs(s - stamp) < NS]
+        # The floor probe saw the machine stall longer than the command timeout within the
+        # same second: the trip is the machine's, not the graph's.
+        floor = [late for t, late in (run.floor_stalls or ())
+                 if abs(t - stamp) < NS and late > run.command_timeout_s]
+        if floor:
+            trips_floor += 1
         cause = '; '.join(
-            ([f'stall of {near[0]["length_ms"]:.0f} ms from {near[0]["source"]}'] if near else [])
+            ([f'the floor probe woke {max(floor) * 1e3:.0f} ms late within 1 s (machine)']
+             if floor else [])
+            + ([f'stall of {near[0]["length_ms"]:.0f} ms from {near[0]["source"]}']
+               if near else [])
             + ([f'the soak process stalled {max(soak) * 1e3:.0f} ms within 1 s'] if soak else [])
             + ev) or 'no stall or event next to it: a late command'
         trips_outside.append((stamp, why, cause))
@@ -308,8 +324,12 @@ def analyse(run, limits=Limits()):
         if math.isfinite(s) and s > limits.max_rss_slope_kb_min:
             failures.append(f'{name} RSS grows {s:.1f} kB/min after the warm-up '
                             f'(limit {limits.max_rss_slope_kb_min:g})')
-    if trips_outside:
+    if run.floor_stalls is None and trips_outside:
         failures.append(f'{len(trips_outside)} watchdog trips outside the fault windows')
+    elif len(trips_outside) > trips_floor:
+        failures.append(f'{len(trips_outside) - trips_floor} watchdog trips outside the fault '
+                        'windows with no stall of the floor probe in the same second '
+                        f'({trips_floor} more had one)')
     unexplained = [s for s in stalls if not s['source'].startswith('machine')]
     if unexplained:
         failures.append(f'{len(unexplained)} stalls over {limits.stall_ms:g} ms of the state '
@@ -338,6 +358,11 @@ def analyse(run, limits=Limits()):
     lines += ['', f'Watchdog trips: {len(trips_in)} at the {len(run.faults)} injected faults '
               f'({faults_tripped} faults tripped it), {len(trips_outside)} outside; the node '
               f'counted {run.trips_total}.']
+    if run.floor_stalls is not None:
+        lines.append("The floor probe (a bare loop at the loops' rate and priority beside the "
+                     f'graph) woke later than the command timeout ({run.command_timeout_s:g} s) '
+                     f'{sum(1 for _, d in run.floor_stalls if d > run.command_timeout_s)} '
+                     f'times; it explains {trips_floor} of the trips outside.')
     for stamp, why, cause in trips_outside:
         lines.append(f'- trip outside at {(stamp - run.t0_ns) / NS:.1f} s: {why}; {cause}')
     lines += ['', f'Stalls of the state stream over {limits.stall_ms:g} ms outside the fault '

@@ -52,6 +52,8 @@ PHYSICAL_PARAMS = ('paper.yaml', 'wrist_belt.yaml', 'wrist_belt_1khz.yaml')
 PHYSICAL_STEPS = (('reset', 0.5), ('smc', 0.05), ('reset', 0.5))
 LOOP_STATUS = 'belt_control: loop'
 PHYSICAL_SETTLE = 0.02  # s after a reset: about 1.4 periods of the 69.5 Hz mode
+PHYSICAL_FLOOR_S = 2.0  # s of each floor probe before the physical run
+PHYSICAL_RESET_JUMP = 1e-3  # rad, the state jump that marks a reset in the physical bag
 DEFAULT_TIMELINE = '0:reset,2.5:smc,2.6:reset,5.1:reset,5.9:mpc,8.0:reset,8.8:smc,11:end'
 
 
@@ -189,10 +191,15 @@ class PhysicalRun:
                               os.path.join(out_dir, 'logs'))
         self.children = []
         self.client = None
+        self.floors = []
 
     def start(self):
         if os.path.exists(self.bag_path):
             os.remove(self.bag_path)
+        # The machine's floor at the loop's rate and policy, in the same minute (2 s each of
+        # the bare loop and, where installed, cyclictest), before anything else starts.
+        from belt_core import floor
+        self.floors = [f.as_dict() for f in floor.measure(1000.0, PHYSICAL_FLOOR_S)]
         ros_args = ['--ros-args']
         for path in self.files:
             ros_args += ['--params-file', path]
@@ -240,23 +247,31 @@ class PhysicalRun:
         return self.bag_path, client.events, loop, codes
 
 
-def physical_summary(data, events, loop):
-    """Lines about each transient of the physical run (from the bag) and the loop."""
+def physical_summary(data, events, loop, floors=()):
+    """Lines about each transient of the physical run (from the bag), the loop, and the
+    machine's floor measured just before (``belt_core.floor`` dicts).
+
+    The segments are cut where each reset shows in the recorded states (a jump the dynamics
+    cannot make, ``baglog.detect_resets``), on the state stamps: cutting at the wall time of
+    the reset call put the next reset's first sample at the end of the segment before."""
+    from belt_mcap import baglog
     st = data.state
-    t, alpha, effort = st['log'], st['alpha'], st['effort']
-    resets = [w for w, what in events if what == 'reset']
-    ends = resets[1:] + [math.inf]
+    t, alpha, effort = st['stamp'], st['alpha'], st['effort']
+    # wrist_belt: a 3 mrad reset from a settled belt; between samples 1 ms apart the 69.5 Hz
+    # mode moves the angle off its trapezoidal prediction by at most ~0.3 mrad.
+    starts = [i for _, i in baglog.detect_resets(data, jump_rad=PHYSICAL_RESET_JUMP,
+                                                 vel_jump=math.inf)]
+    ends = starts[1:] + [len(t)]
     lines = []
-    for k, (start, end) in enumerate(zip(resets, ends)):
+    for start, end in zip(starts, ends):
         # the controller in charge: the last swap before this reset, else the starting one
-        ctrl = ([what.split('->')[-1] for w, what in events if w <= start and '->' in what]
+        ctrl = ([what.split('->')[-1] for w, what in events if w <= t[start] and '->' in what]
                 or ['mpc'])[-1]
-        seg = (t >= start) & (t < end)
-        if not seg.any():
+        ts, a, u = t[start:end], alpha[start:end], effort[start:end]
+        if ts.size == 0:
             continue
-        ts, a, u = t[seg], alpha[seg], effort[seg]
-        # The peak torsion in the segment's first 0.2 s: the reset's 3 mrad (the recorder's log
-        # time may lag the call a little; a loop that skips cycles may overshoot it).
+        # The peak torsion in the segment's first 0.2 s: the reset's 3 mrad (a loop that skips
+        # cycles may overshoot it).
         early = max(1, int(np.sum(ts < ts[0] + 0.2)))
         i0 = int(np.argmax(np.abs(a[:early])))
         after = ts >= ts[i0] + PHYSICAL_SETTLE - 1e-9  # the first sample 20 ms on (1 ns slack)
@@ -265,14 +280,24 @@ def physical_summary(data, events, loop):
                      f'{settled:.3f} '
                      f'mrad {PHYSICAL_SETTLE * 1e3:.0f} ms later, {abs(a[-1]) * 1e3:.3f} mrad '
                      f'at the end ({ts[-1] - ts[i0]:.2f} s); peak torque '
-                     f'{np.max(np.abs(u)):.2f} N*m; {int(seg.sum())} states recorded')
+                     f'{np.max(np.abs(u)):.2f} N*m; {ts.size} states recorded')
     if loop:
+        try:
+            cycles, over, skipped = (int(loop[k]) for k in ('cycles_total', 'overruns_total',
+                                                            'skipped_ticks_total'))
+            missed = f'{100.0 * (over + skipped) / max(1, cycles + skipped):.2f} % missed'
+        except (KeyError, ValueError):
+            missed = 'missed share unknown'
         lines.append(
             f"belt_control loop: {loop.get('cycles_total')} cycles, "
             f"{loop.get('overruns_total')} overruns, {loop.get('skipped_ticks_total')} "
-            f"skipped ticks, start lateness p99 {float(loop.get('late_p99_ms', 'nan')):.3f} ms "
-            f"(last window), worst {float(loop.get('late_worst_ms', 'nan')):.2f} ms; "
-            f"{loop.get('scheduling')}")
+            f'skipped ticks ({missed}), start lateness p99 '
+            f"{float(loop.get('late_p99_ms', 'nan')):.3f} ms (last window), worst "
+            f"{float(loop.get('late_worst_ms', 'nan')):.2f} ms; {loop.get('scheduling')}")
+    if floors:
+        lines.append("the machine's floor just before (1 kHz, same policy): " + '; '.join(
+            f"{f['probe']} {f['policy']}: {100.0 * f['share']:.2f} % of {f['deadlines']} "
+            'deadlines missed' for f in floors))
     return lines
 
 
@@ -281,12 +306,13 @@ def report_physical(phys, report_path, out_dir):
     from belt_mcap import baglog
     print('== ROS 2: the physical belt (wrist_belt) under belt_control at 1 kHz ==', flush=True)
     bag_path, events, loop, codes = phys.finish()
+    floors = phys.floors
     try:
         data = baglog.load_bag(bag_path)
     except baglog.BagLogError as exc:
         print(f'belt_demo: error: {exc}', file=sys.stderr)
         return 1
-    lines = physical_summary(data, events, loop)
+    lines = physical_summary(data, events, loop, floors)
     print('\n'.join(lines))
     with open(report_path, 'a', encoding='utf-8') as f:  # a section of the demo's report
         f.write('\n## The physical belt under belt_control at 1 kHz (belt_demo)\n\n'
@@ -295,7 +321,7 @@ def report_physical(phys, report_path, out_dir):
                 + ''.join(f'- {line}\n' for line in lines))
     with open(os.path.join(out_dir, 'physical_summary.json'), 'w') as f:
         json.dump({'bag': bag_path, 'events': events, 'exit_codes': codes, 'summary': lines,
-                   'loop': loop, 'counts': data.topic_counts}, f, indent=2)
+                   'loop': loop, 'floor': floors, 'counts': data.topic_counts}, f, indent=2)
     print(f'bag:    {bag_path}\nreport: {report_path} (section "The physical belt")')
     return 1 if any(v != 0 for v in codes.values()) else 0
 

@@ -500,9 +500,13 @@ def case_osqp_failures(env, phase_s=1.5):
          'maximum iterations'),
         ('time limit (time_limit=1e-7 s)', {'time_limit': 1e-7}, ('fallback_safe',),
          'time limit'),
+        # Which step of the chain a cut-short ADMM solve reaches depends on the state (OSQP
+        # may meet 10x its tolerances in 60 iterations, or not), so any of the three may be
+        # seen; what must hold is that OSQP's own report says so: every such status names
+        # OSQP (below), a failed solve 'after 60 iterations'.
         ('tight limit (OSQP, max_iter=60): inaccurate / shifted plan',
          {'max_iter': 60, 'solver': 'osqp'},
-         ('solved_inaccurate', 'fallback_shifted', 'fallback_safe'), ''),
+         ('solved_inaccurate', 'fallback_shifted', 'fallback_safe'), 'OSQP'),
     ]
     results = []
     restore = {'max_iter': 4000, 'time_limit': 0.0, 'solver': MpcParams().solver}
@@ -523,8 +527,14 @@ def case_osqp_failures(env, phase_s=1.5):
         first_fb = _first(p.status['mpc'], lambda s: s[4] > t_set and s[1] in want)
         r.detect_s = first_fb[4] - t_set if first_fb else math.nan
         r.check(f'status {"/".join(want)} reported', first_fb is not None)
+        chain = [x for x in p.status['mpc'] if x[4] > t_set and x[1] in want]
         if reason and first_fb is not None:
-            r.check(f'status message names the {reason}', reason in first_fb[3])
+            r.check(f'every {"/".join(want)} status message names the {reason}',
+                    all(reason in x[3] for x in chain))
+        if change.get('solver') == 'osqp':  # OSQP reports the iterations it ran
+            cut = f'after {change["max_iter"]} iterations'
+            r.check(f'every failed solve reported {cut}',
+                    all(cut in x[3] for x in chain if x[1] != 'solved_inaccurate'))
         cmds = [c for c in p.commands['mpc'] if c[2] > t_set]
         r.check('commands finite and within u_max',
                 cmds and all(math.isfinite(c[1]) and abs(c[1]) <= U_MAX + 1e-9 for c in cmds))
@@ -1191,11 +1201,16 @@ def case_future_command(env, offset_s=1.0, hold_s=1.6):
     n1 = int(_next_diag(p, 'belt_plant')[2].get('rejected_future_command_total', 0))
     smc.signal(signal.SIGCONT)
     t1 = time.time()
-    p.spin_until(lambda: _controlled_after(p, 'smc', t1), 10.0, 'control after SIGCONT')
+    try:
+        p.spin_until(lambda: _controlled_after(p, 'smc', t1), 10.0, 'control after SIGCONT')
+    except TimeoutError:
+        pass
+    resumed = _controlled_after(p, 'smc', t1)
     r.check('never applied', not applied)
     r.check('counted as rejected_future_command', n1 - n0 == 1)
     r.check('logged', bool(_lines(env.procs.procs[0], 'future_command')))
-    r.check('control resumed', True)
+    r.check('control resumed: a command the SMC sent after SIGCONT applied within 10 s',
+            resumed is not None and resumed[3] != 3.21)
     r.happened = (f'applied in {len(applied)} ticks over {hold_s:g} s (its stamp came due after '
                   f'{offset_s:g} s); rejected_future_command +{n1 - n0}')
     r.lost = 'n/a (input fault)'

@@ -24,6 +24,7 @@ import os
 import time
 
 from belt_core import topics
+from belt_core.status import expand
 
 PLANT_LOOP = 'belt_plant: loop'  # the plant's /diagnostics status (belt_plant, belt_control)
 
@@ -143,11 +144,12 @@ class Probe:
 
     def _on_status(self, c, m):
         try:
-            d = json.loads(m.data)
+            steps = expand(json.loads(m.data))  # one row per control step (belt_core.status)
         except ValueError:
-            d = {'status': 'unparsable', 'message': m.data[:200]}
-        self.status[c].append((d.get('stamp_ns'), d.get('status'), d.get('u'),
-                               d.get('message', ''), time.time()))
+            steps = [{'status': 'unparsable', 'message': m.data[:200]}]
+        now = time.time()
+        self.status[c].extend((d.get('stamp_ns'), d.get('status'), d.get('u'),
+                               d.get('message', ''), now) for d in steps)
 
     def _on_diag(self, m):
         now = time.time()

@@ -25,8 +25,14 @@ per process and steal; drift tests of misses, latency p99 and missing ticks (slo
 against last third); RSS slopes after the warm-up; every trip outside a fault window with its
 cause, and every stall of the state stream over ``--stall-ms`` with the process it came from.
 
+Beside the graph runs the machine's floor probe (``belt_core.floor --watch-over 50``: a bare loop
+at 1 kHz and the loops' SCHED_FIFO priority): every watchdog trip outside a fault window is
+attributed to a wake-up of that probe later than the command timeout in the same second (the
+machine stalled everything) or to nothing.
+
 Exit status 0 (pass) when every process lived and exited cleanly, the bag is complete, nothing
-drifts, no watchdog trip lies outside a fault window, every fault tripped it, every stall over
+drifts, every watchdog trip outside a fault window has a stall of the floor probe in the same
+second, every fault tripped it, every stall over
 ``--stall-ms`` is the machine's (the soak process stalled with it), and every process's RSS
 slope after the warm-up is under ``--max-rss-slope`` kB/min; 1 otherwise; 2 on bad arguments.
 """
@@ -44,6 +50,8 @@ import threading
 import time
 
 from belt_bringup import faults
+from belt_core import floor
+from belt_core import realtime
 from belt_bringup.launcher import ros_environ
 from belt_bringup.launcher import Supervisor
 from belt_bringup.probe import Probe
@@ -54,6 +62,7 @@ CLK_TCK = os.sysconf('SC_CLK_TCK')
 SOAK_STALL_S = 0.05  # a stall of the soak process over this is recorded
 BEHIND = re.compile(r'\[(\d+\.\d+)\] \[[^\]]*\]: plant fell (\d+) ticks behind')
 ARRANGEMENTS = ('nodes', 'control')
+COMMAND_TIMEOUT_S = 0.05  # s, the plant's default command_timeout (the floor's stall bound)
 
 
 def proc_sample(pid):
@@ -127,6 +136,9 @@ def build_parser():
     ap.add_argument('--rss-warmup', type=float, default=None,
                     help='s before RSS slopes are judged (default: a quarter of the run, at '
                          'most 300)')
+    ap.add_argument('--floor-priority', type=int, default=realtime.DEFAULT_PRIORITY,
+                    help='SCHED_FIFO priority of the floor probe beside the graph (the '
+                         "loops' own default; 0: SCHED_OTHER)")
     ap.add_argument('--json', default=None,
                     help='write the per-window figures, drift tests, trips and stalls here')
     return ap
@@ -191,6 +203,11 @@ def soak(args, files):
             ctrls = {c: plant for c in ('mpc', 'smc')}
             watched = {'belt_control': plant}
         probe.wait_commands(['mpc', 'smc'], timeout=60.0)
+        # The machine's floor beside the graph: a bare loop at the plant's rate and the loops'
+        # priority, telling every wake-up later than the watchdog's timeout (belt_core.floor).
+        floor_proc = procs.start([sys.executable, '-m', 'belt_core.floor', '--rate', '1000',
+                                  '--priority', str(args.floor_priority), '--watch-over',
+                                  f'{COMMAND_TIMEOUT_S * 1e3:g}'], name='floor')
         rec = procs.start(['belt_record', '--ros-args', '-p', f'output:={bag}', '-p',
                            f'split_duration:={float(args.split_duration)}'])
         watched['belt_record'] = rec
@@ -240,6 +257,8 @@ def soak(args, files):
         watch.stop()
         plant_log = plant.output()[1]
         alive = {n: p.alive() for n, p in watched.items()}
+        floor_proc.stop(grace=5.0)
+        floor_stalls = floor.parse_watch(floor_proc.output()[0])
         rc = {'belt_record': rec.stop(grace=30.0)}
     finally:
         procs.stop_all()
@@ -247,8 +266,11 @@ def soak(args, files):
     rc.update({n: p.returncode for n, p in watched.items() if n != 'belt_record'})
     behind = [(int(float(m.group(1)) * 1e9), int(m.group(2)))
               for m in BEHIND.finditer(plant_log)]
-    return read_run(args, bag, t0_ns, t1_ns, fault_windows, events, samples, steal,
-                    watch.stalls, behind), alive, rc
+    run, collector = read_run(args, bag, t0_ns, t1_ns, fault_windows, events, samples, steal,
+                              watch.stalls, behind)
+    run.floor_stalls = [(t, d) for t, d in floor_stalls if t0_ns <= t <= t1_ns]
+    run.command_timeout_s = COMMAND_TIMEOUT_S
+    return (run, collector), alive, rc
 
 
 def read_run(args, bag, t0_ns, t1_ns, fault_windows, events, samples, steal, soak_stalls,

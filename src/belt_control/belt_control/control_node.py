@@ -32,12 +32,11 @@ Lockstep (``belt_plant`` ``lockstep: true``): no pacing; cycles run back to back
 ``belt_core.simulate`` bit for bit.
 """
 
-import math
-import os
 import sys
 import threading
 import time
 
+from belt_core import realtime
 from belt_core import topics
 from belt_core.control_loop import ControlLoop
 from belt_core.control_loop import CycleStats
@@ -96,6 +95,9 @@ def _hosted(cls):
         def _configured_where(self, cfg):
             return f' inside {CONTROL_NODE}'
 
+        def executor_priority(self):
+            return 0  # belt_control's loop thread has its own realtime_priority
+
         def on_activate(self, state):
             LifecycleNode.on_activate(self, state)
             self._active = True
@@ -119,8 +121,14 @@ def control_specs():
         ParamSpec('keep_hot', True, 'The inactive controller computes every step (swap takes '
                   'its latest command); false: reset to the applied torque at the swap.',
                   read_only=True),
-        ParamSpec('realtime_priority', 0, 'SCHED_FIFO priority of the loop thread (0: normal '
-                  'scheduling).', 0, 99, read_only=True),
+        ParamSpec('realtime_priority', realtime.DEFAULT_PRIORITY, 'SCHED_FIFO priority of '
+                  'the loop thread, 1..99 (0: normal scheduling). Where the process may not '
+                  '(no CAP_SYS_NICE, RLIMIT_RTPRIO too low) it warns once and runs with normal '
+                  'scheduling.', 0, 99, read_only=True),
+        ParamSpec('lock_memory', True, 'mlockall the process (no page faults in the loop); '
+                  'refused: a warning.', read_only=True),
+        ParamSpec('cpu_affinity', -1, 'CPU number to pin the loop thread to (-1: any CPU).',
+                  -1, 1023, read_only=True),
         ParamSpec('spin_margin', 0.0002, 'Busy wait before each deadline after the sleep, s.',
                   0.0, 0.002, read_only=True),
         ParamSpec('switch_interval', 0.0005, 'Python GIL switch interval (sys.'
@@ -169,6 +177,7 @@ class ControlNode(GuardedNode, Node):
         self.resets = 0
         self._reset_requested = False
         self.rt_policy = 'SCHED_OTHER'
+        self.memory_locked = False
         self.origin_ns = 0 if cfg.publish_clock else self.get_clock().now().nanoseconds
         self.state_pub, self.clock_pub, self.diag_pub = create_plant_publishers(self, cfg)
         self.reset_srv = plant_host.create_service(Trigger, topics.RESET_SERVICE,
@@ -199,7 +208,7 @@ class ControlNode(GuardedNode, Node):
 
     def _rebuild(self):
         for host in self.hosts.values():
-            host._apply_pending()  # builds here, in the executor thread, not in the loop
+            host.apply_pending()  # builds here, in the executor thread, not in the loop
             host.refresh_subscribers(force=True)  # the loop thread only reads the flags
         self.state_wanted = self.state_pub.get_subscription_count() > 0
 
@@ -216,15 +225,16 @@ class ControlNode(GuardedNode, Node):
     # -- the loop thread ------------------------------------------------------------------
 
     def _set_realtime(self):
-        prio = self.opts['realtime_priority']
-        if prio <= 0:
-            return
-        try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
-            self.rt_policy = f'SCHED_FIFO {prio}'
-        except (OSError, AttributeError) as exc:
-            self.get_logger().warn(f'realtime_priority={prio}: not allowed here ({exc}); '
-                                   'running with normal scheduling')
+        cpu = self.opts['cpu_affinity']
+        rt = realtime.apply(self.opts['realtime_priority'], memory=self.opts['lock_memory'],
+                            cpus=(cpu,) if cpu >= 0 else ())
+        self.rt_policy = rt.policy
+        self.memory_locked = rt.memory_locked
+        for why in rt.warnings:  # once, at start: the loop runs on without it
+            self.get_logger().warn(f'loop thread: {why}; running without it')
+        self.get_logger().info(f'loop thread: {rt.policy}, memory '
+                               f'{"locked" if rt.memory_locked else "not locked"}'
+                               + (f', CPU {cpu}' if rt.cpus else ''))
 
     def _run(self):
         try:
@@ -317,14 +327,9 @@ class ControlNode(GuardedNode, Node):
             now_ns = self.get_clock().now().nanoseconds
             for kind, res in c.results.items():
                 host = self.hosts[kind]
-                if not host._active:
-                    continue
-                u = res.u if math.isfinite(res.u) else SAFE_TORQUE
-                host._publish_command(stamp, u)
-                host.counts.add(res.status)
-                host.solve_times.add(res.solve_time)
-                host._publish_status(stamp, u, res.status, res, res.message, now_ns)
-                self.received[kind] += 1
+                if host.active:  # the controller node's own post-step path
+                    host.finish_step(stamp, res, res.status, res.message, now_ns)
+                    self.received[kind] += 1
         t4 = pc()
         sec.add('changes', t1 - t0)
         sec.add('publish_state', t3 - t2)
@@ -345,7 +350,7 @@ class ControlNode(GuardedNode, Node):
     def _publish_diagnostics(self):
         cfg = self.pcfg
         loop = self.loop
-        stamp = self.get_clock().now().to_msg()
+        stamp_ns = self.get_clock().now().nanoseconds
         statuses = []
         level, message = diagnostics.OK, f'running, applying {loop.source}'
         if loop.watchdog_tripped and loop.active != SOURCE_NONE:
@@ -376,21 +381,14 @@ class ControlNode(GuardedNode, Node):
         for host in self.hosts.values():
             statuses.append(self._controller_status(host))
         statuses.append(self._loop_status())
-        self.diag_pub.publish(diagnostics.array(stamp, statuses))
+        diagnostics.publish(self.diag_pub, stamp_ns, statuses)
 
     def _controller_status(self, host):
-        p50, p99, pmax = host.solve_times.take()
-        window = host.counts.take()
-        values = {'lifecycle_state': 'active' if host._active else 'inactive',
-                  'solve_time_p50_ms': p50 * 1e3, 'solve_time_p99_ms': p99 * 1e3,
-                  'solve_time_max_ms': pmax * 1e3, 'rebuilds_total': host.rebuilds,
-                  'preset': host.cfg.preset, 'hosted_by': CONTROL_NODE,
-                  'delay_compensation_s': host.cfg.delay_compensation,
-                  'rate_nominal_hz': host.cfg.rate_hz}
-        values.update({f'status_{k}': v for k, v in window.items()})
-        values.update({f'status_total_{k}': v for k, v in host.counts.total.items()})
+        values = {'lifecycle_state': 'active' if host.active else 'inactive'}
+        values.update(host.step_values()[0])  # the controller node's own builder
+        values.update({'hosted_by': CONTROL_NODE, 'rate_nominal_hz': host.cfg.rate_hz})
         level = diagnostics.ERROR if host.bridge.problem else diagnostics.OK
-        message = host.bridge.problem or ('active' if host._active else 'inactive')
+        message = host.bridge.problem or ('active' if host.active else 'inactive')
         return diagnostics.status(f'{host.node_name}: control loop', level, message, values,
                                   hardware_id=topics.JOINT_NAME)
 
@@ -402,6 +400,7 @@ class ControlNode(GuardedNode, Node):
             'overrun_worst_ms': s.overrun_worst * 1e3, 'overrun_last_ms': s.overrun_last * 1e3,
             'overrun_last_tick': s.overrun_last_tick, 'skipped_ticks_total': s.skipped_total,
             'overruns': w['overruns'], 'cycles': w['cycles'],
+            'memory_locked': self.memory_locked,
             'late_p50_ms': w['late'][0] * 1e3, 'late_p99_ms': w['late'][1] * 1e3,
             'late_max_ms': w['late'][2] * 1e3, 'late_worst_ms': s.late_worst * 1e3,
             'work_p50_ms': w['work'][0] * 1e3, 'work_p99_ms': w['work'][1] * 1e3,

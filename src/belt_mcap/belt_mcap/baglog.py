@@ -42,6 +42,7 @@ from typing import Optional
 import numpy as np
 
 from belt_core import topics
+from belt_core.status import expand
 
 STATE_TOPIC = '/' + topics.JOINT_STATE
 CMD_TOPICS = {'/' + topics.torque_cmd(c): c for c in topics.CONTROLLERS}
@@ -205,8 +206,8 @@ def load_bag(path, allow_truncated=False):
                         doc = json.loads(msg.data)
                     except ValueError:
                         continue
-                    if isinstance(doc, dict):
-                        status[STATUS_TOPICS[m.topic]].append((log, doc))
+                    # One row per control step, whatever the status rate (belt_core.status).
+                    status[STATUS_TOPICS[m.topic]].extend((log, d) for d in expand(doc))
                 elif m.topic == DIAG_TOPIC:
                     t = _stamp(msg.header)
                     for st in msg.status:
@@ -267,9 +268,12 @@ def _status_arrays(rows):
 
 # --------------------------------------------------------------------------- events
 
-def detect_resets(data):
+def detect_resets(data, jump_rad=RESET_JUMP, vel_jump=RESET_VEL_JUMP):
     """[(stamp s, index)] of the state samples that start a reset (a jump the dynamics
-    cannot make); the plant republishes at reset, so the stamp may equal the one before."""
+    cannot make: an angle ``jump_rad`` off the trapezoidal prediction, or a velocity step of
+    ``vel_jump`` rad/s); the plant republishes at reset, so the stamp may equal the one
+    before. The defaults suit the paper set's 1 rad transients; a plant with mrad torsion
+    (wrist_belt) needs smaller thresholds."""
     s = data.state
     t, a, v = s['stamp'], s['alpha'], s['alpha_dot']
     if t.size < 2:
@@ -280,7 +284,7 @@ def detect_resets(data):
     jump = np.abs(np.diff(a) - pred)
     vjump = np.abs(np.diff(v))
     short = dt <= 3.0 * med + 1e-12  # after a long gap a big change is not a reset
-    hit = short & ((jump > RESET_JUMP) | (vjump > RESET_VEL_JUMP))
+    hit = short & ((jump > jump_rad) | (vjump > vel_jump))
     out = []
     for k in np.flatnonzero(hit):
         tk = float(t[k + 1])

@@ -76,6 +76,7 @@ from belt_ros.params import ParamSpec
 from belt_ros.params import spec_from_field
 from belt_ros.runtime import DEFAULT_EXECUTOR
 from belt_ros.runtime import EXECUTORS
+from belt_ros.runtime import realtime_spec
 from belt_ros.runtime import run_nodes
 from belt_ros.usage import node_usage
 from builtin_interfaces.msg import Time
@@ -171,6 +172,7 @@ def plant_specs():
         ParamSpec('executor', DEFAULT_EXECUTOR, 'rclpy executor of main(): events '
                   '(rclpy.experimental.EventsExecutor) or single_threaded.', read_only=True,
                   choices=EXECUTORS),
+        realtime_spec('the plant tick'),
     ]
 
 
@@ -228,6 +230,10 @@ def create_plant_publishers(node, cfg):
 
 class PlantNode(GuardedNode, Node):
     """The plant simulator node."""
+
+    def executor_priority(self):
+        """SCHED_FIFO priority wanted for the executor thread (belt_ros.runtime)."""
+        return self.get_parameter('realtime_priority').value
 
     def __init__(self, **kwargs):
         super().__init__(topics.PLANT_NODE, **kwargs)
@@ -550,7 +556,7 @@ class PlantNode(GuardedNode, Node):
         values.update(gcpause.PAUSES.report())  # the collector's pauses in this process
         st = diagnostics.status(f'{topics.PLANT_NODE}: loop', level, message, values,
                                 hardware_id=topics.JOINT_NAME)
-        self.diag_pub.publish(diagnostics.array(self.get_clock().now().to_msg(), [st]))
+        diagnostics.publish(self.diag_pub, self.get_clock().now().nanoseconds, [st])
 
 
 def usage():

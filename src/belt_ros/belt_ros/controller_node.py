@@ -50,6 +50,7 @@ import struct
 import time
 
 from belt_core import controllers
+from belt_core import status as status_doc
 from belt_core import topics
 from belt_core.control_loop import Sections
 from belt_core.controller import invalid_state_result
@@ -81,6 +82,7 @@ from belt_ros.params import spec_from_field
 from belt_ros.runtime import autostart
 from belt_ros.runtime import DEFAULT_EXECUTOR
 from belt_ros.runtime import EXECUTORS
+from belt_ros.runtime import realtime_spec
 from belt_ros.runtime import run_nodes
 from geometry_msgs.msg import WrenchStamped
 import numpy as np
@@ -104,6 +106,9 @@ TICK_SECTIONS = ('decode', 'compute', 'publish_command', 'publish_status')
 # most this long after it matched.
 SUBSCRIBERS_REFRESH = 0.1
 DELAY_LIMIT = 0.1  # s, the largest delay_compensation (100 plant ticks)
+# Hz, default of status_rate_hz: a 1 kHz controller publishes a status every 20 steps (each
+# document carries the 20 steps), a 100 Hz one every 2.
+DEFAULT_STATUS_RATE = 50.0
 
 
 def _cdr_stamp_ns(data):
@@ -132,6 +137,7 @@ class ControllerConfig:
     diagnostics_period: float  # s
     phase_locked: bool = True
     delay_compensation: float = 0.0  # s, input delay predicted over (0: off)
+    status_steps: int = 1  # control steps per JSON status (belt_core.status)
 
     @property
     def ts(self):
@@ -212,6 +218,7 @@ class ControllerNode(GuardedNode, LifecycleNode):
         self._cmd_cdr = wrench_torque_z_patcher(topics.JOINT_NAME)
         self.counts = diagnostics.StatusCounts()
         self.solve_times = diagnostics.SampleWindow()
+        self.status_window = status_doc.StatusWindow()
         self.sections = Sections(TICK_SECTIONS)
         self.safe_commands = 0
         self.rebuilds = 0
@@ -327,6 +334,11 @@ class ControllerNode(GuardedNode, LifecycleNode):
                       'there).', 0.0, DELAY_LIMIT),
             ParamSpec('diagnostics_period', 1.0, 'Period of /diagnostics, s.', 0.05, 60.0,
                       read_only=True),
+            ParamSpec('status_rate_hz', DEFAULT_STATUS_RATE, 'Rate of the JSON status topic, '
+                      'Hz: one document per round(rate_hz / status_rate_hz) control steps, '
+                      'carrying every step of its window (belt_core.status); at or above '
+                      'rate_hz: one per step.', 0.1, 10000.0, read_only=True),
+            realtime_spec('the control step'),
             ParamSpec('preset', cls.default_preset, 'Tuning preset; setting it rewrites every '
                       'tuning parameter to the preset values.',
                       choices=tuple(controllers.presets(cls.kind))),
@@ -358,6 +370,8 @@ class ControllerNode(GuardedNode, LifecycleNode):
         check_positive('state_timeout', values['state_timeout'])
         ref = Reference(alpha=check_finite('reference_alpha', values['reference_alpha']))
         delay = check_delay('delay_compensation', values['delay_compensation'], DELAY_LIMIT)
+        steps = status_doc.steps_per_status(rate, check_positive('status_rate_hz',
+                                                                 values['status_rate_hz']))
         base = controllers.make_params(self.kind, values['preset'], plant)
         kwargs = field_values(values, type(base), self._tuning_specs)
         kwargs['ts'] = 1.0 / rate
@@ -366,7 +380,7 @@ class ControllerNode(GuardedNode, LifecycleNode):
                                 state_timeout=float(values['state_timeout']),
                                 lockstep=bool(values['lockstep']), reference=ref,
                                 phase_locked=bool(values['phase_locked']),
-                                delay_compensation=delay,
+                                delay_compensation=delay, status_steps=steps,
                                 preset=values['preset'], params=params,
                                 diagnostics_period=float(values['diagnostics_period']))
 
@@ -398,6 +412,7 @@ class ControllerNode(GuardedNode, LifecycleNode):
         self.cfg = cfg
         self.period_ns = int(round(cfg.ts * 1e9))
         self.stats = diagnostics.LoopStats(cfg.ts)
+        self.status_window = status_doc.StatusWindow(cfg.status_steps)
         self.cmd_pub = self.create_lifecycle_publisher(
             WrenchStamped, topics.torque_cmd(self.kind), qos.copy_of(qos.COMMAND_QOS),
             qos_overriding_options=qos.publisher_options())
@@ -452,6 +467,7 @@ class ControllerNode(GuardedNode, LifecycleNode):
         stamp = self.state.stamp_ns if self.state is not None else \
             self.get_clock().now().nanoseconds
         self.refresh_subscribers(force=True)
+        self.flush_status()
         self._publish_command(stamp, SAFE_TORQUE)
         self.get_logger().info(f'{self.kind} inactive: sent safe torque {SAFE_TORQUE:g} N*m')
         return super().on_deactivate(state)
@@ -468,6 +484,7 @@ class ControllerNode(GuardedNode, LifecycleNode):
             self._take_raw_state()
             stamp = self.state.stamp_ns if self.state is not None else \
                 self.get_clock().now().nanoseconds
+            self.flush_status()
             self._publish_command(stamp, SAFE_TORQUE)
             self.get_logger().info(f'{self.kind} shutting down from active: sent safe torque '
                                    f'{SAFE_TORQUE:g} N*m')
@@ -567,7 +584,18 @@ class ControllerNode(GuardedNode, LifecycleNode):
             self._take_raw_state()
         self._tick()
 
-    def _apply_pending(self):
+    def executor_priority(self):
+        """SCHED_FIFO priority wanted for the executor thread (belt_ros.runtime)."""
+        return self.get_parameter('realtime_priority').value
+
+    @property
+    def active(self):
+        """Whether the node is in the lifecycle state 'active' (it publishes commands)."""
+        return self._active
+
+    def apply_pending(self):
+        """Build the controller of an accepted parameter set, if any (in the caller's thread;
+        the running one stays when the build fails)."""
         cfg = self.bridge.take()
         if cfg is None:
             return
@@ -581,6 +609,9 @@ class ControllerNode(GuardedNode, LifecycleNode):
             return
         self.bridge.problem = ''
         self.controller = ctrl
+        if cfg.status_steps != self.status_window.steps:
+            self.flush_status()
+            self.status_window = status_doc.StatusWindow(cfg.status_steps)
         self.cfg = cfg
         self.rebuilds += 1
         self.get_logger().info(f'{self.kind} rebuilt: preset={cfg.preset} '
@@ -588,7 +619,7 @@ class ControllerNode(GuardedNode, LifecycleNode):
 
     def _tick(self):
         start = self.stats.tick_start()
-        self._apply_pending()
+        self.apply_pending()
         self.refresh_subscribers()
         st = self.state
         now_ns = self.get_clock().now().nanoseconds
@@ -610,6 +641,18 @@ class ControllerNode(GuardedNode, LifecycleNode):
                 self.sections.add('compute', time.thread_time_ns() - c0)
             status = res.status
             why = res.message
+        self.finish_step(stamp, res, status, why, now_ns)
+        self.sections.cycle()
+        self.stats.tick_end(start)
+
+    def finish_step(self, stamp_ns, res, status, why, now_ns):
+        """Everything that follows a control step, for every arrangement (this node's own
+        tick and ``belt_control``'s loop): the torque (a missing or non-finite one becomes the
+        safe torque, counted), the throttled warning of a step that did not come from the
+        primary law, the command, the status counts and solve times, and the step's row of the
+        status window (a JSON document when the window is full). ``res`` is the
+        ``ControlResult`` (None: no state to compute from; ``status`` and ``why`` say why).
+        Returns the torque commanded, N*m."""
         u = res.u if res is not None and math.isfinite(res.u) else SAFE_TORQUE
         if res is None or u != res.u or not res.ok:
             if res is None or u == SAFE_TORQUE:
@@ -618,19 +661,18 @@ class ControllerNode(GuardedNode, LifecycleNode):
                 self.get_logger().warn(f'{self.kind}: {status}: {why}',
                                        throttle_duration_sec=1.0)
         p0 = time.thread_time_ns()
-        self._publish_command(stamp, u)
+        self._publish_command(stamp_ns, u)
         p1 = time.thread_time_ns()
-        self._last_stamp = stamp
+        self._last_stamp = stamp_ns
         self._last_cmd = u
         self.counts.add(status)
         if res is not None:
             self.solve_times.add(res.solve_time)
-        self._publish_status(stamp, u, status, res, why, now_ns)
+        self._record_status(stamp_ns, u, status, res, why, now_ns)
         sec = self.sections
         sec.add('publish_command', p1 - p0)
         sec.add('publish_status', time.thread_time_ns() - p1)
-        sec.cycle()
-        self.stats.tick_end(start)
+        return u
 
     def refresh_subscribers(self, force=False):
         """Whether the command and status topics have subscribers (every 0.1 s at most)."""
@@ -648,32 +690,56 @@ class ControllerNode(GuardedNode, LifecycleNode):
         self.cmd_pub.publish(self._cmd_cdr.bytes_for(
             stamp_ns // 1_000_000_000, stamp_ns % 1_000_000_000, float(u)))
 
-    def _publish_status(self, stamp_ns, u, status, res, why, now_ns):
+    def _record_status(self, stamp_ns, u, status, res, why, now_ns):
+        """The step's row of the status window (belt_core.status); publish when it is full."""
         if self.status_pub is None or not self.status_wanted:
             return
-        doc = {
-            'stamp_ns': stamp_ns,
-            'status': status,
-            'source': res.source if res is not None else 'safe_torque',
-            'u': u,
-            'du': res.du if res is not None else None,
-            'solve_time_s': res.solve_time if res is not None else 0.0,
-            'iterations': res.iterations if res is not None else 0,
-            'cost': res.cost if res is not None and math.isfinite(res.cost) else None,
-            'slack': res.slack if res is not None else 0.0,
-            'state_age_s': (now_ns - stamp_ns) * 1e-9,
-            'message': why,
+        if res is None:
+            row = (stamp_ns, status, 'safe_torque', u, None, 0.0, 0, None, 0.0)
+        else:
+            row = (stamp_ns, status, res.source, u, res.du, res.solve_time, res.iterations,
+                   res.cost if math.isfinite(res.cost) else None, res.slack)
+        if self.status_window.add(*row, (now_ns - stamp_ns) * 1e-9, why):
+            self.flush_status()
+
+    def flush_status(self):
+        """Publish the status document of the steps not yet published (if any)."""
+        doc = self.status_window.doc()
+        if doc is not None and self.status_pub is not None:
+            self.status_pub.publish(String(data=json.dumps(doc)))
+
+    def step_values(self):
+        """The /diagnostics values of this controller's steps over the window since the last
+        call (solve times, statuses) and in total (fallbacks, safe commands, rebuilds, status
+        documents): one builder for the node's own diagnostics and belt_control's.
+        Returns (values, the window's status counts)."""
+        p50, p99, pmax = self.solve_times.take()
+        window = self.counts.take()
+        total = dict(self.counts.total)
+        values = {
+            'solve_time_p50_ms': p50 * 1e3,
+            'solve_time_p99_ms': p99 * 1e3,
+            'solve_time_max_ms': pmax * 1e3,
+            'fallbacks_total': sum(total.get(s, 0) for s in (STATUS_FALLBACK_SHIFTED,
+                                                             STATUS_FALLBACK_SAFE)),
+            'safe_commands_total': self.safe_commands,
+            'rebuilds_total': self.rebuilds,
+            'status_documents_total': self.status_window.documents,
+            'status_steps': self.status_window.steps,
         }
-        self.status_pub.publish(String(data=json.dumps(doc)))
+        values.update({f'status_{k}': v for k, v in window.items()})
+        values.update({f'status_total_{k}': v for k, v in total.items()})
+        if getattr(self, 'cfg', None) is not None:
+            values['preset'] = self.cfg.preset
+            values['delay_compensation_s'] = self.cfg.delay_compensation
+            values['damping'] = f'{self.cfg.plant.damping} (d={self.cfg.plant.d:+.0f})'
+        return values, window
 
     def _publish_diagnostics(self):
         loop = self.stats.report()
         label = self._state_machine.current_state[1] if hasattr(self, '_state_machine') \
             else 'unknown'
-        p50, p99, pmax = self.solve_times.take()
-        window = self.counts.take()
-        total = dict(self.counts.total)
-        fallbacks = sum(total.get(s, 0) for s in (STATUS_FALLBACK_SHIFTED, STATUS_FALLBACK_SAFE))
+        steps, window = self.step_values()
         level = diagnostics.OK
         message = label
         rejected = self.guard.take_window()
@@ -697,28 +763,15 @@ class ControllerNode(GuardedNode, LifecycleNode):
             level, message = diagnostics.WARN, f'{label}: rejected input ' + ', '.join(
                 f'{k} x{v}' for k, v in sorted(rejected.items()))
         values = dict(loop)
-        values.update({
-            'lifecycle_state': label,
-            'solve_time_p50_ms': p50 * 1e3,
-            'solve_time_p99_ms': p99 * 1e3,
-            'solve_time_max_ms': pmax * 1e3,
-            'fallbacks_total': fallbacks,
-            'safe_commands_total': self.safe_commands,
-            'rebuilds_total': self.rebuilds,
-            'state_publishers': publishers,
-        })
+        values['lifecycle_state'] = label
+        values.update(steps)
+        values['state_publishers'] = publishers
         values.update(self.guard.values())
         values.update(self.sections.report())
         values.update(gcpause.PAUSES.report())  # the collector's pauses in this process
-        values.update({f'status_{k}': v for k, v in window.items()})
-        values.update({f'status_total_{k}': v for k, v in total.items()})
-        if getattr(self, 'cfg', None) is not None:
-            values['preset'] = self.cfg.preset
-            values['delay_compensation_s'] = self.cfg.delay_compensation
-            values['damping'] = f'{self.cfg.plant.damping} (d={self.cfg.plant.d:+.0f})'
         st = diagnostics.status(f'{self.node_name}: control loop', level, message, values,
                                 hardware_id=topics.JOINT_NAME)
-        self.diag_pub.publish(diagnostics.array(self.get_clock().now().to_msg(), [st]))
+        diagnostics.publish(self.diag_pub, self.get_clock().now().nanoseconds, [st])
 
 
 def run(node_cls, args=None):

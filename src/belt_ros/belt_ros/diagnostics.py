@@ -7,12 +7,21 @@ window. A *deadline miss* is a tick that began more than 1.5 nominal periods aft
 before it (a late or skipped tick) or whose own work took longer than one period. Counters that
 matter over the whole run (misses, fallbacks, statuses) are also kept as totals.
 
-The builders are plain functions so nodes stay thin.
+The builders are plain functions so nodes stay thin. ``status()`` makes a light ``Status``
+record (no ROS message objects); ``cdr(stamp_ns, statuses)`` serializes the DiagnosticArray in
+pure Python and a node publishes those bytes (``publish``). rclpy's ``publish(msg)`` of the
+same array converts ~200 KeyValue objects to C in one call that holds the GIL for 0.75-0.96 ms
+on the 2-core machine (2026-12-20, 4 statuses of 40 values): every diagnostics period a loop
+thread in the same process (belt_control's) could not run for that long. The Python encoder
+releases the GIL between bytecodes like any Python code, and ``publish(bytes)`` takes 33-62 us.
+``array()`` still builds the ROS message (tests compare the two).
 """
 
 from collections import Counter
 import math
+import struct
 import time
+from typing import NamedTuple
 
 from diagnostic_msgs.msg import DiagnosticArray
 from diagnostic_msgs.msg import DiagnosticStatus
@@ -165,25 +174,95 @@ def _fmt(value):
     return str(value)
 
 
+class Status(NamedTuple):
+    """One diagnostic_msgs/DiagnosticStatus as plain values (``values``: [(key, text)])."""
+
+    level: int
+    name: str
+    message: str
+    hardware_id: str
+    values: list
+
+
 def status(name, level, message, values, hardware_id=''):
-    """A DiagnosticStatus with ``values`` (a dict) as KeyValue pairs."""
-    st = DiagnosticStatus()
-    st.level = bytes([level]) if isinstance(level, int) else level
-    st.name = name
-    st.message = message
-    st.hardware_id = hardware_id
-    st.values = [KeyValue(key=str(k), value=_fmt(v)) for k, v in values.items()]
-    return st
+    """A ``Status`` with ``values`` (a dict) as (key, text) pairs, formatted as on the wire."""
+    lvl = level[0] if isinstance(level, (bytes, bytearray)) else int(level)
+    return Status(lvl, str(name), str(message), str(hardware_id),
+                  [(str(k), _fmt(v)) for k, v in values.items()])
 
 
 def array(stamp, statuses):
-    """A DiagnosticArray stamped ``stamp`` (builtin_interfaces/Time)."""
+    """The ``diagnostic_msgs/DiagnosticArray`` message of ``statuses`` stamped ``stamp``
+    (builtin_interfaces/Time)."""
     msg = DiagnosticArray()
     msg.header.stamp = stamp
-    msg.status = list(statuses)
+    out = []
+    for s in statuses:
+        st = DiagnosticStatus()
+        st.level = bytes([s.level])
+        st.name, st.message, st.hardware_id = s.name, s.message, s.hardware_id
+        st.values = [KeyValue(key=k, value=v) for k, v in s.values]
+        out.append(st)
+    msg.status = out
     return msg
 
 
+_U32 = struct.Struct('<I')
+_HEAD = struct.Struct('<iI')
+_PAD = (b'', b'\x00\x00\x00', b'\x00\x00', b'\x00')  # to the next multiple of 4, by n % 4
+
+
+def cdr(stamp_ns, statuses, frame_id=''):
+    """The serialized DiagnosticArray of ``statuses`` (``Status``) stamped ``stamp_ns``, as
+    ``rclpy.serialization.serialize_message`` gives it up to the padding bytes (rclpy leaves
+    those uninitialised; the tests compare the deserialized messages).
+
+    Little-endian XCDR1, alignment counted from the byte after the 4-byte encapsulation
+    header. Every field but the level octet (which needs no alignment) is a 4-aligned uint32 or
+    a string (uint32 length with the NUL, the bytes, the NUL), so the only state is the offset
+    modulo 4.
+    """
+    head = _HEAD.pack(stamp_ns // 1_000_000_000, stamp_ns % 1_000_000_000)
+    parts = [b'\x00\x01\x00\x00', head]
+    add = parts.append
+    pack = _U32.pack
+    pad = _PAD
+    n = 0  # offset modulo 4 after the stamp (8 bytes)
+
+    def string(text, n):
+        b = text.encode('utf-8', 'replace')
+        add(pad[n])
+        add(pack(len(b) + 1))
+        add(b)
+        add(b'\x00')
+        return (len(b) + 1) & 3
+
+    n = string(frame_id, n)
+    add(pad[n])
+    add(pack(len(statuses)))
+    n = 0
+    for s in statuses:
+        add(bytes((s.level & 0xFF,)))  # an octet: no alignment
+        n = (n + 1) & 3
+        n = string(s.name, n)
+        n = string(s.message, n)
+        n = string(s.hardware_id, n)
+        add(pad[n])
+        add(pack(len(s.values)))
+        n = 0
+        for k, v in s.values:
+            n = string(k, n)
+            n = string(v, n)
+    return b''.join(parts)
+
+
+def publish(pub, stamp_ns, statuses):
+    """Publish ``statuses`` on ``pub`` (a DiagnosticArray publisher) as CDR bytes."""
+    pub.publish(cdr(int(stamp_ns), list(statuses)))
+
+
 def values_of(diag_status):
-    """{key: value} of a DiagnosticStatus (for tests and tools)."""
+    """{key: value} of a DiagnosticStatus message or a ``Status`` (for tests and tools)."""
+    if isinstance(diag_status, Status):
+        return dict(diag_status.values)
     return {kv.key: kv.value for kv in diag_status.values}

@@ -10,8 +10,10 @@ with one line ``<prog>: error: ...`` on stderr and exit code 2, never a tracebac
 import signal
 import sys
 
+from belt_core import realtime
 from belt_core.params import ParameterError
 from belt_ros import gcpause
+from belt_ros.params import ParamSpec
 from belt_ros.usage import print_help
 from belt_ros.usage import wants_help
 import rclpy
@@ -93,6 +95,35 @@ def init_rclpy(prog, args=None):
     return True
 
 
+def realtime_spec(what):
+    """The ``realtime_priority`` parameter of a node whose executor thread runs ``what``."""
+    return ParamSpec('realtime_priority', realtime.DEFAULT_PRIORITY,
+                     f'SCHED_FIFO priority of the executor thread ({what}), 1..99, with the '
+                     'process memory locked (mlockall); 0: normal scheduling. Where the process '
+                     'may not (no CAP_SYS_NICE, RLIMIT_RTPRIO too low) it warns once and runs '
+                     'with normal scheduling. Ignored inside belt_control (its loop thread has '
+                     'its own).', 0, 99, read_only=True)
+
+
+def make_realtime(nodes):
+    """Real-time scheduling for the calling (executor) thread at the highest
+    ``executor_priority()`` of ``nodes`` (0 or none: nothing changes). Logs the outcome once;
+    a refusal is a warning and the node runs on (belt_core.realtime)."""
+    prio = max([n.executor_priority() for n in nodes if hasattr(n, 'executor_priority')],
+               default=0)
+    if prio <= 0 or not nodes:
+        return None
+    rt = realtime.apply(prio, memory=True)
+    log = nodes[0].get_logger()
+    for why in rt.warnings:
+        log.warn(f'executor thread: {why}; running without it')
+    log.info(f'executor thread: {rt.policy}, memory '
+             f'{"locked" if rt.memory_locked else "not locked"}')
+    for n in nodes:
+        n.rt_policy = rt.policy
+    return rt
+
+
 def run_nodes(prog, build, args=None, usage=None):
     """Init, ``build() -> (nodes, executor kind)``, spin, shut down; return the exit code.
 
@@ -114,6 +145,7 @@ def run_nodes(prog, build, args=None, usage=None):
         executor = make_executor(kind)
         for node in nodes:
             executor.add_node(node)
+        make_realtime(nodes)  # after the DDS threads exist: they keep the normal policy
         spin_executor(executor)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

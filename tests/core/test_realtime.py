@@ -1,0 +1,70 @@
+"""belt_core.realtime: SCHED_FIFO, mlockall and affinity where permitted, a clean warning
+where not. Run in child processes (scheduling and memory locks are process state)."""
+
+import os
+import subprocess
+import sys
+import textwrap
+
+import pytest
+
+CHILD = textwrap.dedent("""
+    import json, os, resource, sys, threading
+    from belt_core import realtime
+    if sys.argv[1] == 'unprivileged':
+        # What a normal user has: no real-time priority and a small memlock limit. As root,
+        # drop to nobody first (root's CAP_SYS_NICE ignores RLIMIT_RTPRIO).
+        resource.setrlimit(resource.RLIMIT_RTPRIO, (0, 0))
+        resource.setrlimit(resource.RLIMIT_MEMLOCK, (1 << 16, 1 << 16))
+        if os.getuid() == 0:
+            os.setgid(65534)
+            os.setuid(65534)
+    out = {}
+    def loop_thread():
+        r = realtime.apply(40, memory=True, cpus=(0,))
+        out.update(policy=r.policy, priority=r.priority, locked=r.memory_locked,
+                   cpus=list(r.cpus), warnings=r.warnings,
+                   affinity=sorted(os.sched_getaffinity(0)))
+    t = threading.Thread(target=loop_thread)
+    t.start()
+    t.join()
+    out['main_policy'] = realtime.current_policy()  # another thread: untouched
+    print(json.dumps(out))
+""")
+
+
+def _run(mode):
+    import json
+    p = subprocess.run([sys.executable, '-c', CHILD, mode], capture_output=True, text=True,
+                       timeout=60)
+    assert p.returncode == 0 and not p.stderr, p.stderr
+    return json.loads(p.stdout)
+
+
+def test_without_permission_it_warns_and_goes_on():
+    r = _run('unprivileged')
+    assert r['policy'] == 'SCHED_OTHER' and r['priority'] == 0 and not r['locked']
+    assert r['main_policy'] == 'SCHED_OTHER'
+    fifo = [w for w in r['warnings'] if w.startswith('SCHED_FIFO 40 not permitted')]
+    assert len(fifo) == 1 and 'RLIMIT_RTPRIO is 0' in fifo[0] and 'rtprio' in fifo[0]
+    assert any(w.startswith('mlockall refused') and 'memlock' in w for w in r['warnings'])
+    # Affinity needs no privilege for one's own thread.
+    assert r['cpus'] == [0] and r['affinity'] == [0]
+
+
+def _may_fifo():
+    try:
+        return os.geteuid() == 0 or os.sched_get_priority_max(os.SCHED_FIFO) > 0 and \
+            __import__('resource').getrlimit(__import__('resource').RLIMIT_RTPRIO)[0] >= 40
+    except (AttributeError, OSError):
+        return False
+
+
+@pytest.mark.skipif(not _may_fifo(), reason='this user may not set SCHED_FIFO 40 (no '
+                    'CAP_SYS_NICE, RLIMIT_RTPRIO < 40): the permitted path is not testable here')
+def test_with_permission_only_the_calling_thread_becomes_fifo():
+    r = _run('privileged')
+    assert r['policy'] == 'SCHED_FIFO 40' and r['priority'] == 40
+    assert r['main_policy'] == 'SCHED_OTHER'
+    assert r['cpus'] == [0] and r['affinity'] == [0]
+    assert r['locked'] == (not any(w.startswith('mlockall') for w in r['warnings']))
