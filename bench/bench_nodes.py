@@ -31,10 +31,11 @@ warm-up, it measures for ``--seconds``:
   counts k - 1 lost instants (a skipped tick, or two ticks on the same state);
 - CPU: utime+stime from /proc/<pid>/stat over the window, in % of one core.
 
-- floor: before each run, the machine's own floor at the plant's 1 kHz and the run's policy
-  (``belt_core.floor``: the project's bare ``Pacer`` loop and, where rt-tests is installed,
-  ``cyclictest``; the same window), so every missed share is printed beside what a loop that
-  does nothing loses in the same minutes, and as a ratio to it;
+- floor: the machine's own floor at the plant's 1 kHz and the run's policy
+  (``belt_core.floor``): the project's bare ``Pacer`` loop for the same window just before the
+  run, and, where rt-tests is installed, ``cyclictest`` during the measured window itself (C,
+  a few us per wake-up: it sees the very stalls the run sees); every missed share is printed
+  beside them and as a ratio to them;
 - profile: the nodes' ``section_<name>_us`` (mean time per tick of each timed part of a tick,
   belt_core.control_loop.Sections; median over the windows) beside the process CPU per tick;
   the difference is what the timed sections do not cover (executor, DDS threads, diagnostics).
@@ -57,6 +58,7 @@ import time
 
 from belt_bringup.launcher import Supervisor
 from belt_bringup.probe import Probe
+from belt_core import floor as floor_probe
 from belt_core import realtime
 import numpy as np
 
@@ -266,7 +268,7 @@ def measure_floor(seconds, priority):
     """The floor probes at 1 kHz (the plant tick) for ``seconds`` each, in a child process
     (its own GIL, as the nodes have)."""
     cmd = [sys.executable, '-m', 'belt_core.floor', '--json', '--rate', '1000', '--seconds',
-           f'{seconds:g}', '--priority', str(priority)]
+           f'{seconds:g}', '--priority', str(priority), '--no-cyclictest']
     try:
         p = subprocess.run(cmd, capture_output=True, text=True, timeout=3 * seconds + 60)
         return json.loads(p.stdout) if p.returncode == 0 else []
@@ -278,7 +280,7 @@ def vs_floor(x, run):
     """'a / b': ``x`` (%) as a ratio to the run's bare-loop and cyclictest floors ('floor 0'
     where a probe lost nothing)."""
     parts = []
-    for name in ('bare loop', 'cyclictest'):
+    for name in ('bare loop (before)', 'cyclictest (beside)'):
         base = floor_share(run, name)
         if math.isnan(base) or x is None or math.isnan(x):
             parts.append('n/a')
@@ -298,7 +300,8 @@ def floor_share(run, probe_name):
 
 
 def run_one(arrangement, executor, rate, seconds, warmup, mpc_preset, log_root,
-            plant_set='paper', horizon=None, recorder=False, variant=('', [], True)):
+            plant_set='paper', horizon=None, recorder=False, variant=('', [], True),
+            floor=True):
     domain = next_domain()
     log_dir = tempfile.mkdtemp(prefix=f'{arrangement}_{executor}_{plant_set}_{int(rate)}_',
                                dir=log_root)
@@ -355,6 +358,10 @@ def run_one(arrangement, executor, rate, seconds, warmup, mpc_preset, log_root,
                             f'from {[n for n in nodes if node_windows(probe, n)]})')
             return out
         probe.spin_for(warmup)
+        cyc_cmd = floor_probe.cyclictest_command(1000.0, seconds, run_priority(variant)) \
+            if floor else None
+        cyc = subprocess.Popen(cyc_cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                               text=True) if cyc_cmd else None
         cpu0 = {k: cpu_seconds(p) for k, p in pids.items()}
         own0 = time.process_time()
         w0 = time.time()
@@ -365,6 +372,14 @@ def run_one(arrangement, executor, rate, seconds, warmup, mpc_preset, log_root,
         cpu1 = {k: cpu_seconds(p) for k, p in pids.items()}
         own1 = time.process_time()
         probe.spin_for(DIAG_PERIOD + 0.2)  # the diagnostics window that ends inside the run
+        if cyc is not None:
+            try:
+                text = cyc.communicate(timeout=seconds + 30)[0]
+                out['floor_beside'] = floor_probe.parse_cyclictest(
+                    text, 1000.0, seconds, run_priority(variant)).as_dict()
+            except subprocess.TimeoutExpired:
+                cyc.kill()
+                cyc.communicate()
         wall = w1 - w0
         out['wall'] = wall
         out['cpu'] = {k: (100.0 * (cpu1[k] - cpu0[k]) / wall
@@ -447,8 +462,8 @@ def print_tables(results, baseline=('separate', 'single_threaded')):
 
     print('\n### Commands: state-to-command latency at the probe, lost control instants\n')
     print(HEAD + ' mpc latency p50/p99 ms | mpc p99 vs base | '
-          'mpc lost (%) | mpc lost vs floor (bare / cyclictest) | smc latency p50/p99 ms | '
-          'smc p99 vs base | smc lost (%) |')
+          'mpc lost (%) | mpc lost vs floor (bare before / cyclictest beside) | '
+          'smc latency p50/p99 ms | smc p99 vs base | smc lost (%) |')
     print(RULE + '---|---|---|---|---|---|---|')
     for r in results:
         if not r['ok']:
@@ -488,9 +503,11 @@ def print_tables(results, baseline=('separate', 'single_threaded')):
     if floored:
         print("\n### The machine's floor before each run (belt_core.floor, 1 kHz, the run's "
               'policy, the same window)\n')
-        print('A deadline is missed by the bare loop when its wake-up is later than half a '
-              'period (a cycle working half its period would overrun) or when it passed during '
-              'a stall; cyclictest: wake-ups later than half a period.\n')
+        print('The bare loop runs just before the run for the same window; cyclictest runs '
+              'beside it, during the measured window. A deadline is missed by the bare loop '
+              'when its wake-up is later than half a period (a cycle working half its period '
+              'would overrun) or when it passed during a stall; cyclictest: wake-ups later '
+              'than half a period.\n')
         print(HEAD + ' probe | policy | deadlines | missed | missed % | late p50 / p99 / max ms |')
         print(RULE + '---|---|---|---|---|---|')
         for r in floored:
@@ -505,8 +522,8 @@ def print_tables(results, baseline=('separate', 'single_threaded')):
         print('missed = overruns (a cycle ended past its period) + skipped ticks (deadlines '
               'that got no cycle), % of the deadlines; lateness = cycle start - deadline; '
               'p99: median (max) over the 0.5 s windows; worst: largest single value.\n')
-        print(HEAD + ' deadlines | missed % | vs floor (bare loop / cyclictest) | overruns | '
-              'skipped | start lateness p50 / p99 (max p99) ms | lateness worst ms | '
+        print(HEAD + ' deadlines | missed % | vs floor (bare loop before / cyclictest beside) '
+              '| overruns | skipped | start lateness p50 / p99 (max p99) ms | lateness worst ms | '
               'work p50 / p99 ms | work worst ms | scheduling |')
         print(RULE + '---|---|---|---|---|---|---|---|---|---|')
         for r in ctl:
@@ -630,8 +647,10 @@ def main():
                     r = run_one(arrangement, executor, rate,
                                 control_seconds if arrangement == 'control' else seconds,
                                 warmup, args.mpc_preset, log_root, plant_set, args.horizon,
-                                args.recorder, variant)
-                    r['floor'] = floors
+                                args.recorder, variant, args.floor)
+                    r['floor'] = [dict(f, probe=f['probe'] + ' (before)') for f in floors] \
+                        + ([dict(r['floor_beside'], probe='cyclictest (beside)')]
+                           if r.get('floor_beside') else [])
                     results.append(r)
                     print(f'  {label(r)}: {"ok" if r["ok"] else r.get("error")} '
                           f'({time.monotonic() - t:.1f} s, exit {r["exit_codes"]}, second '

@@ -65,3 +65,17 @@ def test_hostile_documents_never_raise(doc):
         assert rows == [{'status': 'ok'}]
     else:
         assert rows == []
+
+
+def test_a_shorter_first_window_staggers_the_documents():
+    a, b = status.StatusWindow(steps=4), status.StatusWindow(steps=4, first=2)
+    due_a, due_b = [], []
+    for k in range(12):
+        if a.add(*_step(k)):
+            due_a.append(k)
+            a.doc()
+        if b.add(*_step(k)):
+            due_b.append(k)
+            b.doc()
+    assert due_a == [3, 7, 11] and due_b == [1, 5, 9]
+    assert status.StatusWindow(steps=4, first=0)._due == 1  # at least one step

@@ -173,5 +173,7 @@ def test_gc_freeze_moves_the_heap_out_of_the_scans():
         frozen = gcpause.freeze()
         assert frozen > before and frozen == gc.get_freeze_count()
         assert len(gc.get_objects()) < frozen  # a full collection now walks only the rest
+        # report() gives the count freeze() saw, without walking the frozen heap again
+        assert gcpause.GcPauses().report()['gc_frozen_objects'] == frozen
     finally:
         gc.unfreeze()

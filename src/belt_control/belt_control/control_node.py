@@ -166,6 +166,8 @@ class ControlNode(GuardedNode, Node):
         self.loop = ControlLoop(SimJoint(self.sim), ctrls, ticks, cfg.active_controller,
                                 command_timeout=cfg.command_timeout,
                                 keep_hot=self.opts['keep_hot'])
+        for k, host in enumerate(hosts.values()):  # their JSON documents in different cycles
+            host.stagger_status(k, len(hosts))
         self.cycle_stats = CycleStats(cfg.dt)
         self.sections = Sections(('changes',) + self.loop.section_names()
                                  + ('publish_state', 'publish_commands'))
@@ -197,6 +199,16 @@ class ControlNode(GuardedNode, Node):
         self.thread.start()
 
     # -- executor side (ROS I/O) ----------------------------------------------------------
+
+    def executor_priority(self):
+        """The executor thread one step below the loop thread (SCHED_FIFO; belt_ros.runtime).
+
+        The two share one GIL. An executor thread under normal scheduling that the kernel
+        preempts while it holds the GIL (the recorder and a viewer want the CPU too) stalls
+        the loop thread for a whole time slice, 1-8 ms measured: priority inversion. One step
+        below, it is never preempted by a normal process, and the loop still preempts it."""
+        prio = self.opts['realtime_priority']
+        return prio - 1 if prio > 1 else 0
 
     def _on_reset(self, request, response):
         self._reset_requested = True
@@ -405,6 +417,7 @@ class ControlNode(GuardedNode, Node):
             'late_max_ms': w['late'][2] * 1e3, 'late_worst_ms': s.late_worst * 1e3,
             'work_p50_ms': w['work'][0] * 1e3, 'work_p99_ms': w['work'][1] * 1e3,
             'work_max_ms': w['work'][2] * 1e3, 'scheduling': self.rt_policy,
+            'executor_scheduling': getattr(self, 'executor_policy', 'SCHED_OTHER'),
             'keep_hot': self.opts['keep_hot'], 'switch_interval_s': sys.getswitchinterval(),
             'loop_thread_alive': self.thread.is_alive()}
         # Mean time per cycle in each section of the loop thread, us (the rest of the cycle's

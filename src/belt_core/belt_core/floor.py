@@ -34,6 +34,7 @@ from belt_core import realtime
 from belt_core.control_loop import Pacer
 
 DEFAULT_BUDGET = 0.5  # share of the period a cycle's own work takes (belt_control: 0.4-0.5)
+HIST_US = 100_000  # cyclictest's histogram range, us
 
 
 @dataclass
@@ -155,32 +156,27 @@ def parse_watch(text):
     return out
 
 
-def cyclictest(rate_hz, seconds, priority=0, budget=DEFAULT_BUDGET, exe=None):
-    """cyclictest at the same interval and priority; None where rt-tests is not installed."""
+def cyclictest_command(rate_hz, seconds, priority=0, exe=None):
+    """The cyclictest command line (histogram to 100 ms) or None where it is not installed."""
     exe = exe or shutil.which('cyclictest')
     if exe is None:
         return None
     interval_us = max(1, int(round(1e6 / float(rate_hz))))
-    threshold_us = (1.0 - budget) * interval_us
-    loops = int(round(seconds * rate_hz))
-    hist_us = 100_000
-    cmd = [exe, '-q', '-m', '-t1', f'-p{int(priority)}',
-           f'-i{interval_us}', f'-l{loops}', f'-h{hist_us}']
+    cmd = [exe, '-q', '-m', '-t1', f'-p{int(priority)}', f'-i{interval_us}',
+           f'-l{int(round(seconds * rate_hz))}', f'-h{HIST_US}']
     if priority <= 0:
         cmd.append('--policy=other')
-    try:
-        p = subprocess.run(cmd, capture_output=True, text=True, timeout=seconds * 3 + 30)
-    except (OSError, subprocess.TimeoutExpired) as exc:
-        f = Floor('cyclictest', '?', float(rate_hz), float(seconds), note=f'did not run: {exc}')
-        return f
+    return cmd
+
+
+def parse_cyclictest(text, rate_hz, seconds, priority=0, budget=DEFAULT_BUDGET):
+    """A ``Floor`` from cyclictest's histogram output (-q -h): wake-ups later than
+    ``(1 - budget)`` of the period count as missed."""
     policy = f'SCHED_FIFO {priority}' if priority > 0 else 'SCHED_OTHER'
     f = Floor('cyclictest', policy, float(rate_hz), float(seconds))
-    if p.returncode != 0:
-        f.note = f'exit {p.returncode}: {p.stderr.strip()[:200]}'
-        return f
-    counts = {}
-    overflows = 0
-    for line in p.stdout.splitlines():
+    threshold_us = (1.0 - budget) * 1e6 / float(rate_hz)
+    counts, overflows = {}, 0
+    for line in text.splitlines():
         parts = line.split()
         if len(parts) == 2 and parts[0].isdigit() and parts[1].isdigit():
             counts[int(parts[0])] = int(parts[1])
@@ -189,18 +185,34 @@ def cyclictest(rate_hz, seconds, priority=0, budget=DEFAULT_BUDGET, exe=None):
     total = sum(counts.values()) + overflows
     f.deadlines = total
     f.late = sum(n for us, n in counts.items() if us > threshold_us) + overflows
-    lat = sorted(counts.items())
-    if total:
+    lat = sorted((us, n) for us, n in counts.items() if n)
+    if total and lat:
         def q(share):
             acc = 0
             for us, n in lat:
                 acc += n
                 if acc >= share * total:
                     return us * 1e-3
-            return hist_us * 1e-3
+            return HIST_US * 1e-3
         f.late_p50_ms, f.late_p99_ms = q(0.50), q(0.99)
-        f.late_max_ms = (hist_us if overflows else max(us for us, n in lat if n)) * 1e-3
+        f.late_max_ms = (HIST_US if overflows else lat[-1][0]) * 1e-3
     return f
+
+
+def cyclictest(rate_hz, seconds, priority=0, budget=DEFAULT_BUDGET, exe=None):
+    """cyclictest at the same interval and priority; None where rt-tests is not installed."""
+    cmd = cyclictest_command(rate_hz, seconds, priority, exe)
+    if cmd is None:
+        return None
+    try:
+        p = subprocess.run(cmd, capture_output=True, text=True, timeout=seconds * 3 + 30)
+    except (OSError, subprocess.TimeoutExpired) as exc:
+        return Floor('cyclictest', '?', float(rate_hz), float(seconds),
+                     note=f'did not run: {exc}')
+    if p.returncode != 0:
+        return Floor('cyclictest', '?', float(rate_hz), float(seconds),
+                     note=f'exit {p.returncode}: {p.stderr.strip()[:200]}')
+    return parse_cyclictest(p.stdout, rate_hz, seconds, priority, budget)
 
 
 def measure(rate_hz, seconds, priority=0, spin=2e-4, budget=DEFAULT_BUDGET, with_cyclictest=True):

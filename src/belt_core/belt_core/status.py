@@ -45,8 +45,11 @@ class StatusWindow:
 
     Count-based, so a lockstep run publishes at the same steps every time."""
 
-    def __init__(self, steps=1):
+    def __init__(self, steps=1, first=None):
         self.steps = max(1, min(MAX_STEPS, int(steps)))
+        # The first window may be shorter: controllers of one loop that all compute every
+        # step then publish their documents at different steps, not all in one cycle.
+        self._due = self.steps if first is None else max(1, min(self.steps, int(first)))
         self.rows = []
         self.documents = 0  # documents taken
 
@@ -55,7 +58,7 @@ class StatusWindow:
         """One step (the FIELDS); True when the window is full."""
         self.rows.append((stamp_ns, status, source, u, du, solve_time_s, iterations, cost,
                           slack, state_age_s, message))
-        return len(self.rows) >= self.steps
+        return len(self.rows) >= self._due
 
     def __len__(self):
         return len(self.rows)
@@ -63,6 +66,7 @@ class StatusWindow:
     def doc(self):
         """The document of the steps so far (None when there are none); a new window."""
         rows, self.rows = self.rows, []
+        self._due = self.steps
         if not rows:
             return None
         self.documents += 1

@@ -551,6 +551,7 @@ class PlantNode(GuardedNode, Node):
         values.update(cmd)
         values.update({f'command_publishers_{c}': n for c, n in cmd_publishers.items()})
         values.update(self.guard.values())
+        values['executor_scheduling'] = getattr(self, 'executor_policy', 'SCHED_OTHER')
         # Mean time per plant tick: the step (watchdog + RK4) and the state's publish, us.
         values.update(self.sections.report())
         values.update(gcpause.PAUSES.report())  # the collector's pauses in this process

@@ -702,6 +702,12 @@ class ControllerNode(GuardedNode, LifecycleNode):
         if self.status_window.add(*row, (now_ns - stamp_ns) * 1e-9, why):
             self.flush_status()
 
+    def stagger_status(self, k, n):
+        """The ``k``-th of ``n`` controllers in one loop: its first status window is shorter
+        by k/n of a window, so the n documents of a window go out in different cycles."""
+        steps = self.status_window.steps
+        self.status_window = status_doc.StatusWindow(steps, first=steps - k * steps // n)
+
     def flush_status(self):
         """Publish the status document of the steps not yet published (if any)."""
         doc = self.status_window.doc()
@@ -766,6 +772,7 @@ class ControllerNode(GuardedNode, LifecycleNode):
         values['lifecycle_state'] = label
         values.update(steps)
         values['state_publishers'] = publishers
+        values['executor_scheduling'] = getattr(self, 'executor_policy', 'SCHED_OTHER')
         values.update(self.guard.values())
         values.update(self.sections.report())
         values.update(gcpause.PAUSES.report())  # the collector's pauses in this process

@@ -30,6 +30,9 @@ def freeze_wanted(environ=os.environ):
     return environ.get(FREEZE_ENV, '1').strip().lower() not in ('0', 'false', 'no', 'off')
 
 
+_frozen = [0]  # objects frozen by freeze() (gc.get_freeze_count walks them all: see report)
+
+
 def freeze():
     """Collect once, then freeze everything alive into the permanent generation.
 
@@ -37,7 +40,8 @@ def freeze():
     the permanent generation (where it would never be freed)."""
     gc.collect()
     gc.freeze()
-    return gc.get_freeze_count()
+    _frozen[0] = gc.get_freeze_count()
+    return _frozen[0]
 
 
 class GcPauses:
@@ -76,8 +80,13 @@ class GcPauses:
 
     def report(self):
         """Diagnostics values: totals and longest pauses since start (several nodes of one
-        process may read them; a reader wanting a window differences two reports)."""
-        values = (gc.get_freeze_count(), self.count[2], self.max_s[2] * 1e3, sum(self.count),
+        process may read them; a reader wanting a window differences two reports).
+
+        The frozen count is the one ``freeze`` saw: ``gc.get_freeze_count()`` walks the whole
+        permanent generation in C with the GIL held, 7 ms for belt_control's heap on the
+        2-core machine (2026-12-20), which stalled the loop thread once per diagnostics
+        period."""
+        values = (_frozen[0], self.count[2], self.max_s[2] * 1e3, sum(self.count),
                   sum(self.total_s) * 1e3, max(self.max_s) * 1e3)
         return dict(zip(KEYS, values))
 

@@ -120,7 +120,7 @@ def make_realtime(nodes):
     log.info(f'executor thread: {rt.policy}, memory '
              f'{"locked" if rt.memory_locked else "not locked"}')
     for n in nodes:
-        n.rt_policy = rt.policy
+        n.executor_policy = rt.policy  # /diagnostics: executor_scheduling
     return rt
 
 
