@@ -102,6 +102,21 @@ def test_subprotocols_foxglove_sdk_v1_only(graph):
                      20.0, what='the refused handshake counted')
 
 
+def test_live_listens_on_loopback_only(graph):
+    """belt_live's one TCP listener is bound to 127.0.0.1 (docs/security.md)."""
+    listening = []
+    for table in ('/proc/net/tcp', '/proc/net/tcp6'):
+        if not os.path.exists(table):
+            continue
+        with open(table) as f:
+            for line in f.readlines()[1:]:
+                local, state = line.split()[1], line.split()[3]
+                addr, port = local.rsplit(':', 1)
+                if state == '0A' and int(port, 16) == graph.port:  # 0A: LISTEN
+                    listening.append(addr)
+    assert listening == ['0100007F'], listening  # 127.0.0.1, little-endian hex
+
+
 def test_cdr_passed_through_unchanged(graph):
     """Every joint-state payload a client gets is a CDR message DDS delivered, byte for byte
     (nothing deserialized and re-serialized): the test's own raw subscriber saw the same bytes."""

@@ -116,7 +116,7 @@ def test_foxglove_client_sees_the_bagged_values_and_swaps(node_client, tmp_path)
     # What a viewer is told: ROS 2 channels, the Foxglove layout's topics, the reset service.
     assert seen['protocol'] == 'foxglove.sdk.v1'
     for t in ('/belt/joint_state', '/belt/mpc/torque_cmd', '/belt/smc/torque_cmd',
-              '/belt/mpc/status', '/belt/smc/status', '/diagnostics'):
+              '/belt/mpc/status', '/belt/smc/status', '/diagnostics', '/parameter_events'):
         assert seen['channels'][t]['encoding'] == 'cdr'
         assert seen['channels'][t]['schemaEncoding'] == 'ros2msg'
     assert [s['name'] for s in seen['services']] == ['/belt_plant/reset']

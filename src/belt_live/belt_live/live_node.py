@@ -4,7 +4,7 @@ Lichtblick: live channels, the nodes' parameters, the reset service.
     belt_live                                        # ws://127.0.0.1:8765
     belt_live --ros-args -p port:=8766 -r __ns:=/joint1
 
-What it does (docs/nodes.md, belt_live):
+What it does (docs/reports.md, Watching live):
 
 - subscribes to the graph's topics as serialized messages (``raw=True``) and serves each as a
   ROS 2 channel (encoding ``cdr``, schema ``ros2msg`` with the installed .msg text, as in a
@@ -27,7 +27,7 @@ What it does (docs/nodes.md, belt_live):
 
 The server binds to loopback unless ``address`` says otherwise: anyone who reaches the port
 can read the state, set parameters and reset the joint (the protocol has no authentication;
-docs/security.md).
+docs/reports.md and docs/security.md).
 """
 
 import collections
@@ -50,6 +50,7 @@ from belt_ros.runtime import run_nodes
 from belt_ros.usage import node_usage
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import WrenchStamped
+from rcl_interfaces.msg import ParameterEvent
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy
 from rclpy.qos import QoSProfile
@@ -102,6 +103,8 @@ SOURCES = (
     (topics.controller_status(c), String, 'std_msgs/msg/String') for c in topics.CONTROLLERS
 ) + (
     (topics.DIAGNOSTICS, DiagnosticArray, 'diagnostic_msgs/msg/DiagnosticArray'),
+    # The swaps, for the layout's /parameter_events panel (absolute, as rclpy publishes it).
+    ('/parameter_events', ParameterEvent, 'rcl_interfaces/msg/ParameterEvent'),
 )
 
 # Best effort: the publishers (reliable) never wait for or resend to this subscriber.
@@ -390,11 +393,13 @@ class _Listener:
         self.node = node
 
     def on_subscribe(self, client, channel):
-        self.node.subscriptions_now += 1
-        self.node.count('subscribes')
+        with self.node._count_lock:
+            self.node.subscriptions_now += 1
+            self.node.counts['subscribes'] += 1
 
-    def on_unsubscribe(self, client, channel):
-        self.node.subscriptions_now -= 1
+    def on_unsubscribe(self, client, channel):  # also for each subscription of a client gone
+        with self.node._count_lock:
+            self.node.subscriptions_now -= 1
 
     def on_get_parameters(self, client, param_names, request_id=None):
         return self.node.get_parameters(param_names)

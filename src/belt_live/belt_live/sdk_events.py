@@ -24,7 +24,7 @@ PATTERNS = (
     ('malformed_messages', 'foxglove.websocket.connected_client', 'Invalid message from'),
     ('protocol_errors', 'foxglove.websocket.connected_client.poller', 'Error receiving from'),
     # The SDK throttles this line to one per 30 s for all clients: a lower bound of how often
-    # a client fell behind, not a count of the messages it lost (docs/nodes.md, belt_live).
+    # a client fell behind, not a count of the messages it lost (docs/reports.md, Watching live).
     ('outbox_full', 'foxglove.websocket.connected_client.send_lossy', 'outbox for client'),
 )
 KEYS = tuple(dict.fromkeys(p[0] for p in PATTERNS)) + ('sdk_other',)
