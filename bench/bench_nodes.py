@@ -299,9 +299,32 @@ def floor_share(run, probe_name):
     return math.nan
 
 
+def storm_window(probe, seconds, hz):
+    """Serve the probe for ``seconds`` while sending ``hz`` set_parameters requests a second
+    to /belt_mpc (r_du alternating between two valid values: each accepted one rebuilds the
+    MPC). Returns (sent, answered, successful)."""
+    from belt_bringup.probe import param_msg
+    from rcl_interfaces.srv import SetParameters
+    client = probe.node.create_client(SetParameters, '/belt_mpc/set_parameters')
+    futures = []
+    start = time.monotonic()
+    end, k = start + seconds, 0
+    while time.monotonic() < end:
+        if time.monotonic() >= start + k / hz:
+            req = SetParameters.Request(parameters=[param_msg('r_du', 0.1 if k % 2 else 0.2)])
+            futures.append(client.call_async(req))
+            k += 1
+        probe.executor.spin_once(timeout_sec=min(0.002, max(0.0, end - time.monotonic())))
+    probe.spin_for(1.0)  # the last answers
+    done = [f for f in futures if f.done() and f.result() is not None]
+    ok = sum(1 for f in done if all(r.successful for r in f.result().results))
+    probe.node.destroy_client(client)
+    return len(futures), len(done), ok
+
+
 def run_one(arrangement, executor, rate, seconds, warmup, mpc_preset, log_root,
             plant_set='paper', horizon=None, recorder=False, variant=('', [], True),
-            floor=True):
+            floor=True, storm=0.0):
     domain = next_domain()
     log_dir = tempfile.mkdtemp(prefix=f'{arrangement}_{executor}_{plant_set}_{int(rate)}_',
                                dir=log_root)
@@ -366,7 +389,10 @@ def run_one(arrangement, executor, rate, seconds, warmup, mpc_preset, log_root,
         own0 = time.process_time()
         w0 = time.time()
         i0 = {c: len(probe.commands[c]) for c in CONTROLLERS}
-        probe.spin_for(seconds)
+        if storm > 0:
+            out['storm'] = storm_window(probe, seconds, storm)
+        else:
+            probe.spin_for(seconds)
         i1 = {c: len(probe.commands[c]) for c in CONTROLLERS}
         w1 = time.time()
         cpu1 = {k: cpu_seconds(p) for k, p in pids.items()}
@@ -601,6 +627,9 @@ def main():
                     help='run every arrangement once per variant, with these node parameters '
                          '(-p); probe_status:=false keeps the probe off the status topics; '
                          "repeatable; 'base=' is the plain run")
+    ap.add_argument('--storm', type=float, default=0.0, metavar='HZ',
+                    help='send HZ set_parameters requests a second to belt_mpc during every '
+                         'measured window (r_du alternating: each rebuilds the MPC)')
     ap.add_argument('--no-floor', dest='floor', action='store_false',
                     help="skip the machine's floor probes before each run")
     ap.add_argument('--json', default=None, help='also write the raw results here')
@@ -647,11 +676,14 @@ def main():
                     r = run_one(arrangement, executor, rate,
                                 control_seconds if arrangement == 'control' else seconds,
                                 warmup, args.mpc_preset, log_root, plant_set, args.horizon,
-                                args.recorder, variant, args.floor)
+                                args.recorder, variant, args.floor, args.storm)
                     r['floor'] = [dict(f, probe=f['probe'] + ' (before)') for f in floors] \
                         + ([dict(r['floor_beside'], probe='cyclictest (beside)')]
                            if r.get('floor_beside') else [])
                     results.append(r)
+                    if r.get('storm'):
+                        print('  parameter storm: {} requests sent, {} answered, {} '
+                              'accepted'.format(*r['storm']))
                     print(f'  {label(r)}: {"ok" if r["ok"] else r.get("error")} '
                           f'({time.monotonic() - t:.1f} s, exit {r["exit_codes"]}, second '
                           f'SIGINT {r["sigint_resent"] or "none"}, load '

@@ -5,6 +5,7 @@ terminal cost and the safe law), the steady input that holds a reference, and th
 schedule's operating condition rho and admissible radius rho_adm.
 """
 
+import functools
 import math
 
 import numpy as np
@@ -36,11 +37,23 @@ def lqr_delta_u(plant, params, alpha_ref=0.0):
 
     Stage cost |y - y_ref|_Q^2 + r_du du^2 (Q = diag(q_alpha, q_alpha_dot) on y = C xi). Returns
     (P_inf 3x3, K 1x3) of the discrete algebraic Riccati equation; du = -K (xi - xi_ref).
+
+    Memoised on everything it depends on (fresh copies returned): scipy's DARE solve took
+    2-10 ms of every controller rebuild, and a node retuned live rebuilds often (a storm of
+    parameter requests rebuilt the MPC 20 times a second, all in the executor thread).
     """
-    abar, bbar, _ = augmented_model(plant, params.ts, np.array([alpha_ref, 0.0]),
-                                    method=params.discretization)
-    qbar = np.diag([params.q_alpha, params.q_alpha_dot, 0.0])
-    r = np.array([[params.r_du]])
+    p_inf, k = _lqr_cached(plant, float(params.ts), params.discretization,
+                           float(params.q_alpha), float(params.q_alpha_dot), float(params.r_du),
+                           float(alpha_ref))
+    return p_inf.copy(), k.copy()
+
+
+@functools.lru_cache(maxsize=256)
+def _lqr_cached(plant, ts, discretization, q_alpha, q_alpha_dot, r_du, alpha_ref):
+    abar, bbar, _ = augmented_model(plant, ts, np.array([alpha_ref, 0.0]),
+                                    method=discretization)
+    qbar = np.diag([q_alpha, q_alpha_dot, 0.0])
+    r = np.array([[r_du]])
     b = bbar.reshape(3, 1)
     p_inf = solve_discrete_are(abar, b, qbar, r)
     p_inf = 0.5 * (p_inf + p_inf.T)
