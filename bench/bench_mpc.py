@@ -12,12 +12,18 @@ Prints Markdown tables:
    wall and CPU time, the same QP repeated (the machine's own spread on identical work) and a
    pure-Python reference loop (the interpreter's speed on this machine).
 5. Real-time factor of the headless closed loop (belt_core.simulate: plant at 1 kHz with 10
-   RK4 sub-steps, MPC N = 20 at Ts = 10 ms and 1 ms), with the plant integrator's share.
+   RK4 sub-steps, MPC N = 20 at Ts = 10 ms and 1 ms), with the plant integrator's share, on
+   the reference (numpy / Python) and the compiled (belt_native) step, and a short robustness
+   study on both.
+6. The compiled step (step_impl='compiled') against the reference and against the same QP
+   handed to daqp.solve in one call, timed in the same run: the issue-22 ratios.
 Timings depend on the machine; run it on a quiet one.
 """
 
 import argparse
+import contextlib
 import math
+import subprocess
 import os
 import sys
 import time
@@ -55,6 +61,21 @@ SETS = {  # name: (plant, preset, Ts, x0): the paper scenario and the physical b
 def set_params(name, **changes):
     plant, preset, ts, x0 = SETS[name]
     return plant, MPC_PRESETS[preset](plant).replace(ts=ts, **changes), x0
+
+
+@contextlib.contextmanager
+def reference_everywhere():
+    """Inside: every step_impl='compiled' resolves to the reference (belt_core.native), for
+    code that builds its own controllers and plants (the robustness study)."""
+    from belt_core import native
+    native.kernels()
+    saved = dict(native._state)
+    native._state.update(kernels=None, told=True, why='benchmark: the reference path')
+    try:
+        yield
+    finally:
+        native._state.clear()
+        native._state.update(saved)
 
 
 def run_closed_loop(params, steps, public_api=False, plant=PAPER_PLANT, x0=X0, gc_pauses=None):
@@ -227,8 +248,8 @@ def table_sections(steps):
     """The physical belt's step by section; the machine's spread and speed beside it."""
     plant = WRIST_BELT.to_plant()
     params = MPC_PRESETS['wrist_belt'](plant)
-    print(f"## Where the physical belt's step goes (preset wrist_belt, N = {params.horizon}, "
-          f'Ts = {params.ts * 1e3:g} ms)\n')
+    print(f"## Where the physical belt's reference step goes (preset wrist_belt, "
+          f'step_impl=reference, N = {params.horizon}, Ts = {params.ts * 1e3:g} ms)\n')
     print(f'{steps} closed-loop steps from x0 = [0.02, -2]. Wall time (perf_counter) and the '
           "thread's CPU time (thread_time: not counting preemption or the hypervisor's steal). "
           '"solver own" is the update + solve of DAQP; "extract" the plan, slack and cost from '
@@ -237,7 +258,7 @@ def table_sections(steps):
           '"same QP repeated": one warm state solved again and again, identical work each '
           'call, so its p99 / p50 is the spread this machine adds by itself. "reference loop": '
           '3,000 iterations of a pure-Python add: the speed of the interpreter here.\n')
-    ctrl = MpcController(plant, params)
+    ctrl = MpcController(plant, params.replace(step_impl='reference'))  # numpy's sections
     sec = _Sections(ctrl)
     sim = PlantSim(plant, (0.02, -2.0), params.ts, substeps=10)
     try:
@@ -333,56 +354,176 @@ def table_linearisation(steps):
     print()
 
 
-def table_realtime(duration):
-    """Simulated seconds per wall second of simulate(), and what the plant alone costs."""
+def table_realtime(duration, draws):
+    """Simulated seconds per wall second of simulate(), reference and compiled step."""
     from belt_core.controllers import make_controller
     from belt_core.scenario import paper_scenario
     from belt_core.simulate import simulate
     sc = paper_scenario(duration=duration)
 
-    def timed(ctrl):
+    def timed(impl, preset=None, **over):
+        ctrl = (None if preset is None
+                else make_controller('mpc', preset, sc.plant, step_impl=impl, **over))
         t0 = time.perf_counter()
-        simulate(sc, ctrl)
+        simulate(sc, ctrl, plant_step_impl=impl)
         return time.perf_counter() - t0
 
-    plant_only = min(timed(None) for _ in range(3))
-    print(f'### Headless closed loop, real-time factor ({duration:g} s paper scenario, plant '
+    print(f'## Headless closed loop, real-time factor ({duration:g} s paper scenario, plant '
           f'1 kHz x 10 RK4 sub-steps)\n')
-    print('| controller | Ts | wall [s] | real-time factor | plant integrator share |')
-    print('|---|---|---:|---:|---:|')
-    print(f'| open loop (plant only) | - | {plant_only:.3f} | {duration / plant_only:.0f}x | '
-          '100 % |')
+    print('Best of 2 (3 for the plant alone) per cell; "reference": step_impl=reference for '
+          'the plant and the MPC (the numpy / Python step), "compiled": the C step of '
+          'belt_native (the default where built). Plant share: the wall time of the plant-only '
+          'run over the row, same implementation.\n')
+    print('| controller | Ts | reference wall [s] / RTF | compiled wall [s] / RTF '
+          '| compiled / reference speed | plant share (ref / compiled) |')
+    print('|---|---|---:|---:|---:|---:|')
+    plant_only = {impl: min(timed(impl) for _ in range(3)) for impl in ('reference', 'compiled')}
+    rows = [('open loop (plant only)', '-', plant_only)]
     for preset, ts in (('recommended', 0.01), ('recommended', 0.001), ('paper', 0.01)):
         over = {'ts': ts}
         if preset == 'paper':
             over['horizon'] = 20
-        wall = min(timed(make_controller('mpc', preset, sc.plant, **over)) for _ in range(2))
-        label = f'MPC {preset}, N = 20'
-        print(f'| {label} | {ts * 1e3:g} ms | {wall:.3f} | {duration / wall:.0f}x | '
-              f'{100.0 * plant_only / wall:.0f} % |')
+        walls = {impl: min(timed(impl, preset, **over) for _ in range(2))
+                 for impl in ('reference', 'compiled')}
+        rows.append((f'MPC {preset}, N = 20', f'{ts * 1e3:g} ms', walls))
+    for label, ts_txt, w in rows:
+        r, c = w['reference'], w['compiled']
+        print(f'| {label} | {ts_txt} | {r:.3f} / {duration / r:.0f}x | {c:.3f} / '
+              f'{duration / c:.0f}x | {r / c:.1f}x | {100.0 * plant_only["reference"] / r:.0f} % '
+              f'/ {100.0 * plant_only["compiled"] / c:.0f} % |')
     print()
+    from belt_analysis import robustness as rob
+    study = rob.SETS['paper']
+    controllers = rob.default_controllers(study)
+    tasks = rob.tasks_of(study, controllers, draws, 0, 0.3, 3)
+    walls, rows_of = {}, {}
+    for impl in ('reference', 'compiled'):
+        ctx = reference_everywhere() if impl == 'reference' else contextlib.nullcontext()
+        with ctx:
+            t0 = time.perf_counter()
+            rows_of[impl] = rob.run_study(tasks, workers=1, progress=_Silent())
+            walls[impl] = time.perf_counter() - t0
+    diff = max((abs(a[m] - b[m]) for a, b in zip(rows_of['reference'], rows_of['compiled'])
+                for m in ('iae', 'peak_abs_u') if not a.get('error') and not b.get('error')),
+               default=float('nan'))
+    print(f'Robustness study (belt_sweep --preset robustness, paper set, {len(controllers)} '
+          f'controllers x {draws} draws = {len(tasks)} runs, 1 worker): reference '
+          f'{walls["reference"]:.1f} s, compiled {walls["compiled"]:.1f} s: '
+          f'{walls["reference"] / walls["compiled"]:.1f}x faster; largest difference of IAE / '
+          f'peak |u| between the two: {diff:.1e}\n')
+
+
+class _Silent:
+    """A progress object that prints nothing."""
+
+    def update(self, *a, **k):
+        pass
+
+
+def one_call_daqp(qps):
+    """Wall time of daqp.solve on each saved QP (H, f, A, bu, bl, sense), in one call each."""
+    import daqp
+    out = []
+    for h, f, a, bu, bl, sense in qps:
+        t0 = time.perf_counter()
+        daqp.solve(h, f, a, bu, bl, sense)
+        out.append(time.perf_counter() - t0)
+    return np.array(out)
+
+
+def table_native(horizons, steps):
+    """The issue-22 ratios: compiled step against reference and against one daqp.solve."""
+    print('## Compiled MPC step (step_impl=compiled) against the reference and one daqp.solve\n')
+    print(f'{steps} closed-loop steps per row on the reference step (step_impl=reference); '
+          'the compiled step replays the same states in order (warm); the QP of each compiled '
+          'step (H, f, A, bounds, sense) is then handed to daqp.solve in one call (a QP built '
+          'outside the project: set-up, factorisation and a cold solve, no Python around '
+          'it). wrist_belt: preset wrist_belt, Ts = 1 ms, x0 = [0.02, -2]; paper: preset paper, '
+          'Ts = 10 ms, x0 = [pi/3, -2]. "DAQP update + solve": the Model.update and '
+          'Model.solve calls inside the compiled step (warm working set), timed in C. '
+          'Targets of issue 22: compiled / one call <= 3 (N = 20),'
+          ' <= 4 (N = 50); compiled p99 / p50 <= 2.\n')
+    print('| set | N | reference p50 / p99 (us) | compiled p50 / p99 / max (us) '
+          '| of it DAQP update + solve p50 / p99 (us) '
+          '| one-call daqp.solve p50 / p99 (us) | compiled / one call (p50) '
+          '| compiled p99 / p50 | reference / compiled (p50) | max abs(du - du_ref) |')
+    print('|---|---|---|---|---|---|---|---|---|---|')
+    for name in ('wrist_belt', 'paper'):
+        plant, _, _, x0 = SETS[name]
+        for n_h in horizons:
+            base = MPC_PRESETS[name](plant).replace(horizon=n_h)
+            wall_r, _, states, results = run_closed_loop(base.replace(step_impl='reference'),
+                                                         steps, plant=plant, x0=x0)
+            ctrl = MpcController(plant, base.replace(step_impl='compiled'))
+            if ctrl.qp.step_impl != 'compiled':
+                from belt_core import native
+                print(f'| {name} | {n_h} | compiled step not available: '
+                      f'{native.unavailable()} |')
+                continue
+            qp = ctrl.qp
+            wall_c, own_c, qps, diff = [], [], [], 0.0
+            for (x, u), ref in zip(states, results):
+                t0 = time.perf_counter()
+                res = ctrl.compute(0.0, x, u)
+                wall_c.append(time.perf_counter() - t0)
+                own_c.append(ctrl.last_solution.solver_time)
+                diff = max(diff, abs(res.du - ref.du))
+                qps.append((qp._h.copy(), qp._f.copy(), qp._a.copy(), qp._bu.copy(),
+                            qp._bl.copy(), qp._sense0.copy()))
+            wall_c = np.array(wall_c)
+            one = one_call_daqp(qps)
+            c50, c99 = pct(wall_c, 50), pct(wall_c, 99)
+            print(f'| {name} | {n_h} | {pct(wall_r, 50):.0f} / {pct(wall_r, 99):.0f} '
+                  f'| {c50:.1f} / {c99:.1f} / {wall_c.max() * 1e6:.0f} '
+                  f'| {pct(own_c, 50):.1f} / {pct(own_c, 99):.1f} '
+                  f'| {pct(one, 50):.1f} / {pct(one, 99):.1f} | {c50 / pct(one, 50):.2f} '
+                  f'| {c99 / c50:.2f} | {pct(wall_r, 50) / c50:.1f} | {diff:.1e} |')
+    print()
+
+
+def table_import():
+    """Start-up: a fresh interpreter importing the controllers, with and without belt_native."""
+    code = ('import time; t = time.perf_counter(); import belt_core.controllers, belt_core.mpc; '
+            't1 = time.perf_counter(); import belt_native; t2 = time.perf_counter(); '
+            'print(t1 - t, t2 - t1, belt_native.KERNELS is not None)')
+    runs = []
+    for _ in range(5):
+        out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
+                             timeout=120, check=True).stdout.split()
+        runs.append((float(out[0]), float(out[1]), out[2]))
+    ctl_s = min(r[0] for r in runs)
+    nat_s = min(r[1] for r in runs)
+    print(f'Import (fresh interpreter, best of 5): belt_core.controllers + belt_core.mpc '
+          f'{ctl_s * 1e3:.0f} ms; belt_native on top (loads the extension, checks its source '
+          f'hash; done on the first controller or plant built) {nat_s * 1e3:.2f} ms; '
+          f'kernels usable: {runs[0][2]}\n')
 
 
 def main(argv=None):
     """Print the benchmark tables."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument('--quick', action='store_true', help='short smoke run')
+    ap.add_argument('--only-native', action='store_true',
+                    help='only the compiled-step tables (6., 5. and the import time)')
     args = ap.parse_args(argv)
     if args.quick:
-        horizons, steps, cvx_steps, idle_steps = (5, 20), 200, 30, 50
+        horizons, steps, cvx_steps, idle_steps, draws = (5, 20), 200, 30, 50, 1
     else:
-        horizons, steps, cvx_steps, idle_steps = (5, 20, 50), 1000, 300, 500
+        horizons, steps, cvx_steps, idle_steps, draws = (5, 20, 50), 1000, 300, 500, 3
     import daqp  # noqa: F401
     import osqp
     from importlib.metadata import version
     print(f'python {sys.version.split()[0]}, numpy {np.__version__}, osqp {osqp.__version__}, '
           f'daqp {version("daqp")}, '
           f'cpus {os.cpu_count()}{", QUICK run" if args.quick else ""}\n')
-    table_step(horizons, steps, cvx_steps)
-    table_idle(horizons, idle_steps)
-    table_linearisation(steps)
-    table_sections(steps)
-    table_realtime(2.0 if args.quick else 10.0)
+    table_native((20, 50), steps)
+    table_import()
+    if not args.only_native:
+        table_step(horizons, steps, cvx_steps)
+        table_idle(horizons, idle_steps)
+        table_linearisation(steps)
+        table_sections(steps)
+    table_realtime(2.0 if args.quick else 10.0, draws)
 
 
 if __name__ == '__main__':
