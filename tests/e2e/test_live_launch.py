@@ -94,4 +94,4 @@ def test_control_arrangement_served_live(procs, domain_id, tmp_path):
                    'belt_mpc.preset': 'wrist_belt'}
     c.close()
     codes = procs.stop_all()
-    assert set(codes.values()) == {0}, codes
+    assert codes['belt_live'] == 0, codes  # (belt_control's own exit: test_control.py)

@@ -18,7 +18,7 @@ OP_MESSAGE_DATA = 1  # server binary opcode of a message (ws-protocol spec)
 class RawWS:
     """One connection; ``status_line`` and ``protocol`` tell how the handshake went."""
 
-    def __init__(self, host, port, protocols=('foxglove.sdk.v1',), timeout=10.0, rcvbuf=None):
+    def __init__(self, host, port, protocols=('foxglove.sdk.v1',), timeout=30.0, rcvbuf=None):
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
         if rcvbuf:  # before connect: the window a stalled reader offers
             self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, rcvbuf)

@@ -12,7 +12,9 @@ What it does (docs/reports.md, Watching live):
 - is one more subscriber and nothing else to the loop: best-effort subscriptions, callbacks
   that only append the bytes to a bounded queue (the oldest entries are not evicted: a message
   that finds the queue full is dropped and counted), and a thread of its own that hands them
-  to the server. The server keeps a bounded outbox per client (``message_backlog``; the oldest
+  to the server every 5 ms (``POLL``). A topic is subscribed to only while a client watches
+  one of its channels (``_sync_subscriptions``): with no client, belt_live is no subscriber
+  at all. The server keeps a bounded outbox per client (``message_backlog``; the oldest
   message goes when it is full), so a stalled client costs a fixed amount of memory and never
   blocks anything but its own stream;
 - decimated channels ``<topic>/decimated_<n>`` (every n-th message of the topic) for clients
@@ -107,6 +109,10 @@ SOURCES = (
     ('/parameter_events', ParameterEvent, 'rcl_interfaces/msg/ParameterEvent'),
 )
 
+POLL = 0.005  # s, the server thread's period (a viewer draws a frame every ~16 ms)
+SYNC_PERIOD = 0.1  # s, how often the ROS subscriptions follow the clients' subscriptions
+UNSUBSCRIBE_AFTER = 2.0  # s without a client on a topic before its subscription goes
+
 # Best effort: the publishers (reliable) never wait for or resend to this subscriber.
 LIVE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                       reliability=ReliabilityPolicy.BEST_EFFORT)
@@ -135,7 +141,8 @@ def _srv_parts(srvtype):
 class _Source:
     """One served topic: its channels, counters and decimation counter."""
 
-    __slots__ = ('topic', 'full', 'decimated', 'received', 'dropped', 'sent', 'seq')
+    __slots__ = ('topic', 'full', 'decimated', 'received', 'dropped', 'sent', 'seq', 'wanted',
+                 'ros', 'sub', 'last_wanted')
 
     def __init__(self, topic, full, decimated):
         self.topic = topic
@@ -145,6 +152,10 @@ class _Source:
         self.dropped = 0
         self.sent = 0
         self.seq = 0
+        self.wanted = False  # a client subscribes to one of its channels (server thread sets)
+        self.ros = None  # (message class, topic) of the ROS subscription
+        self.sub = None  # the ROS subscription while a client watches
+        self.last_wanted = 0.0
 
 
 class LiveNode(GuardedNode, Node):
@@ -210,14 +221,13 @@ class LiveNode(GuardedNode, Node):
         self.url = f'ws://{cfg["address"]}:{self.server.port}'
 
         self._queue = collections.deque()
-        self._wake = threading.Event()
         self._running = True
         self._thread = threading.Thread(target=self._serve, name='belt_live_server',
                                         daemon=True)
         self._thread.start()
         for (topic, cls, _), source in zip(SOURCES, self.sources):
-            self.create_subscription(cls, topic, self._make_callback(source), LIVE_QOS,
-                                     raw=True)
+            source.ros = (cls, topic)
+        self.create_timer(SYNC_PERIOD, self._sync_subscriptions)
         self.diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS,
                                               DIAGNOSTICS_QOS)
         self.create_timer(cfg['diagnostics_period'], self._report)
@@ -232,32 +242,49 @@ class LiveNode(GuardedNode, Node):
     # -- data path ------------------------------------------------------------------------
     def _make_callback(self, source):
         queue = self._queue
-        wake = self._wake
         limit = self.cfg['queue_depth']
 
         def callback(data):
             source.received += 1
+            if not source.wanted:  # no client on any of its channels
+                return
             if len(queue) >= limit:
                 source.dropped += 1
                 return
             queue.append((source, data, time.time_ns()))
-            if not wake.is_set():
-                wake.set()
         return callback
 
     def _serve(self):
-        """The server thread: hand queued messages to the channels that have subscribers."""
+        """The server thread: every POLL s, note which topics have subscribers and hand the
+        queued messages to their channels (one wake-up per POLL, not one per message)."""
         queue = self._queue
-        wake = self._wake
         while self._running:
-            wake.wait(0.2)
-            wake.clear()
+            time.sleep(POLL)
+            for source in self.sources:
+                source.wanted = source.full.has_sinks() or any(
+                    ch.has_sinks() for _, ch in source.decimated)
             while queue:
                 source, data, t_ns = queue.popleft()
                 try:
                     self._log_one(source, data, t_ns)
                 except Exception as exc:  # noqa: B902 - the thread must outlive any message
                     self.guard.failure('server thread', exc)
+
+    def _sync_subscriptions(self):
+        """Subscribe to a topic while a client watches one of its channels, and unsubscribe
+        ``UNSUBSCRIBE_AFTER`` s after the last one left (executor thread: rclpy entities are
+        made and destroyed where the executor runs)."""
+        now = time.monotonic()
+        for source in self.sources:
+            if source.wanted:
+                source.last_wanted = now
+                if source.sub is None:
+                    cls, topic = source.ros
+                    source.sub = self.create_subscription(
+                        cls, topic, self._make_callback(source), LIVE_QOS, raw=True)
+            elif source.sub is not None and now - source.last_wanted > UNSUBSCRIBE_AFTER:
+                self.destroy_subscription(source.sub)
+                source.sub = None
 
     def _log_one(self, source, data, t_ns):
         source.seq += 1
@@ -331,6 +358,7 @@ class LiveNode(GuardedNode, Node):
         out.update({f'{k}_total': v for k, v in sdk.items()})
         with self._count_lock:
             out.update({f'{k}_total': v for k, v in sorted(self.counts.items())})
+        out['ros_subscriptions'] = sum(s.sub is not None for s in self.sources)
         out['received_total'] = sum(s.received for s in self.sources)
         out['queue_dropped_total'] = sum(s.dropped for s in self.sources)
         out['sent_total'] = sum(s.sent for s in self.sources)
@@ -359,7 +387,6 @@ class LiveNode(GuardedNode, Node):
         if not self._running:
             return
         self._running = False
-        self._wake.set()
         self._thread.join(timeout=2.0)
         try:
             self.server.stop()
@@ -412,7 +439,8 @@ def usage():
     summary = ('The running beltdrive graph on a local Foxglove WebSocket (foxglove-sdk): '
                'live ROS 2 channels (CDR passed through), parameters forwarded to the nodes, '
                'the reset service. Open the url in Foxglove or Lichtblick.')
-    interfaces = [f'subscribes (best effort, serialized): {t}' for t, _, _ in SOURCES]
+    interfaces = [f'subscribes (best effort, serialized, while a client watches it): {t}'
+                  for t, _, _ in SOURCES]
     interfaces += ['serves on ws://ADDRESS:PORT: each topic and <topic>/decimated_<n>; '
                    'parameters <node>.<name> of the nodes; service /belt_plant/reset',
                    f'publishes {topics.DIAGNOSTICS} (belt_live: server): clients, drops, '
