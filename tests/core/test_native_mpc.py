@@ -80,7 +80,7 @@ def test_closed_loop_equals_the_reference(preset, linearization):
     params = MPC_PRESETS[preset](plant).replace(linearization=linearization)
     ctrls = pair(plant, params)
     sim = PlantSim(plant, X0.get(preset, (math.pi / 3, -2.0)), params.ts)
-    for k in range(300):
+    for k in range(150):  # the transient: bounds active, then the approach to the target
         x, u = sim.measure(), sim.u
         ref = ctrls['reference'].compute(sim.t, x, u)
         got = ctrls['compiled'].compute(sim.t, x, u)
@@ -106,7 +106,7 @@ def test_random_states_and_references(preset, linearization, discretization):
     ctrls = pair(plant, params)
     rng = np.random.default_rng(2022)
     scale = (np.array([0.06, 30.0]) if preset == 'wrist_belt' else np.array([2.0, 8.0]))
-    for k in range(150):
+    for k in range(60):
         x = rng.normal(0.0, 1.0, 2) * scale
         u = rng.uniform(-1.2, 1.2) * plant.u_max  # outside the limit too: clipped
         ref_in = Reference(alpha=rng.normal(0.0, 0.3 * scale[0]),

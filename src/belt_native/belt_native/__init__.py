@@ -21,10 +21,9 @@ import os
 def _load():
     try:
         from belt_native import _kernels
-    except ImportError as exc:  # not built here: say why, run the reference path
-        return None, (f'belt_native._kernels is not built ({exc}); rebuild the workspace '
-                      'package belt_native with a C compiler and the Python headers '
-                      '(python3-dev)')
+    except ImportError:  # not built here (no compiler or headers at install time)
+        return None, ('belt_native._kernels is not built here; rebuild the workspace package '
+                      'belt_native with a C compiler and the Python headers (python3-dev)')
     source = os.path.join(os.path.dirname(os.path.abspath(__file__)), '_kernels.c')
     if os.path.exists(source):  # a source tree (editable install): the build must match it
         with open(source, 'rb') as fh:
