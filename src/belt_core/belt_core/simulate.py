@@ -126,29 +126,22 @@ def simulate(scenario, controller=None, ctrl_ts=None, plant_step_impl='compiled'
     rng = np.random.default_rng(sc.seed)
     plant = PlantSim(sc.plant, np.array(sc.x0), sc.plant_dt, sc.substeps, sc.disturbance,
                      sc.noise, rng=rng, step_impl=plant_step_impl)
-    n_ctrl = 0 if controller is None else (n_ticks - 1) // m + 1
     t = np.arange(n_ticks + 1) * sc.plant_dt
-    x = np.empty((n_ticks + 1, 2))
-    u = np.empty(n_ticks + 1)
-    x[0] = plant.x
-    t_ctrl = np.empty(n_ctrl)
-    x_meas = np.empty((n_ctrl, 2))
-    u_cmd = np.empty(n_ctrl)
-    du = np.empty(n_ctrl)
-    status = []
-    source = []
-    solve_time = np.empty(n_ctrl)
-    iterations = np.zeros(n_ctrl, dtype=np.int64)
-    slack = np.empty(n_ctrl)
+    # Plain lists while running (an append costs a fraction of a numpy item assignment),
+    # arrays at the end: the same values.
+    xs = [plant.x]
+    us = []
+    steps = []  # per control step: (t_k, y, u_cmd, du, status, source, solve_time, its, slack)
     ref = sc.reference
     if controller is not None:
         controller.reset(plant.u)
     u_hold = SAFE_TORQUE
     delay = sc.input_delay_ticks
     in_flight = deque()  # (tick from which it acts, u) of commands not acting yet
-    j = 0
+    control = controller is not None
+    step = plant.step
     for k in range(n_ticks):
-        if controller is not None and k % m == 0:
+        if control and k % m == 0:
             tk = plant.t
             y = plant.measure()
             if sc.feed_forward_load:
@@ -156,26 +149,25 @@ def simulate(scenario, controller=None, ctrl_ts=None, plant_step_impl='compiled'
                                 load_torque=sc.disturbance.load_torque(tk))
             res = controller.compute(tk, y, plant.u, ref)
             in_flight.append((k + delay, res.u))
-            t_ctrl[j] = tk
-            x_meas[j] = y
-            u_cmd[j] = res.u
-            du[j] = res.du
-            status.append(res.status)
-            source.append(res.source)
-            solve_time[j] = res.solve_time
-            iterations[j] = res.iterations
-            slack[j] = res.slack
-            j += 1
+            steps.append((tk, y, res.u, res.du, res.status, res.source, res.solve_time,
+                          res.iterations, res.slack))
         while in_flight and in_flight[0][0] <= k:
             u_hold = in_flight.popleft()[1]
-        plant.step(u_hold)
-        u[k] = plant.u
-        x[k + 1] = plant.x
-    u[n_ticks] = plant.u
+        xs.append(step(u_hold))
+        us.append(plant.u)
+    us.append(plant.u)
+    cols = list(zip(*steps)) if steps else [()] * 9
+
+    def floats(i):
+        return np.array(cols[i], dtype=float)
+
     return SimResult(
-        t=t, x=x, u=u, t_ctrl=t_ctrl, x_meas=x_meas, u_cmd=u_cmd, du=du,
-        status=np.array(status, dtype=str), source=np.array(source, dtype=str),
-        solve_time=solve_time, iterations=iterations, slack=slack, scenario=sc,
+        t=t, x=np.array(xs, dtype=float).reshape(n_ticks + 1, 2),
+        u=np.array(us, dtype=float), t_ctrl=floats(0),
+        x_meas=np.array(cols[1], dtype=float).reshape(len(steps), 2), u_cmd=floats(2),
+        du=floats(3), status=np.array(cols[4], dtype=str),
+        source=np.array(cols[5], dtype=str), solve_time=floats(6),
+        iterations=np.array(cols[7], dtype=np.int64), slack=floats(8), scenario=sc,
         controller=describe_controller(controller, ts), ctrl_ts=ts)
 
 
