@@ -182,3 +182,20 @@ def test_a_missing_build_runs_the_reference(monkeypatch):
     assert ctrl.compute(0.0, np.array([1.0, 0.0]), 0.0).status == 'solved'
     sim = PlantSim(PAPER_PLANT, (0.1, 0.0), 0.01)
     assert sim.step_impl == 'reference'
+
+
+@pytest.mark.parametrize('horizon', [1, 2, 3])
+@pytest.mark.parametrize('terminal', ['weights', 'riccati'])
+@pytest.mark.parametrize('linearization', ['current', 'trajectory'])
+def test_short_horizons(horizon, terminal, linearization):
+    """The edges of the condensing loops: N = 1 (the terminal stage only), 2 and 3."""
+    params = MPC_PRESETS['paper'](PAPER_PLANT).replace(horizon=horizon, terminal=terminal,
+                                                       linearization=linearization)
+    ctrls = pair(PAPER_PLANT, params)
+    sim = PlantSim(PAPER_PLANT, (math.pi / 3, -2.0), params.ts)
+    for k in range(100):
+        x, u = sim.measure(), sim.u
+        ref = ctrls['reference'].compute(sim.t, x, u)
+        got = ctrls['compiled'].compute(sim.t, x, u)
+        assert_same_result(ref, got, (horizon, k))
+        sim.step(ref.u)
