@@ -19,10 +19,10 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
-            'belt_sim = belt_analysis.cli:main',
-            'belt_report = belt_analysis.report:main',
-            'belt_sweep = belt_analysis.sweep:main',
-            'belt_identify = belt_analysis.identify:main',
+            'belt_sim = belt_core.entry:belt_sim',
+            'belt_report = belt_core.entry:belt_report',
+            'belt_sweep = belt_core.entry:belt_sweep',
+            'belt_identify = belt_core.entry:belt_identify',
         ],
     },
 )

@@ -25,9 +25,9 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
-            'belt_record = belt_bag.record_node:main',
-            'belt_replay = belt_bag.replay_node:main',
-            'belt_bag_eval = belt_bag.evaluate:main',
+            'belt_record = belt_core.entry:belt_record',
+            'belt_replay = belt_core.entry:belt_replay',
+            'belt_bag_eval = belt_core.entry:belt_bag_eval',
         ],
     },
 )

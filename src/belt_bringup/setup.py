@@ -24,12 +24,12 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
-            'belt_demo = belt_bringup.demo:main',
-            'belt_composed = belt_bringup.composed:main',
-            'belt_faults = belt_bringup.faults:main',
-            'belt_soak = belt_bringup.soak:main',
-            'belt_excite = belt_bringup.excite:main',
-            'belt_excitation = belt_bringup.excite:node_main',
+            'belt_demo = belt_core.entry:belt_demo',
+            'belt_composed = belt_core.entry:belt_composed',
+            'belt_faults = belt_core.entry:belt_faults',
+            'belt_soak = belt_core.entry:belt_soak',
+            'belt_excite = belt_core.entry:belt_excite',
+            'belt_excitation = belt_core.entry:belt_excitation',
         ],
     },
 )

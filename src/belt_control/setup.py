@@ -19,7 +19,7 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
-            'belt_control = belt_control.control_node:main',
+            'belt_control = belt_core.entry:belt_control',
         ],
     },
 )

@@ -22,7 +22,7 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
-            'belt_live = belt_live.live_node:main',
+            'belt_live = belt_core.entry:belt_live',
         ],
     },
 )

@@ -25,7 +25,7 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
-            'belt_mpc = belt_mpc_node.mpc_node:main',
+            'belt_mpc = belt_core.entry:belt_mpc',
         ],
     },
 )

@@ -25,7 +25,7 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
-            'belt_plant = belt_plant_node.plant_node:main',
+            'belt_plant = belt_core.entry:belt_plant',
         ],
     },
 )

@@ -25,7 +25,7 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
-            'belt_smc = belt_smc_node.smc_node:main',
+            'belt_smc = belt_core.entry:belt_smc',
         ],
     },
 )
