@@ -8,6 +8,7 @@ import sys
 
 from belt_core import topics
 from belt_core.mpc_params import SOLVERS
+from belt_core.native import STEP_IMPLS
 from belt_ros.controller_node import ControllerNode
 from belt_ros.controller_node import run
 
@@ -30,6 +31,9 @@ MPC_TUNING = {
                       '(trajectory).',),
     'solver': ('QP backend: daqp (condensed QP, dual active set, exact) or osqp (sparse QP, '
                'ADMM, accurate to eps_abs/eps_rel); rebuilds the QP.', SOLVERS),
+    'step_impl': ('The DAQP step: compiled (C, belt_native; the reference runs, with a '
+                  'logged reason, where it is not built) or reference (numpy); rebuilds the '
+                  'QP.', STEP_IMPLS),
     'eps_abs': ('OSQP absolute tolerance.', 0.0, None),
     'eps_rel': ('OSQP relative tolerance.', 0.0, None),
     'max_iter': ('Iteration limit of the QP solver.', 1, 1000000000),
