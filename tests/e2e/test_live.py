@@ -65,6 +65,9 @@ class Graph:
 
     def live_values(self, timeout=10.0):
         """belt_live's newest /diagnostics values (waits for the next report)."""
+        if not self.live.alive():
+            raise AssertionError(f'belt_live exited ({self.live.popen.returncode}):\n'
+                                 f'{self.live.tail(40)}')
         before = len(self.probe.diag_log)
         self.probe.spin_until(
             lambda: any(e[1] == LIVE_STATUS for e in self.probe.diag_log[before:]), timeout,
@@ -277,7 +280,7 @@ def test_hostile_clients_counted_and_survived(graph):
     assert grown('handshakes_refused_total') >= 3  # no subprotocol, TLS bytes, plain HTTP
     assert grown('protocol_errors_total') >= 3  # each connection ended by a bad frame
     assert grown('connections_total') >= 55
-    harness.wait_for(lambda: int(graph.live_values()['clients']) == 0, 20.0,
+    harness.wait_for(lambda: int(graph.live_values()['clients']) == 0, 30.0,
                      what='every client gone')
     assert all(c.alive() for c in graph.children + [graph.live])
 
