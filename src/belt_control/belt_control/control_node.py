@@ -98,6 +98,9 @@ def _hosted(cls):
         def executor_priority(self):
             return 0  # belt_control's loop thread has its own realtime_priority
 
+        def refresh_subscribers(self, force=False):
+            """Nothing: inside belt_control every step is published (see ControlNode)."""
+
         def on_activate(self, state):
             LifecycleNode.on_activate(self, state)
             self._active = True
@@ -172,7 +175,10 @@ class ControlNode(GuardedNode, Node):
         self.sections = Sections(('changes',) + self.loop.section_names()
                                  + ('publish_state', 'publish_commands'))
         self.loop.sections = self.sections
-        self.state_wanted = True  # someone subscribes to the state (refreshed by _rebuild)
+        # Every cycle publishes, whoever listens: counting the subscribers of five topics every
+        # 50 ms held the GIL in the executor thread for 150-750 us each time (p50, p90; 3 ms
+        # at worst), and the loop thread waited for it; a write to no reader costs DDS little.
+        self.state_wanted = True
         self._state_cdr = joint_state_patcher(topics.JOINT_NAME)  # patched per tick
         self.plant_stats = diagnostics.LoopStats(cfg.dt)
         self.received = {c: 0 for c in topics.CONTROLLERS}
@@ -221,8 +227,6 @@ class ControlNode(GuardedNode, Node):
     def _rebuild(self):
         for host in self.hosts.values():
             host.apply_pending()  # builds here, in the executor thread, not in the loop
-            host.refresh_subscribers(force=True)  # the loop thread only reads the flags
-        self.state_wanted = self.state_pub.get_subscription_count() > 0
 
     def stop(self):
         """Stop the loop thread (before any publisher goes away)."""
