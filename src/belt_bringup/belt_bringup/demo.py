@@ -199,7 +199,9 @@ class PhysicalRun:
         # The machine's floor at the loop's rate and policy, in the same minute (2 s each of
         # the bare loop and, where installed, cyclictest), before anything else starts.
         from belt_core import floor
-        self.floors = [f.as_dict() for f in floor.measure(1000.0, PHYSICAL_FLOOR_S)]
+        from belt_core import realtime
+        self.floors = [f.as_dict() for f in floor.measure(1000.0, PHYSICAL_FLOOR_S,
+                                                          realtime.DEFAULT_PRIORITY)]
         ros_args = ['--ros-args']
         for path in self.files:
             ros_args += ['--params-file', path]
