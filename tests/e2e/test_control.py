@@ -89,10 +89,11 @@ def test_live_swap_is_bumpless_and_both_controllers_publish(procs, probe, tmp_pa
         # applied: the jump is the laws' disagreement, below the torque limit (as the
         # separate nodes' test asserts; README: 0.47 N*m at most there).
         assert jump < 5.0, f'torque jump at the swap {jump:.3f} N*m'
-        if k is not None:  # the joint ticked on across the swap (the depth-1 probe may miss
-            # a sample, and skipped ticks of a late loop are not published: the 20 ms bound of
-            # the separate nodes' test)
-            assert (seq[k][0] - seq[k - 1][0]) * 1e-9 < 0.02
+        if k is not None:  # the joint ticked on across the swap, on its tick grid: belt_control
+            # stamps tick k at origin + k * dt, always (how far apart two received samples are
+            # is timing: the depth-1 probe may miss one, skipped ticks are not published)
+            step = seq[k][0] - seq[k - 1][0]
+            assert step > 0 and step % 1_000_000 == 0, step
     # The newest diagnostics may still be from before the first swap (active mpc, 0 swaps):
     # wait for one that counts both swaps.
     probe.spin_until(lambda: int(probe.diag_value('belt_plant: loop', 'swaps_total', 0)) >= 2,

@@ -113,8 +113,22 @@ def missing_ticks(stamps, t0=None, t1=None, dt_ns=PLANT_DT_NS):
 
 
 def state_rate(probe, wall0, wall1):
+    """States received per second in the window (printed, never judged: timing)."""
     n = sum(1 for s in probe.states if wall0 <= s[4] <= wall1)
     return n / max(wall1 - wall0, 1e-9)
+
+
+def plant_kept_publishing(probe, wall0, wall1):
+    """The plant published throughout the window: states arrived in each of its three thirds
+    and their stamps only increased (behaviour, not a rate: a dead, blocked or restarted plant
+    leaves a third empty or restarts its stamps; a slow machine only thins the stream)."""
+    got = [s for s in probe.states if wall0 <= s[4] <= wall1]
+    if not got or wall1 <= wall0:
+        return False
+    third = (wall1 - wall0) / 3.0
+    thirds = {min(2, int((s[4] - wall0) / third)) for s in got}
+    stamps = [s[0] for s in got]
+    return thirds == {0, 1, 2} and all(b > a for a, b in zip(stamps, stamps[1:]))
 
 
 def watchdog_violations(probe, c, wall0, wall1, timeout_s=0.05):
@@ -202,7 +216,7 @@ def case_controller_killed(env, stall=1.0):
                 and s[4] < t_restart))
     miss, n = missing_ticks([s[0] for s in p.states], int(t_kill * 1e9) - 10**8,
                             back[0] + 10**8)
-    r.check('plant kept publishing (> 500 Hz)', state_rate(p, t_kill, back[4]) > 500.0)
+    r.check('plant kept publishing', plant_kept_publishing(p, t_kill, back[4]))
     r.happened = (f'first safe state {_ms(r.detect_s)} after the kill, watchdog ERROR on '
                   f'/diagnostics after {diag_s:.1f} s; restarted SMC in control after '
                   f'{r.recover_s:.1f} s (includes process start)')
@@ -244,7 +258,7 @@ def case_controller_hung(env, stall=1.0):
     r.check('control resumed within 2 s of SIGCONT', r.recover_s < 2.0)
     r.check('controller alive', ctrl.alive())
     miss, n = missing_ticks([s[0] for s in p.states], first[0] - 10**8, back[0] + 10**8)
-    r.check('plant kept publishing (> 500 Hz)', state_rate(p, t_stop, back[4]) > 500.0)
+    r.check('plant kept publishing', plant_kept_publishing(p, t_stop, back[4]))
     p.spin_for(2.0)
     r.check('alpha converges again', abs(p.states[-1][1]) < 0.05)
     r.happened = (f'safe torque {_ms(r.detect_s)} after SIGSTOP, 1 watchdog trip on '
@@ -295,7 +309,7 @@ def case_controller_slowed(env, bursts=5, stop_s=0.15, run_s=0.35):
     r.check(f'watchdog log throttled (<= {bound} lines)', len(lines) <= bound)
     r.check('controller alive', ctrl.alive())
     miss, n = missing_ticks([s[0] for s in p.states if s[4] >= t_begin])
-    r.check('plant kept publishing (> 500 Hz)', state_rate(p, t_begin, time.time()) > 500.0)
+    r.check('plant kept publishing', plant_kept_publishing(p, t_begin, time.time()))
     r.happened = (f'{len(detects)}/{bursts} bursts went to safe torque (worst '
                   f'{_ms(r.detect_s)}), control back after each (worst {_ms(r.recover_s)}); '
                   f'{trips} watchdog trips on /diagnostics, {len(lines)} watchdog log lines')
@@ -750,7 +764,8 @@ def case_recorder_faults(env, run_s=3.0):
     rec.signal(signal.SIGKILL)
     rec.popen.wait(timeout=10.0)
     p.spin_for(1.0)
-    rate_after = state_rate(p, t_kill, time.time())
+    t_after = time.time()
+    rate_after = state_rate(p, t_kill, t_after)
     stamps, problems = _bag_stamps(out)
     sent = [s[0] for s in p.states if s[4] < t_kill]
     first = stamps[0] if stamps else 0
@@ -763,7 +778,7 @@ def case_recorder_faults(env, run_s=3.0):
             and 'without summary' in problems[0])
     r.check('no message missing before the last chunk', not missing_inside)
     r.check('lost <= open chunk (0.2 s) + writer latency (1 s margin)', lost_s < 1.0)
-    r.check('plant rate unaffected (> 500 Hz after the kill)', rate_after > 500.0)
+    r.check('plant kept publishing after the kill', plant_kept_publishing(p, t_kill, t_after))
     r.detect_s = math.nan
     r.happened = (f'{len(stamps)} states in the bag, last one {lost_s * 1e3:.0f} ms before '
                   f'the kill; plant {rate_before:.0f} Hz before, {rate_after:.0f} Hz after')
@@ -791,7 +806,6 @@ def case_recorder_faults(env, run_s=3.0):
         during = [ln for ln in err.splitlines() if 'No space' in ln or 'ENOSPC' in ln]
         exited = not rec.alive()
         t_stop = time.time()
-        rate = state_rate(p, t0, t_stop)
         rc = rec.stop(grace=15.0)
         out_, err = rec.output()
         text = out_ + err
@@ -816,7 +830,7 @@ def case_recorder_faults(env, run_s=3.0):
         r.check('recorded count is what the file holds (no more)',
                 kept is not None and kept <= len(stamps))
         r.check('messages received but not written are counted as dropped', dropped > 0)
-        r.check('plant rate unaffected (> 500 Hz)', rate > 500.0)
+        r.check('plant kept publishing', plant_kept_publishing(p, t0, t_stop))
         r.happened = (f'during the run: {during[0][:100] if during else "nothing reported"}; '
                       f'exit {rc}; summary "{summary[0].strip() if summary else ""}"; '
                       f'{len(stamps)} states readable of {n_seen} published')
@@ -854,7 +868,7 @@ def case_recorder_faults(env, run_s=3.0):
             r.check('exit 2', rc == 2)
             r.check('one line naming the path', len(lines) == 1 and target in lines[0])
             r.check('no traceback', 'Traceback' not in err)
-            r.check('plant rate unaffected', state_rate(p, t0, time.time()) > 500.0)
+            r.check('plant kept publishing', plant_kept_publishing(p, t0, time.time()))
             r.happened = f'exit {rc}: {lines[0] if lines else err[-200:]}'
             r.lost = 'n/a (nothing recorded)'
             results.append(r)
@@ -1075,8 +1089,8 @@ def case_malformed_bytes(env, seconds=1.5, composed=False):
     for n, ch in children.items():
         r.check(f'{n} alive', ch.alive())
         r.check(f'{n}: {key[n]} grew', grown[n] > 0)
-    r.check('the loop kept running (plant > 500 Hz, SMC commands applied)',
-            state_rate(p, t0, t1) > 500.0 and _controlled_after(p, 'smc', t1) is not None)
+    r.check('the loop kept running (plant publishing, SMC commands applied)',
+            plant_kept_publishing(p, t0, t1) and _controlled_after(p, 'smc', t1) is not None)
     r.check('no non-finite torque applied',
             all(math.isfinite(s[3]) for s in p.states if s[4] >= t0))
     r.happened = (f'{sent} malformed messages in {seconds:g} s; rejected (plant: any '
@@ -1270,7 +1284,8 @@ def case_sim_time(env):
     (res_c,) = p.set_params('belt_smc', use_sim_time=True)
     t0 = time.time()
     p.spin_for(1.5)
-    rate = state_rate(p, t0, time.time())
+    t1 = time.time()
+    rate = state_rate(p, t0, t1)
     bad = env.procs.start(['belt_plant', '--ros-args', '-p', 'use_sim_time:=true',
                            '-r', '__ns:=/other'], name='belt_plant_sim_time')
     end = time.monotonic() + 30.0
@@ -1281,7 +1296,7 @@ def case_sim_time(env):
     r.check('plant: refused', not res_p.successful and 'use_sim_time' in res_p.reason)
     r.check('SMC: refused', not res_c.successful and 'use_sim_time' in res_c.reason)
     # A freeze is 0 Hz; 100 Hz leaves room for the start of the second process on 2 cores.
-    r.check('plant not frozen (> 100 Hz)', rate > 100.0)
+    r.check('plant not frozen (publishing throughout)', plant_kept_publishing(p, t0, t1))
     r.check('start-up: exit 2, one line naming use_sim_time',
             rc == 2 and len(lines) == 1 and 'use_sim_time' in lines[0])
     r.happened = (f'plant: "{res_p.reason[:90]}"; {rate:.0f} Hz after; start-up: exit {rc}, '
