@@ -13,6 +13,9 @@ Plant at 1 kHz, MPC and SMC at 100 / 250 / 1000 Hz, for each arrangement x execu
   (config/wrist_belt.yaml + config/wrist_belt_1khz.yaml: both controllers' wrist_belt presets);
   ``--horizon`` sets the MPC horizon of every run; ``--recorder`` runs belt_record (every
   topic) beside the nodes in every run (its CPU and its dropped messages are in the tables);
+  ``--live`` runs belt_live beside them with a client subscribed to every channel it serves,
+  reading all the time (tests/live_client: a bare-socket Foxglove-protocol client), so a
+  ``--variant`` pair or two runs with and without it say what watching live costs the loop;
 - executor ``single_threaded`` (rclpy SingleThreadedExecutor) or ``events``
   (rclpy.experimental.EventsExecutor), set through the nodes' ``executor`` parameter.
 
@@ -237,21 +240,24 @@ def command_numbers(cmds, rate):
 
 
 def parse_variant(text):
-    """'LABEL=NAME:=VALUE,NAME:=VALUE' -> (label, node -p arguments, probe_status).
+    """'LABEL=NAME:=VALUE,NAME:=VALUE' -> (label, node -p arguments, probe_status, live).
 
     ``probe_status:=false`` is not a node parameter: the probe then leaves the controllers'
-    status topics alone (a status nobody subscribes to is not published)."""
+    status topics alone (a status nobody subscribes to is not published). ``live:=true``
+    neither: the run has belt_live and a client on every channel (``--live`` for every run)."""
     label_, _, rest = text.partition('=')
-    overrides, probe_status = [], True
+    overrides, probe_status, live = [], True, False
     for item in filter(None, rest.split(',')):
         name, sep, value = item.partition(':=')
         if not sep or not name:
             raise ValueError(f'--variant {text!r}: {item!r} is not NAME:=VALUE')
         if name == 'probe_status':
             probe_status = value.lower() not in ('false', '0', 'off')
+        elif name == 'live':
+            live = value.lower() in ('true', '1', 'on')
         else:
             overrides.append(f'{name}:={value}')
-    return label_, overrides, probe_status
+    return label_, overrides, probe_status, live
 
 
 def run_priority(variant):
@@ -323,8 +329,8 @@ def storm_window(probe, seconds, hz):
 
 
 def run_one(arrangement, executor, rate, seconds, warmup, mpc_preset, log_root,
-            plant_set='paper', horizon=None, recorder=False, variant=('', [], True),
-            floor=True, storm=0.0):
+            plant_set='paper', horizon=None, recorder=False, variant=('', [], True, False),
+            floor=True, storm=0.0, live=False):
     domain = next_domain()
     log_dir = tempfile.mkdtemp(prefix=f'{arrangement}_{executor}_{plant_set}_{int(rate)}_',
                                dir=log_root)
@@ -351,8 +357,14 @@ def run_one(arrangement, executor, rate, seconds, warmup, mpc_preset, log_root,
            'variant': variant[0],
            'plant_set': plant_set, 'ok': False, 'load_before': os.getloadavg()}
     nodes = NODES + ((CONTROL,) if arrangement == 'control' else ())
+    live = live or variant[3]
+    viewer = None
     try:
         pids = {}
+        if live:
+            live_child = procs.start([os.path.join(VENV_BIN, 'belt_live'), '--ros-args', '-p',
+                                      'port:=0'], name='live')
+            pids['live'] = live_child.pid
         if recorder:
             pids['record'] = procs.start([
                 os.path.join(VENV_BIN, 'belt_record'), '--ros-args', '-p',
@@ -381,6 +393,12 @@ def run_one(arrangement, executor, rate, seconds, warmup, mpc_preset, log_root,
                             f'from {[n for n in nodes if node_windows(probe, n)]})')
             return out
         probe.spin_for(warmup)
+        if live:
+            sys.path.insert(0, os.path.join(REPO, 'tests', 'live_client'))
+            from bench_live import Viewer
+            from bench_live import wait_port
+            viewer = Viewer(wait_port(live_child))
+            probe.spin_for(1.0)  # the subscriptions reach the graph
         cyc_cmd = floor_probe.cyclictest_command(1000.0, seconds, run_priority(variant)) \
             if floor else None
         cyc = subprocess.Popen(cyc_cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
@@ -412,6 +430,8 @@ def run_one(arrangement, executor, rate, seconds, warmup, mpc_preset, log_root,
                           if cpu0[k] is not None and cpu1[k] is not None else math.nan)
                       for k in pids}
         out['cpu']['probe'] = 100.0 * (own1 - own0) / wall
+        if viewer is not None:
+            out['live'] = (viewer.channels, viewer.messages)
         t0, t1 = w0 + DIAG_PERIOD, w1 + DIAG_PERIOD + 0.1
         out['loop'] = {n: loop_numbers(node_windows(probe, n), t0, t1) for n in NODES}
         out['sections'] = {n: sections_of(node_windows(probe, n), t0, t1) for n in nodes}
@@ -423,6 +443,8 @@ def run_one(arrangement, executor, rate, seconds, warmup, mpc_preset, log_root,
         out['ok'] = True
         return out
     finally:
+        if viewer is not None:
+            viewer.close()
         probe.close()
         # SIGINT to all at once; OSQP's interrupt listener can take a SIGINT that arrives
         # during a solve ('Solver interrupted' in the log), so an MPC may need a second one.
@@ -505,11 +527,12 @@ def print_tables(results, baseline=('separate', 'single_threaded')):
 
     print('\n### CPU over the window (% of one core; utime+stime from /proc/<pid>/stat)\n')
     print(HEAD + ' plant | mpc | smc | one process (all 3) | '
-          'nodes total | total vs base | recorder | recorder recorded / dropped | probe |')
-    print(RULE + '---|---|---|---|---|---|---|---|---|')
+          'nodes total | total vs base | recorder | recorder recorded / dropped | probe | '
+          'belt_live |')
+    print(RULE + '---|---|---|---|---|---|---|---|---|---|')
 
     def nodes_cpu(run):
-        return sum(v for k, v in run['cpu'].items() if k not in ('probe', 'record'))
+        return sum(v for k, v in run['cpu'].items() if k not in ('probe', 'record', 'live'))
 
     for r in results:
         if not r['ok']:
@@ -523,7 +546,7 @@ def print_tables(results, baseline=('separate', 'single_threaded')):
         print(f"| {label(r)} | {fmt(c.get('plant'), 0)} | {fmt(c.get('mpc'), 0)} | "
               f"{fmt(c.get('smc'), 0)} | {fmt(c.get('all'), 0)} | {fmt(total, 0)} | "
               f"{ratio(total, nodes_cpu(b) if b else None)} | {fmt(c.get('record'), 0)} | "
-              f"{rec_text} | {fmt(c['probe'], 0)} |")
+              f"{rec_text} | {fmt(c['probe'], 0)} | {fmt(c.get('live'), 0)} |")
 
     floored = [r for r in results if r.get('floor')]
     if floored:
@@ -626,7 +649,11 @@ def main():
     ap.add_argument('--variant', action='append', default=None, metavar='LABEL=NAME:=VALUE,...',
                     help='run every arrangement once per variant, with these node parameters '
                          '(-p); probe_status:=false keeps the probe off the status topics; '
+                         'live:=true adds belt_live and a client on every channel; '
                          "repeatable; 'base=' is the plain run")
+    ap.add_argument('--live', action='store_true',
+                    help='run belt_live beside the nodes in every run, with a client on every '
+                         'channel')
     ap.add_argument('--storm', type=float, default=0.0, metavar='HZ',
                     help='send HZ set_parameters requests a second to belt_mpc during every '
                          'measured window (r_du alternating: each rebuilds the MPC)')
@@ -676,11 +703,13 @@ def main():
                     r = run_one(arrangement, executor, rate,
                                 control_seconds if arrangement == 'control' else seconds,
                                 warmup, args.mpc_preset, log_root, plant_set, args.horizon,
-                                args.recorder, variant, args.floor, args.storm)
+                                args.recorder, variant, args.floor, args.storm, args.live)
                     r['floor'] = [dict(f, probe=f['probe'] + ' (before)') for f in floors] \
                         + ([dict(r['floor_beside'], probe='cyclictest (beside)')]
                            if r.get('floor_beside') else [])
                     results.append(r)
+                    if r.get('live'):
+                        print('  live client: {} channels, {} messages'.format(*r['live']))
                     if r.get('storm'):
                         print('  parameter storm: {} requests sent, {} answered, {} '
                               'accepted'.format(*r['storm']))
