@@ -314,27 +314,45 @@ class Recorder(GuardedNode, Node):
     def backlog(self):
         return len(self._queue)
 
+    def readable_counts(self):
+        """{topic: messages} a reader finds in the bag's files as they are on disk now.
+
+        After a failed write (a full disk) the writer's own bookkeeping cannot say which
+        chunk made it: ENOSPC may strike after a chunk record is complete but before its
+        message index is, so a chunk the writer never saw finished is readable, and the
+        open one is not; the counts once differed from the file by about a chunk both ways
+        (4,480 claimed against 3,274 readable; 2,028 against 3,032). The reader decides."""
+        counts = {}
+        try:
+            with bagio.BagReader(self.writer.path) as r:
+                for m in r.messages():
+                    counts[m.topic] = counts.get(m.topic, 0) + 1
+        except (bagio.BagError, OSError):
+            pass
+        return counts
+
     def finish(self):
         """Drain the queue, finish the bag, return the lines of the summary."""
         self._stop.set()
         self._thread.join()
         if self._error is None:
             self.writer.close()
-        lines = [f'bag {self.writer.path}: {sum(t.count for t in self.writer.topics.values())}'
+            counts = {name: t.count for name, t in self.writer.topics.items()}
+        else:
+            counts = self.readable_counts()  # what a reader finds, not what was handed over
+        lines = [f'bag {self.writer.path}: {sum(counts.values())}'
                  f' messages in {len(self.writer.files)} file(s)']
         if self._error is not None:
             lines.append(f'writer failed: {self._error}')
         total_drop = 0
         for topic in sorted(self.stats):
             s = self.stats[topic]
-            t = self.writer.topics.get(topic)
+            kept = counts.get(topic, 0)
             if self._error is None:
-                kept = t.count if t else 0
                 unwritten = 0
             else:
-                # Only chunks that reached the file count; the rest of what arrived is lost.
-                kept = t.durable if t else 0
-                unwritten = s.received - s.dropped - kept
+                # What arrived but is not readable in the file is lost.
+                unwritten = max(0, s.received - s.dropped - kept)
             drops = s.dropped + s.lost + s.gaps + unwritten
             total_drop += drops
             lines.append(f'  {topic}: {kept} recorded, {drops} dropped '

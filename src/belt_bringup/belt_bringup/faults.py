@@ -740,6 +740,16 @@ def _bag_stamps(path):
         return stamps, list(r.problems)
 
 
+def _bag_count(path):
+    """Messages of every topic a reader finds in the bag (None when it cannot be read)."""
+    from belt_mcap import bagio
+    try:
+        with bagio.BagReader(path) as r:
+            return sum(1 for _ in r.messages())
+    except (bagio.BagError, OSError):
+        return None
+
+
 def case_recorder_faults(env, run_s=3.0):
     """The recorder killed, out of disk, given an unwritable path, beside a running plant."""
     p = env.probe
@@ -825,10 +835,19 @@ def case_recorder_faults(env, run_s=3.0):
                 except (IndexError, ValueError):
                     pass
         # The recorder stops at the failed write; what it received but could not write is
-        # its loss, and it must never claim more than the file holds.
+        # its loss, and what it reports is what a reader finds in the file: per topic and in
+        # its head line.
+        head = [ln for ln in out_.splitlines() if ln.startswith('bag ') and 'messages in' in ln]
+        try:
+            head_n = int(head[0].split(': ')[1].split()[0]) if head else None
+        except (IndexError, ValueError):
+            head_n = None
+        readable = _bag_count(target) if mounted else None
         r.check('the recorder stops by itself at the failed write', exited)
-        r.check('recorded count is what the file holds (no more)',
-                kept is not None and kept <= len(stamps))
+        r.check('recorded count of the states is what the file holds',
+                kept is not None and kept == len(stamps))
+        r.check('the head line counts what the file holds',
+                head_n is not None and (readable is None or head_n == readable))
         r.check('messages received but not written are counted as dropped', dropped > 0)
         r.check('plant kept publishing', plant_kept_publishing(p, t0, t_stop))
         r.happened = (f'during the run: {during[0][:100] if during else "nothing reported"}; '
