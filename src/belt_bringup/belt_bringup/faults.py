@@ -1707,7 +1707,7 @@ def case_fuzz(env, seconds=10.0, seed=None):
 # -- shutdown -------------------------------------------------------------------------------
 
 SHUTDOWN_EXES = ('belt_plant', 'belt_mpc', 'belt_smc', 'belt_record', 'belt_replay',
-                 'belt_composed')
+                 'belt_composed', 'belt_control', 'belt_excitation')
 
 
 def _start_shutdown_set(env, bag, k, tag):
@@ -1722,13 +1722,17 @@ def _start_shutdown_set(env, bag, k, tag):
                         '-p', "remap:=['/belt/joint_state:=/replay/joint_state']"],
         # its own namespace: a second plant and controllers beside the first set
         'belt_composed': ['belt_composed', '--ros-args', '-r', '__ns:=/composed'],
+        # the loop arrangement and the excitation source, each in a namespace of its own
+        'belt_control': ['belt_control', '--ros-args', '-r', '__ns:=/control'],
+        'belt_excitation': ['belt_excitation', '--ros-args', '-r', '__ns:=/excitation'],
     }
     return {exe: env.procs.start(a, name=f'{exe}_{tag}_{k}') for exe, a in argv.items()}
 
 
 UP_LINES = {'belt_plant': 'belt_plant:', 'belt_mpc': 'mpc active', 'belt_smc': 'smc active',
             'belt_record': 'recording /belt/joint_state', 'belt_replay': 'replaying',
-            'belt_composed': 'in one process'}
+            'belt_composed': 'in one process', 'belt_control': 'belt_control: loop at',
+            'belt_excitation': 'N*m over'}
 
 
 def case_shutdown_signals(env, rounds=20):
