@@ -42,6 +42,7 @@ from belt_core.mpc import MpcController  # noqa: E402
 from belt_core.params import PAPER_PLANT  # noqa: E402
 from belt_core.params import WRIST_BELT  # noqa: E402
 from belt_core.plant import PlantSim  # noqa: E402
+from belt_core.stats import percentile  # noqa: E402
 from belt_ros.gcpause import GcPauses  # noqa: E402 - no rclpy in it
 
 X0 = (math.pi / 3, -2.0)
@@ -49,7 +50,7 @@ X0 = (math.pi / 3, -2.0)
 
 def pct(a, q):
     """Percentile in microseconds."""
-    return float(np.percentile(np.asarray(a), q)) * 1e6
+    return percentile(a, q) * 1e6
 
 
 SETS = {  # name: (plant, preset, Ts, x0): the paper scenario and the physical belt at 1 kHz

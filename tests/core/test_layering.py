@@ -40,3 +40,43 @@ def test_package_imports_nothing_forbidden(package):
     bad = sorted({m for m in loaded for f in FORBIDDEN[package]
                   if m == f or m.startswith(f + '.')})
     assert not bad, f'importing {package} pulls in {bad}'
+
+
+def _imports_of(path):
+    """Every module a file imports, at module level or inside a function (ast)."""
+    import ast
+    with open(path, encoding='utf-8') as f:
+        tree = ast.parse(f.read())
+    out = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            out.update(a.name for a in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.module:
+            out.add(node.module)
+            out.update(f'{node.module}.{a.name}' for a in node.names)
+    return out
+
+
+def test_no_import_cycle_inside_belt_analysis():
+    """Each module's belt_analysis imports, as a graph: it has no cycle (sweep and robustness
+    imported each other for Progress and write_csv; belt_analysis.runs holds them now)."""
+    pkg = 'belt_analysis'
+    mods = {m.split('.')[-1] for m in modules_of(pkg)}
+    graph = {}
+    for m in mods:
+        path = os.path.join(harness.REPO, 'src', pkg, pkg, f'{m}.py')
+        graph[m] = {i.split('.')[1] for i in _imports_of(path)
+                    if i.startswith(pkg + '.') and i.split('.')[1] in mods} - {m}
+
+    def cycle_from(start):
+        stack = [(start, [start])]
+        while stack:
+            node, trail = stack.pop()
+            for nxt in graph[node]:
+                if nxt == start:
+                    return trail + [nxt]
+                if nxt not in trail:
+                    stack.append((nxt, trail + [nxt]))
+        return None
+    cycles = [c for c in (cycle_from(m) for m in sorted(graph)) if c]
+    assert not cycles, cycles

@@ -36,6 +36,7 @@ from belt_mcap import baglog
 from belt_core.controller import OK_STATUSES
 from belt_analysis import plots
 from belt_core import topics
+from belt_core.stats import percentile
 from belt_analysis.metrics import compute_metrics
 from belt_analysis.metrics import format_table
 from belt_analysis.paper import compare
@@ -75,9 +76,7 @@ class ReportError(Exception):
 # --------------------------------------------------------------------------- analysis
 
 def _pct(v, q):
-    v = np.asarray(v, dtype=float)
-    v = v[np.isfinite(v)]
-    return float(np.percentile(v, q)) if v.size else math.nan
+    return percentile(v, q, finite_only=True)
 
 
 def _max(v):

@@ -36,6 +36,8 @@ import os
 import sys
 import time
 
+from belt_analysis.runs import Progress
+from belt_analysis.runs import write_rows
 import numpy as np
 
 FACTORS = ('omega0_sq', 'mu', 'k2', 'k3', 'b')
@@ -200,7 +202,6 @@ def tasks_of(study, controllers, draws, seed, spread, max_delay):
 
 def run_study(tasks, workers=1, progress=None):
     """Rows in task order (controller, draw); ``workers`` processes."""
-    from belt_analysis.sweep import Progress
     prog = progress if progress is not None else Progress(len(tasks))
     rows = [None] * len(tasks)
     if workers <= 1 or len(tasks) <= 1:
@@ -255,12 +256,11 @@ def format_summary(summary):
 
 
 def write_csv(path, rows):
-    """Every key of every row, in first-seen order (the sweep's writer)."""
-    from belt_analysis import sweep
+    """Every key of every row, in first-seen order."""
     cols = []
     for r in rows:
         cols += [k for k in r if k not in cols]
-    return sweep.write_csv(path, rows, cols=cols)
+    return write_rows(path, rows, cols)
 
 
 def plot_boxes(out_dir, rows, controllers, study_name):

@@ -28,6 +28,8 @@ from typing import Optional
 
 import numpy as np
 
+from belt_core.stats import percentile
+
 NS = 1_000_000_000
 FAULT_BEFORE_NS = 50_000_000  # a trip this long before a fault's start still belongs to it
 FAULT_AFTER_NS = 500_000_000  # ... and this long after its end (the first fresh command)
@@ -210,7 +212,7 @@ def steal_between(steal, t0, t1):
 
 
 def _pct(a, q):
-    return float(np.percentile(a, q)) if len(a) else math.nan
+    return percentile(a, q)
 
 
 def _fmt(x, digits=1):

@@ -34,12 +34,13 @@ import csv
 import dataclasses
 import itertools
 import json
-import math
 import multiprocessing
 import os
 import sys
 import time
 
+from belt_analysis.runs import Progress
+from belt_analysis.runs import write_rows
 from belt_core.controller import OK_STATUSES
 
 import numpy as np
@@ -231,39 +232,6 @@ def run_point(point, curves=False):
 
 # --------------------------------------------------------------------------- running
 
-class Progress:
-    """A small stderr progress line: 'belt_sweep: 3/12 points (25 %), 4.1 s, ~12 s left'."""
-
-    def __init__(self, total, stream=None, min_interval=0.5):
-        self.total = total
-        self.done = 0
-        self.stream = stream if stream is not None else sys.stderr
-        self.t0 = time.monotonic()
-        self.last = -math.inf
-        self.min_interval = min_interval
-        self.tty = bool(getattr(self.stream, 'isatty', lambda: False)())
-
-    def update(self, n=1):
-        self.done += n
-        now = time.monotonic()
-        if self.done < self.total and now - self.last < self.min_interval:
-            return
-        self.last = now
-        el = now - self.t0
-        left = el / self.done * (self.total - self.done) if self.done else math.nan
-        width = 20
-        fill = int(width * self.done / max(self.total, 1))
-        line = (f'belt_sweep: [{"#" * fill}{"." * (width - fill)}] {self.done}/{self.total} '
-                f'points ({100.0 * self.done / max(self.total, 1):.0f} %), {el:.1f} s'
-                + (f', ~{left:.0f} s left' if self.done < self.total else ''))
-        if self.tty:
-            end = '\n' if self.done >= self.total else ''
-            self.stream.write('\r' + line + end)
-        else:
-            self.stream.write(line + '\n')
-        self.stream.flush()
-
-
 def run_sweep(points, workers=None, curves=False, progress=None):
     """Rows (sorted by point) and {point: (t, x, u)} curves; ``workers`` processes (1: here)."""
     workers = workers or os.cpu_count() or 1
@@ -307,13 +275,7 @@ def write_csv(path, rows, grid_keys=None, cols=None):
     """One row per point; None -> empty cell; floats as repr (exact round trip).
 
     Columns: ``cols`` if given, else the sweep's (``csv_columns(rows, grid_keys)``)."""
-    cols = csv_columns(rows, grid_keys) if cols is None else cols
-    with open(path, 'w', newline='', encoding='utf-8') as f:
-        w = csv.writer(f)
-        w.writerow(cols)
-        for r in rows:
-            w.writerow(['' if r.get(c) is None else r.get(c) for c in cols])
-    return path
+    return write_rows(path, rows, csv_columns(rows, grid_keys) if cols is None else cols)
 
 
 def read_csv(path):

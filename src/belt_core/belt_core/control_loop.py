@@ -46,6 +46,7 @@ from typing import Optional
 from belt_core.controller import Reference
 from belt_core.controller import SAFE_TORQUE
 from belt_core.plant import PlantSim
+from belt_core.stats import summary
 
 import numpy as np
 
@@ -300,12 +301,8 @@ class CycleStats:
 
     def take(self):
         """Window percentiles (lateness and work, s) and counts, then a new window."""
-        def pct(a):
-            if not a:
-                return (math.nan, math.nan, math.nan)
-            v = np.asarray(a)
-            return (float(np.percentile(v, 50)), float(np.percentile(v, 99)), float(v.max()))
-        out = {'late': pct(self._late), 'work': pct(self._work), 'overruns': self._overruns,
+        out = {'late': summary(self._late), 'work': summary(self._work),
+               'overruns': self._overruns,
                'cycles': len(self._late)}
         self._late, self._work, self._overruns = [], [], 0
         return out

@@ -32,6 +32,7 @@ import time
 
 from belt_core import realtime
 from belt_core.control_loop import Pacer
+from belt_core.stats import percentile
 
 DEFAULT_BUDGET = 0.5  # share of the period a cycle's own work takes (belt_control: 0.4-0.5)
 HIST_US = 100_000  # cyclictest's histogram range, us
@@ -70,13 +71,6 @@ class Floor:
         return d
 
 
-def _pct(sorted_values, q):
-    if not sorted_values:
-        return math.nan
-    i = min(len(sorted_values) - 1, max(0, int(round(q / 100.0 * (len(sorted_values) - 1)))))
-    return sorted_values[i]
-
-
 def bare_loop(rate_hz, seconds, priority=0, spin=2e-4, budget=DEFAULT_BUDGET):
     """Run the bare loop in a thread of its own under ``priority`` (0: SCHED_OTHER)."""
     period = 1.0 / float(rate_hz)
@@ -107,8 +101,8 @@ def bare_loop(rate_hz, seconds, priority=0, spin=2e-4, budget=DEFAULT_BUDGET):
         out.deadlines = n
         out.seconds = time.monotonic() - start
         lates.sort()
-        out.late_p50_ms = _pct(lates, 50) * 1e3
-        out.late_p99_ms = _pct(lates, 99) * 1e3
+        out.late_p50_ms = percentile(lates, 50) * 1e3
+        out.late_p99_ms = percentile(lates, 99) * 1e3
         out.late_max_ms = (lates[-1] if lates else math.nan) * 1e3
 
     t = threading.Thread(target=run, name='floor_bare_loop', daemon=True)

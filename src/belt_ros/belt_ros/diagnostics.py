@@ -23,6 +23,7 @@ import struct
 import time
 from typing import NamedTuple
 
+from belt_core.stats import summary
 from diagnostic_msgs.msg import DiagnosticArray
 from diagnostic_msgs.msg import DiagnosticStatus
 from diagnostic_msgs.msg import KeyValue
@@ -37,11 +38,8 @@ LATE_FACTOR = 1.5  # a tick starting later than 1.5 nominal periods after the la
 
 
 def percentiles(samples, qs=(50.0, 99.0)):
-    """Percentiles of ``samples`` (nan for none) plus the max, as a tuple."""
-    if len(samples) == 0:
-        return tuple(math.nan for _ in qs) + (math.nan,)
-    a = np.asarray(samples, dtype=float)
-    return tuple(float(np.percentile(a, q)) for q in qs) + (float(a.max()),)
+    """Percentiles of ``samples`` (nan for none) plus the max, as a tuple (belt_core.stats)."""
+    return summary(samples, qs)
 
 
 class LoopStats:
