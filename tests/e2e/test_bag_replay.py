@@ -83,6 +83,9 @@ def test_rosbags_bag_replays_and_rerecords_equal(procs, tmp_path):
     assert js[-1].log_time - js[0].log_time >= 0.9 * (N - 1) * 10**6
 
 
+@pytest.mark.quarantine(reason='2026-12-20, py312 CI run: 10 s after the replay ended the '
+                        'listener still had fewer than N - 100 of the replayed states (a '
+                        'keep-last writer at 2 kHz outrunning a loaded reader?); find it, lift')
 def test_filter_remap_offset_rate_clock(procs, rclpy_context, tmp_path):
     sent = rosbags_bag(tmp_path / 'orig')
     node = Node('replay_listener', context=rclpy_context)

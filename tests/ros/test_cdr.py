@@ -77,7 +77,9 @@ def test_out_of_range_values_raise_instead_of_wrapping():
         patcher.bytes_for(2**31, 0, 0.0)
     with pytest.raises(struct.error, match='-2147483648 <= number <= 2147483647'):
         patcher.bytes_for(-2**31 - 1, 0, 0.0)
-    with pytest.raises(struct.error, match='argument out of range'):
+    # (the message of a negative uint32 differs: 'argument out of range' on Python 3.11,
+    # the range on 3.12)
+    with pytest.raises(struct.error, match='argument out of range|0 <= number <= 4294967295'):
         patcher.bytes_for(0, -1, 0.0)
     with pytest.raises(struct.error, match='0 <= number <= 4294967295'):
         patcher.bytes_for(0, 2**32, 0.0)
