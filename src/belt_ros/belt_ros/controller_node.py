@@ -86,6 +86,7 @@ from belt_ros.runtime import realtime_spec
 from belt_ros.runtime import run_nodes
 from geometry_msgs.msg import WrenchStamped
 import numpy as np
+from rclpy.duration import Duration
 from rclpy.lifecycle import LifecycleNode
 from rclpy.lifecycle import LifecycleState
 from rclpy.lifecycle import TransitionCallbackReturn
@@ -106,6 +107,7 @@ TICK_SECTIONS = ('decode', 'compute', 'publish_command', 'publish_status')
 # most this long after it matched.
 SUBSCRIBERS_REFRESH = 0.1
 DELAY_LIMIT = 0.1  # s, the largest delay_compensation (100 plant ticks)
+SAFE_ACK_TIMEOUT = 0.5  # s, longest wait for the readers to acknowledge the safe command
 # Hz, default of status_rate_hz: a 1 kHz controller publishes a status every 20 steps (each
 # document carries the 20 steps), a 100 Hz one every 2.
 DEFAULT_STATUS_RATE = 50.0
@@ -468,7 +470,7 @@ class ControllerNode(GuardedNode, LifecycleNode):
             self.get_clock().now().nanoseconds
         self.refresh_subscribers(force=True)
         self.flush_status()
-        self._publish_command(stamp, SAFE_TORQUE)
+        self._send_safe_torque(stamp)
         self.get_logger().info(f'{self.kind} inactive: sent safe torque {SAFE_TORQUE:g} N*m')
         return super().on_deactivate(state)
 
@@ -485,12 +487,21 @@ class ControllerNode(GuardedNode, LifecycleNode):
             stamp = self.state.stamp_ns if self.state is not None else \
                 self.get_clock().now().nanoseconds
             self.flush_status()
-            self._publish_command(stamp, SAFE_TORQUE)
+            self._send_safe_torque(stamp)
             self.get_logger().info(f'{self.kind} shutting down from active: sent safe torque '
                                    f'{SAFE_TORQUE:g} N*m')
         self._destroy()
         self.get_logger().info(f'{self.kind} finalized')
         return TransitionCallbackReturn.SUCCESS
+
+    def _send_safe_torque(self, stamp_ns):
+        """The one safe-torque command of a deactivation or shutdown, delivered: wait (at
+        most SAFE_ACK_TIMEOUT) until every reliable reader acknowledged it, before the
+        publisher is deactivated or destroyed (a writer deleted first took an unacknowledged
+        sample with it: the reader never got the safe torque, seen under load)."""
+        self._publish_command(stamp_ns, SAFE_TORQUE)
+        if self.cmd_pub is not None and self.cmd_wanted:
+            self.cmd_pub.wait_for_all_acked(Duration(seconds=SAFE_ACK_TIMEOUT))
 
     def _stop_timer(self):
         if self.timer is not None:
