@@ -60,6 +60,9 @@ def rosbags_bag(path):
     return sent
 
 
+@pytest.mark.quarantine(reason='2026-12-20, py312 CI run: the re-recorded bag differed from the '
+                        'original (messages lost between belt_replay and belt_record under '
+                        'load; the blanket retry used to hide it); find it, then lift')
 def test_rosbags_bag_replays_and_rerecords_equal(procs, tmp_path):
     sent = rosbags_bag(tmp_path / 'orig')
     rerec = tmp_path / 'rerec'

@@ -213,7 +213,7 @@ class ControlNode(GuardedNode, Node):
         preempts while it holds the GIL (the recorder and a viewer want the CPU too) stalls
         the loop thread for a whole time slice, 1-8 ms measured: priority inversion. One step
         below, it is never preempted by a normal process, and the loop still preempts it."""
-        prio = self.opts['realtime_priority']
+        prio = 0 if self.pcfg.lockstep else self.opts['realtime_priority']
         return prio - 1 if prio > 1 else 0
 
     def _on_reset(self, request, response):
@@ -242,7 +242,10 @@ class ControlNode(GuardedNode, Node):
 
     def _set_realtime(self):
         cpu = self.opts['cpu_affinity']
-        rt = realtime.apply(self.opts['realtime_priority'], memory=self.opts['lock_memory'],
+        # Lockstep runs cycles back to back, as fast as it can: not real time, and at FIFO it
+        # would starve every normal process of the machine.
+        prio = 0 if self.pcfg.lockstep else self.opts['realtime_priority']
+        rt = realtime.apply(prio, memory=self.opts['lock_memory'],
                             cpus=(cpu,) if cpu >= 0 else ())
         self.rt_policy = rt.policy
         self.memory_locked = rt.memory_locked

@@ -232,7 +232,10 @@ class PlantNode(GuardedNode, Node):
     """The plant simulator node."""
 
     def executor_priority(self):
-        """SCHED_FIFO priority wanted for the executor thread (belt_ros.runtime)."""
+        """SCHED_FIFO priority wanted for the executor thread (belt_ros.runtime); none in
+        lockstep (as fast as it can, not real time: at FIFO it starves the machine)."""
+        if self.get_parameter('lockstep').value:
+            return 0
         return self.get_parameter('realtime_priority').value
 
     def __init__(self, **kwargs):

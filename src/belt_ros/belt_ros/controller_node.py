@@ -596,7 +596,11 @@ class ControllerNode(GuardedNode, LifecycleNode):
         self._tick()
 
     def executor_priority(self):
-        """SCHED_FIFO priority wanted for the executor thread (belt_ros.runtime)."""
+        """SCHED_FIFO priority wanted for the executor thread (belt_ros.runtime); none in
+        lockstep, which runs as fast as it can and is not real time (at FIFO it starved every
+        normal process of the machine, the probe waiting for it among them)."""
+        if self.get_parameter('lockstep').value:
+            return 0
         return self.get_parameter('realtime_priority').value
 
     @property
