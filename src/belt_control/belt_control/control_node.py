@@ -178,7 +178,6 @@ class ControlNode(GuardedNode, Node):
         # Every cycle publishes, whoever listens: counting the subscribers of five topics every
         # 50 ms held the GIL in the executor thread for 150-750 us each time (p50, p90; 3 ms
         # at worst), and the loop thread waited for it; a write to no reader costs DDS little.
-        self.state_wanted = True
         self._state_cdr = joint_state_patcher(topics.JOINT_NAME)  # patched per tick
         self.plant_stats = diagnostics.LoopStats(cfg.dt)
         self.received = {c: 0 for c in topics.CONTROLLERS}
@@ -357,8 +356,6 @@ class ControlNode(GuardedNode, Node):
         self.plant_stats.tick_end(began)
 
     def _publish_state(self, tick, y, effort=None):
-        if not self.state_wanted:
-            return
         ns = self._stamp(tick)
         self.state_pub.publish(self._state_cdr.bytes_for(
             ns // 1_000_000_000, ns % 1_000_000_000, float(y[ALPHA]), float(y[ALPHA_DOT]),

@@ -100,10 +100,9 @@ def bare_loop(rate_hz, seconds, priority=0, spin=2e-4, budget=DEFAULT_BUDGET):
                 k = due
         out.deadlines = n
         out.seconds = time.monotonic() - start
-        lates.sort()
         out.late_p50_ms = percentile(lates, 50) * 1e3
         out.late_p99_ms = percentile(lates, 99) * 1e3
-        out.late_max_ms = (lates[-1] if lates else math.nan) * 1e3
+        out.late_max_ms = (max(lates) if lates else math.nan) * 1e3
 
     t = threading.Thread(target=run, name='floor_bare_loop', daemon=True)
     t.start()
