@@ -43,7 +43,7 @@ from belt_core.params import PAPER_PLANT  # noqa: E402
 from belt_core.params import WRIST_BELT  # noqa: E402
 from belt_core.plant import PlantSim  # noqa: E402
 from belt_core.stats import percentile  # noqa: E402
-from belt_ros.gcpause import GcPauses  # noqa: E402 - no rclpy in it
+from belt_core.gcpause import GcPauses  # noqa: E402
 
 X0 = (math.pi / 3, -2.0)
 
@@ -82,7 +82,7 @@ def reference_everywhere():
 def run_closed_loop(params, steps, public_api=False, plant=PAPER_PLANT, x0=X0, gc_pauses=None):
     """Closed loop; per-step wall time, the solver's own time, states, results.
 
-    ``gc_pauses`` (a ``belt_ros.gcpause.GcPauses``): counts the garbage collections that ran
+    ``gc_pauses`` (a ``belt_core.gcpause.GcPauses``): counts the garbage collections that ran
     during the loop (the plant's steps included)."""
     ctrl = MpcController(plant, params)
     if public_api:
@@ -160,7 +160,7 @@ def table_step(horizons, steps, cvx_steps):
           'polish times); the full step adds linearisation, condensing / gathering and '
           'extraction. "max |du - du_ref|": first move against DAQP in the same run. "gc": '
           "Python's garbage collections during the row's closed loop (count, longest pause; "
-          'belt_ros.gcpause).\n')
+          'belt_core.gcpause).\n')
     print('| set | solver | N | full step p50 / p99 / max (us) | solver own p50 / p99 (us) '
           '| full / own (p50) | cvxpy+OSQP p50 (us) | cvxpy / ours | max iter '
           '| not solved | max abs(du - du_daqp) | gc |')

@@ -25,14 +25,15 @@ subscribes to both command topics (deep queue) and to /diagnostics; it does not 
 warm-up, it measures for ``--seconds``:
 
 - rate, period jitter p50/p99, deadline misses: the nodes' own /diagnostics windows (1 s;
-  ``belt_ros.diagnostics.LoopStats``); rate = ticks/window, jitter = median over the windows of
+  ``belt_core.stats.LoopStats``); rate = ticks/window, jitter = median over the windows of
   each window's p50 and p99; misses = increase of ``deadline_misses_total`` / ticks;
 - state-to-command latency p50/p99: arrival of a command at the probe (wall clock) minus its
   header stamp (= the stamp of the state it was computed from, the sample instant);
 - lost commands: control instants with no command, from the stamps: the distinct stamps of
   a controller's commands should step by one control period; a step of k periods (rounded)
   counts k - 1 lost instants (a skipped tick, or two ticks on the same state);
-- CPU: utime+stime from /proc/<pid>/stat over the window, in % of one core.
+- CPU: utime+stime from /proc/<pid>/stat over the window, in % of one core (a process and
+  its children: belt_control's loop process counts in belt_control's figure).
 
 - floor: the machine's own floor at the plant's 1 kHz and the run's policy
   (``belt_core.floor``): the project's bare ``Pacer`` loop for the same window just before the
@@ -92,14 +93,30 @@ def next_domain():
     return 1 + (50 + next(_domains)) % 100
 
 
-def cpu_seconds(pid):
-    """utime + stime of a process (all its threads), s; None once it is gone."""
+def child_pids(pid):
+    """The direct children of a process (belt_control's loop process), from /proc."""
+    out = []
+    try:
+        for tid in os.listdir(f'/proc/{pid}/task'):
+            with open(f'/proc/{pid}/task/{tid}/children') as f:
+                out += [int(c) for c in f.read().split()]
+    except OSError:
+        pass
+    return out
+
+
+def cpu_seconds(pid, children=True):
+    """utime + stime of a process (all its threads) and, with ``children``, of its running
+    children (belt_control's loop process), s; None once it is gone."""
     try:
         with open(f'/proc/{pid}/stat') as f:
             fields = f.read().rsplit(')', 1)[1].split()
     except OSError:
         return None
-    return (int(fields[11]) + int(fields[12])) / CLK_TCK  # fields 14, 15 of stat(5)
+    own = (int(fields[11]) + int(fields[12])) / CLK_TCK  # fields 14, 15 of stat(5)
+    if children:
+        own += sum(c for c in (cpu_seconds(k, False) for k in child_pids(pid)) if c)
+    return own
 
 
 def params_file(path, rate, mpc_preset, plant_set='paper', horizon=None):

@@ -1,23 +1,19 @@
-"""belt_control (the controller manager) as a process on real DDS, and in-process (tier 2).
+"""belt_control (the controller manager) as a process on real DDS.
 
 Lockstep equals ``belt_core.simulate`` bit for bit; a live swap through ``belt_plant``'s
-``active_controller`` is bumpless; an injected slow controller is counted as overruns and, when
-it blocks longer than the command timeout, trips the watchdog (the joint gets the safe torque).
+``active_controller`` is bumpless. (An injected slow controller's overruns and watchdog trips
+are the loop's own bookkeeping: tests/core/test_loop_process.py.)
 """
 
 import time
 
 from belt_bringup.probe import Probe
-from belt_control.control_node import build_nodes
 from belt_core import topics
-from belt_core.controller import SAFE_TORQUE
 from belt_core.controllers import make_controller
 from belt_core.scenario import PAPER_SCENARIO
 from belt_core.simulate import simulate
 import numpy as np
 import pytest
-from rclpy.executors import SingleThreadedExecutor
-from rclpy.parameter import Parameter
 
 pytestmark = [pytest.mark.ros, pytest.mark.e2e]
 
@@ -123,63 +119,3 @@ def test_phase_locked_controller_computes_once_per_control_instant(procs, probe)
     first = min(offsets)
     share = sum(o == first for o in offsets) / len(offsets)
     print(f'phase-locked: {share:.1%} of the computations from the first state of the period')
-
-
-class Slow:
-    """A controller that blocks ``delay`` s in every step (an injected overrun)."""
-
-    def __init__(self, inner, delay):
-        self.inner = inner
-        self.delay = delay
-        self.name = inner.name
-        self.params = inner.params
-
-    def reset(self, u_applied=0.0):
-        self.inner.reset(u_applied)
-
-    def compute(self, t, x, u_prev, ref):
-        time.sleep(self.delay)
-        return self.inner.compute(t, x, u_prev, ref)
-
-
-def run_in_process(rclpy_context, seconds, slow_delay):
-    nodes, _ = build_nodes(context=rclpy_context, parameter_overrides=[
-        Parameter('active_controller', value='smc'), Parameter('preset', value='paper')])
-    control = nodes[-1]
-    ex = SingleThreadedExecutor(context=rclpy_context)
-    for n in nodes:
-        ex.add_node(n)
-    try:
-        smc = nodes[2]
-        smc.controller = Slow(smc.controller, slow_delay)  # taken over at the next cycle
-        end = time.monotonic() + seconds
-        while time.monotonic() < end:
-            ex.spin_once(timeout_sec=0.01)
-        control.stop()
-        return control
-    finally:
-        ex.shutdown()
-        for n in reversed(nodes):
-            n.destroy_node()
-
-
-def test_slow_controller_is_counted_as_overruns(rclpy_context):
-    # 3 ms per SMC step on a 1 ms loop: every SMC step (100 Hz) overruns by >= 2 ms and the
-    # ticks it blocked are skipped. The most recent overrun need not be an SMC step: on a
-    # loaded machine any cycle may run a little past its period, so only its bookkeeping is
-    # checked here (its exact value is checked in tests/core/test_control_loop.py).
-    control = run_in_process(rclpy_context, 1.5, 0.003)
-    stats = control.cycle_stats
-    assert stats.overruns_total >= 50, stats.overruns_total
-    assert stats.overrun_worst >= 0.002, stats.overrun_worst
-    assert 0.0 < stats.overrun_last <= stats.overrun_worst and stats.overrun_last_tick > 0
-    assert stats.skipped_total >= 2 * 50
-
-
-def test_controller_blocking_past_the_timeout_trips_the_watchdog(rclpy_context):
-    # 80 ms per SMC step against the 50 ms command timeout: during each skipped stretch the
-    # held command ages past the timeout and the joint gets the safe torque.
-    control = run_in_process(rclpy_context, 1.5, 0.08)
-    assert control.loop.watchdog_trips >= 2
-    assert control.cycle_stats.skipped_total >= 50
-    assert SAFE_TORQUE == 0.0 and control.loop.source in ('smc', 'safe')

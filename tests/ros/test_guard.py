@@ -143,10 +143,10 @@ def test_trip_log_round_trip_and_drains():
 
 
 def test_gc_pauses_count_and_time_each_generation():
-    """belt_ros.gcpause against the collector itself: gc.collect(g) runs exactly one collection
+    """belt_core.gcpause against the collector itself: gc.collect(g) runs exactly one collection
     of generation g (its callbacks fire once), timed with a clock that advances 2 ms a call."""
     import gc
-    from belt_ros import gcpause
+    from belt_core import gcpause
     ticks = iter(range(0, 10**6, 2))
     pauses = gcpause.GcPauses(clock=lambda: next(ticks) * 1e-3).install()
     try:
@@ -165,7 +165,7 @@ def test_gc_pauses_count_and_time_each_generation():
 
 def test_gc_freeze_moves_the_heap_out_of_the_scans():
     import gc
-    from belt_ros import gcpause
+    from belt_core import gcpause
     assert gcpause.freeze_wanted({}) and gcpause.freeze_wanted({'BELT_GC_FREEZE': '1'})
     assert not gcpause.freeze_wanted({'BELT_GC_FREEZE': ' Off '})
     before = gc.get_freeze_count()

@@ -12,8 +12,8 @@ of their own (localhost discovery).
 
 Every ``--swap-period`` s the active controller is swapped through belt_plant's parameter
 service and the joint reset; every ``--fault-period`` s a fault is injected for
-``--fault-length`` s: SIGSTOP of the active controller's process (``nodes``) or of the
-belt_control process (``control``: its loop stalls), then SIGCONT. Every second the soak
+``--fault-length`` s: SIGSTOP of the active controller's process (``nodes``) or of
+belt_control's loop process (``control``: its loop stalls), then SIGCONT. Every second the soak
 samples RSS and CPU of every process (/proc/<pid>/status, /proc/<pid>/stat) and the machine's
 steal time (/proc/stat); a thread of its own records every stall of the soak process over
 50 ms, so a stall of a node can be told from one of the whole machine.
@@ -179,6 +179,21 @@ def _interrupt(signum, frame):
     raise KeyboardInterrupt
 
 
+def loop_pid(pid):
+    """belt_control's loop process (``belt_core.loop_process``, its child), or ``pid`` itself
+    when the loop runs in a thread (``loop_process:=false``)."""
+    try:
+        for tid in os.listdir(f'/proc/{pid}/task'):
+            with open(f'/proc/{pid}/task/{tid}/children') as f:
+                for child in f.read().split():
+                    with open(f'/proc/{child}/cmdline', 'rb') as c:
+                        if b'belt_core.loop_process' in c.read():
+                            return int(child)
+    except OSError:
+        pass
+    return pid
+
+
 def soak(args, files):
     ros_args = ['--ros-args'] + [a for f in files for a in ('--params-file', f)]
     tmp = tempfile.mkdtemp(prefix='belt_soak_')
@@ -193,6 +208,7 @@ def soak(args, files):
     steal = []
     fault_windows, events = [], []
     watch = StallWatch()
+    extra_pids = {}  # processes sampled beside the supervised ones (belt_control's loop)
     try:
         if args.arrangement == 'nodes':
             plant = procs.start(['belt_plant', *ros_args, '-p', 'active_controller:=mpc'])
@@ -200,9 +216,16 @@ def soak(args, files):
             watched = {'belt_plant': plant, 'belt_mpc': ctrls['mpc'], 'belt_smc': ctrls['smc']}
         else:
             plant = procs.start(['belt_control', *ros_args])
-            ctrls = {c: plant for c in ('mpc', 'smc')}
             watched = {'belt_control': plant}
         probe.wait_commands(['mpc', 'smc'], timeout=60.0)
+        # The fault stalls the loop: a controller's process, or belt_control's loop process
+        # (stopping belt_control itself leaves its loop running, which is the point of it).
+        if args.arrangement == 'nodes':
+            fault_pids = {c: ctrls[c].pid for c in ctrls}
+        else:
+            loop = loop_pid(plant.pid)
+            fault_pids = {c: loop for c in ('mpc', 'smc')}
+            extra_pids = {'belt_control loop': loop} if loop != plant.pid else {}
         # The machine's floor beside the graph: a bare loop at the plant's rate and the loops'
         # priority, telling every wake-up later than the watchdog's timeout (belt_core.floor).
         floor_proc = procs.start([sys.executable, '-m', 'belt_core.floor', '--rate', '1000',
@@ -230,8 +253,10 @@ def soak(args, files):
             if el >= next_sample:
                 next_sample += 1.0
                 now = time.time_ns()
-                for name, pr in watched.items():
-                    s = proc_sample(pr.pid)
+                pids = {name: pr.pid for name, pr in watched.items()}
+                pids.update(extra_pids)
+                for name, pid in pids.items():
+                    s = proc_sample(pid)
                     if s is not None:
                         samples.setdefault(name, []).append((now, s[0], s[1]))
                 steal.append((now, steal_seconds()))
@@ -247,9 +272,9 @@ def soak(args, files):
             if el >= next_fault:
                 next_fault += args.fault_period
                 a = time.time_ns()
-                ctrls[active].signal(signal.SIGSTOP)
+                os.kill(fault_pids[active], signal.SIGSTOP)
                 time.sleep(args.fault_length)
-                ctrls[active].signal(signal.SIGCONT)
+                os.kill(fault_pids[active], signal.SIGCONT)
                 fault_windows.append((a, time.time_ns()))
             probe.spin_for(0.05)
         t1_ns = time.time_ns()
@@ -276,11 +301,11 @@ def soak(args, files):
 def read_run(args, bag, t0_ns, t1_ns, fault_windows, events, samples, steal, soak_stalls,
              behind):
     """The soak's ``belt_analysis.soak.Run`` from its bag and its own samples, and the newest
-    garbage-collector figures of each loop's /diagnostics (``belt_ros.gcpause``)."""
+    garbage-collector figures of each loop's /diagnostics (``belt_core.gcpause``)."""
     from belt_analysis.soak import Run
     from belt_core import topics
     from belt_mcap import bagio
-    from belt_ros import gcpause
+    from belt_core import gcpause
     from belt_ros.diagnostics import parse_trip_log
     states, commands, misses, trips = [], {c: [] for c in topics.CONTROLLERS}, {}, []
     totals = []  # (log_ns, the plant's watchdog_trips_total, trips logged with it)
@@ -354,7 +379,7 @@ def report(args, run, collector, alive, rc):
             f'({len(run.states) / max(span, 1e-9):.1f} Hz); injected faults '
             f'{len(run.faults)}; swaps and resets {len(run.events)}', '']
     ok = not failures
-    gc_lines = ['', "Python's garbage collector per loop (belt_ros.gcpause; totals over the "
+    gc_lines = ['', "Python's garbage collector per loop (belt_core.gcpause; totals over the "
                 'run, longest pauses in ms):', '']
     gc_lines += [f'- {name}: {v.get("gc_full_collections_total", 0):.0f} full collections '
                  f'(longest {v.get("gc_full_pause_max_ms", 0):.1f} ms), '

@@ -1,10 +1,15 @@
-"""belt_control: the joint and both controllers in one process, one real-time loop thread.
+"""belt_control: the joint and both controllers in one real-time loop, ROS beside it.
 
-The ros2_control arrangement (docs/nodes.md, "Arrangements"): a dedicated thread runs
+The ros2_control arrangement (docs/nodes.md, "Arrangements"): one loop runs
 ``belt_core.control_loop.ControlLoop`` at absolute deadlines (``Pacer``: sleep to ``spin_margin``
 before the deadline, then a short spin), read -> update -> write in the same cycle, no message
-and no executor inside the cycle. The executor (in the main thread) only serves ROS I/O:
-parameters, the reset service, /diagnostics and controller rebuilds.
+and no executor inside the cycle. By default the loop runs in a child process that imports no
+rclpy (``belt_core.loop_process``; ``loop_process: false`` runs the same code in a thread
+here): this process's interpreter lock, held by the executor and by DDS callbacks, cannot stall
+it. The loop hands each cycle's record to this process through a shared-memory ring that never
+makes it wait (a record that finds the ring full is dropped and counted); a thread here
+publishes the records; parameter changes, rebuilt controllers and resets go to the loop's
+mailbox, which it takes at the start of a cycle without waiting.
 
 The graph is the one of the separate nodes: the process hosts parameter nodes named
 ``belt_plant``, ``belt_mpc`` and ``belt_smc`` with the very parameters, descriptors and
@@ -12,50 +17,43 @@ validation of ``belt_plant``, ``belt_mpc`` and ``belt_smc`` (their classes' own 
 bridges), so ``ros2 param set /belt_plant active_controller smc`` swaps and ``ros2 param set
 /belt_mpc horizon 30`` retunes exactly as before, and ``belt_plant/reset`` resets. Every cycle
 publishes ``belt/joint_state``; every control step of a controller publishes its
-``torque_cmd`` and status (the controller node's own publishing code); /diagnostics carries the
-same statuses as the separate nodes plus ``belt_control: loop`` (overruns: count, worst, last;
-skipped ticks; cycle-start lateness and work time).
+``torque_cmd`` and its row of the status window (the controller node's own ``finish_step``);
+/diagnostics carries the same statuses as the separate nodes plus ``belt_control: loop``
+(overruns: count, worst, last; skipped ticks; cycle-start lateness and work time; the ring's
+dropped records).
 
 Loop node parameters (``belt_control``): ``keep_hot`` (the inactive controller computes every
 step, so a swap takes its latest command; false: it is reset to the applied torque at the swap),
-``realtime_priority`` (0: normal scheduling; 1..99: SCHED_FIFO for the loop thread when the
-process may, else a warning), ``spin_margin`` (s of busy wait before a deadline),
-``switch_interval`` (s, ``sys.setswitchinterval``: how long another thread may hold the GIL
-before the loop thread gets it; docs/benchmarks_nodes.md measures it).
+``loop_process``, ``realtime_priority`` (0: normal scheduling; 1..99: SCHED_FIFO for the loop
+when the process may, else a warning), ``lock_memory``, ``cpu_affinity``, ``spin_margin`` (s of
+busy wait before a deadline), ``switch_interval`` (s, ``sys.setswitchinterval``).
 
 Missed deadlines: a cycle that runs past its period is an overrun; the cycles whose deadlines
 passed meanwhile are skipped (the joint ticks on, holding the last command until the watchdog's
 ``command_timeout``, then the safe torque), so the joint stays locked to wall time.
 
 Lockstep (``belt_plant`` ``lockstep: true``): no pacing; cycles run back to back on sim time
-(stamps k*dt, /clock published) until ``lockstep_duration``: the run equals
-``belt_core.simulate`` bit for bit.
+(stamps k*dt, /clock published) until ``lockstep_duration``, the ring waiting for the
+publisher instead of dropping: the run equals ``belt_core.simulate`` bit for bit.
 """
 
 import sys
 import threading
 import time
 
+from belt_core import loop_process
 from belt_core import realtime
 from belt_core import topics
-from belt_core.control_loop import ControlLoop
-from belt_core.control_loop import CycleStats
-from belt_core.control_loop import Pacer
-from belt_core.control_loop import SimJoint
 from belt_core.control_loop import Sections
 from belt_core.control_loop import SOURCE_NONE
 from belt_core.controller import SAFE_TORQUE
-from belt_core.model import ALPHA
-from belt_core.model import ALPHA_DOT
 from belt_core.params import ParameterError
-from belt_core.plant import PlantSim
 from belt_core.scenario import ticks_per
 from belt_mpc_node.mpc_node import MpcNode
 from belt_plant_node.plant_node import build_config as build_plant_config
 from belt_plant_node.plant_node import plant_specs
 from belt_plant_node.plant_node import create_plant_publishers
 from belt_ros import diagnostics
-from belt_ros import gcpause
 from belt_ros.cdr import joint_state_patcher
 from belt_ros.guard import GuardedNode
 from belt_ros.params import ParameterBridge
@@ -65,7 +63,6 @@ from belt_ros.runtime import run_nodes
 from belt_ros.usage import node_usage
 from belt_smc_node.smc_node import SmcNode
 from builtin_interfaces.msg import Time
-import numpy as np
 import rclpy
 from rclpy.lifecycle import LifecycleNode
 from rclpy.lifecycle import TransitionCallbackReturn
@@ -124,18 +121,24 @@ def control_specs():
         ParamSpec('keep_hot', True, 'The inactive controller computes every step (swap takes '
                   'its latest command); false: reset to the applied torque at the swap.',
                   read_only=True),
+        ParamSpec('loop_process', True, 'Run the loop in a child process that imports no '
+                  'rclpy (its own interpreter lock: the ROS side cannot stall it); false: in a '
+                  'thread of this process (docs/benchmarks_nodes.md compares the two).',
+                  read_only=True),
         ParamSpec('realtime_priority', realtime.DEFAULT_PRIORITY, 'SCHED_FIFO priority of '
-                  'the loop thread, 1..99 (0: normal scheduling). Where the process may not '
-                  '(no CAP_SYS_NICE, RLIMIT_RTPRIO too low) it warns once and runs with normal '
+                  'the loop, 1..99 (0: normal scheduling); the thread that publishes its '
+                  'records and the executor run one below. Where the process may not (no '
+                  'CAP_SYS_NICE, RLIMIT_RTPRIO too low) it warns once and runs with normal '
                   'scheduling.', 0, 99, read_only=True),
-        ParamSpec('lock_memory', True, 'mlockall the process (no page faults in the loop); '
+        ParamSpec('lock_memory', True, 'mlockall the loop (no page faults in the loop); '
                   'refused: a warning.', read_only=True),
-        ParamSpec('cpu_affinity', -1, 'CPU number to pin the loop thread to (-1: any CPU).',
+        ParamSpec('cpu_affinity', -1, 'CPU number to pin the loop to (-1: any CPU).',
                   -1, 1023, read_only=True),
         ParamSpec('spin_margin', 0.0002, 'Busy wait before each deadline after the sleep, s.',
                   0.0, 0.002, read_only=True),
         ParamSpec('switch_interval', 0.0005, 'Python GIL switch interval (sys.'
-                  'setswitchinterval), s.', 1e-5, 0.1, read_only=True),
+                  'setswitchinterval) of the loop and of this process, s.', 1e-5, 0.1,
+                  read_only=True),
     ]
 
 
@@ -144,7 +147,7 @@ def _build_control(values):
 
 
 class ControlNode(GuardedNode, Node):
-    """belt_control: owns the loop thread; the parameter nodes it hosts are built with it."""
+    """belt_control: starts the loop and publishes what it does; hosts the parameter nodes."""
 
     def __init__(self, plant_host, hosts, **kwargs):
         super().__init__(CONTROL_NODE, **kwargs)
@@ -155,81 +158,103 @@ class ControlNode(GuardedNode, Node):
         cfg = plant_host.bridge.config
         self.pcfg = cfg
         self.dt_ns = int(round(cfg.dt * 1e9))
-        self.sim = PlantSim(cfg.plant, np.array(cfg.x0), cfg.dt, cfg.substeps,
-                            cfg.disturbance, cfg.noise,
-                            rng=np.random.default_rng(cfg.noise_seed))
-        ctrls, ticks = {}, {}
+        ticks = {}
         for kind, host in hosts.items():
             if host.controller is None:
                 raise ParameterError(host.get_name(), 'unconfigured',
                                      'a controller that configures (see its log)')
-            ctrls[kind] = host.controller
             ticks[kind] = ticks_per(host.cfg.ts, cfg.dt, f'{host.get_name()}.rate_hz',
                                     'the plant period 1/rate_hz')
-        self.loop = ControlLoop(SimJoint(self.sim), ctrls, ticks, cfg.active_controller,
-                                command_timeout=cfg.command_timeout,
-                                keep_hot=self.opts['keep_hot'])
+        self._controllers = {kind: host.controller for kind, host in hosts.items()}
+        prio = 0 if cfg.lockstep else self.opts['realtime_priority']
+        spec = loop_process.LoopSpec(
+            plant=cfg.plant, x0=tuple(cfg.x0), dt=cfg.dt, substeps=cfg.substeps,
+            disturbance=cfg.disturbance, noise=cfg.noise, noise_seed=cfg.noise_seed,
+            recipes={kind: host.recipe() for kind, host in hosts.items()},
+            control_ticks=ticks, active=cfg.active_controller,
+            command_timeout=cfg.command_timeout, keep_hot=self.opts['keep_hot'],
+            lockstep=cfg.lockstep, lockstep_duration=cfg.lockstep_duration,
+            publish_clock=cfg.publish_clock, priority=prio,
+            lock_memory=self.opts['lock_memory'], cpu=self.opts['cpu_affinity'],
+            spin_margin=self.opts['spin_margin'], switch_interval=self.opts['switch_interval'],
+            snapshot_period=cfg.diagnostics_period)
+        self.loop = loop_process.LoopHost(spec, process=self.opts['loop_process'],
+                                          on_message=self._on_loop_message)
         for k, host in enumerate(hosts.values()):  # their JSON documents in different cycles
             host.stagger_status(k, len(hosts))
-        self.cycle_stats = CycleStats(cfg.dt)
-        self.sections = Sections(('changes',) + self.loop.section_names()
-                                 + ('publish_state', 'publish_commands'))
-        self.loop.sections = self.sections
-        # Every cycle publishes, whoever listens: counting the subscribers of five topics every
-        # 50 ms held the GIL in the executor thread for 150-750 us each time (p50, p90; 3 ms
-        # at worst), and the loop thread waited for it; a write to no reader costs DDS little.
-        self._state_cdr = joint_state_patcher(topics.JOINT_NAME)  # patched per tick
-        self.plant_stats = diagnostics.LoopStats(cfg.dt)
+        self.sections = Sections(('publish_state', 'publish_commands'))
+        self._state_cdr = joint_state_patcher(topics.JOINT_NAME)  # patched per record
         self.received = {c: 0 for c in topics.CONTROLLERS}
-        self.resets = 0
-        self._reset_requested = False
-        self.rt_policy = 'SCHED_OTHER'
-        self.memory_locked = False
-        self.origin_ns = 0 if cfg.publish_clock else self.get_clock().now().nanoseconds
+        self.published = 0  # records published (cycles and lockstep's final states)
+        self.drain_policy = 'SCHED_OTHER'
         self.state_pub, self.clock_pub, self.diag_pub = create_plant_publishers(self, cfg)
         self.reset_srv = plant_host.create_service(Trigger, topics.RESET_SERVICE,
                                                    self._on_reset)
         self.diag_timer = self.create_timer(cfg.diagnostics_period, self._publish_diagnostics)
         self.rebuild_timer = self.create_timer(REBUILD_PERIOD, self._rebuild)
         self._stop = threading.Event()
+        self._loop_gone_logged = False
         sys.setswitchinterval(self.opts['switch_interval'])
         self.get_logger().info(
-            f'{CONTROL_NODE}: loop at {cfg.rate_hz:g} Hz, controllers '
+            f'{CONTROL_NODE}: loop at {cfg.rate_hz:g} Hz '
+            f'({"own process" if self.opts["loop_process"] else "thread"}), controllers '
             + ', '.join(f'{k} every {m} ticks' for k, m in ticks.items())
             + f', active={cfg.active_controller}, keep_hot={self.opts["keep_hot"]}, '
             f'lockstep={cfg.lockstep}')
         self.guard_existing()
-        self.thread = threading.Thread(target=self._run, name='belt_control_loop',
+        self.loop.start()
+        self.thread = threading.Thread(target=self._drain, name='belt_control_publish',
                                        daemon=True)
         self.thread.start()
 
     # -- executor side (ROS I/O) ----------------------------------------------------------
 
     def executor_priority(self):
-        """The executor thread one step below the loop thread (SCHED_FIFO; belt_ros.runtime).
-
-        The two share one GIL. An executor thread under normal scheduling that the kernel
-        preempts while it holds the GIL (the recorder and a viewer want the CPU too) stalls
-        the loop thread for a whole time slice, 1-8 ms measured: priority inversion. One step
-        below, it is never preempted by a normal process, and the loop still preempts it."""
+        """The executor thread one step below the loop (SCHED_FIFO; belt_ros.runtime), as the
+        thread that publishes the loop's records: the two share this process's GIL, and one
+        under normal scheduling that the kernel preempts while it holds the GIL (the recorder
+        and a viewer want the CPU too) would stall the other for a whole time slice."""
         prio = 0 if self.pcfg.lockstep else self.opts['realtime_priority']
         return prio - 1 if prio > 1 else 0
 
+    def _on_loop_message(self, msg):
+        if msg[0] == 'log':
+            level, text = msg[1], msg[2]
+            log = self.get_logger()
+            {'error': log.error, 'warn': log.warn}.get(level, log.info)(text)
+
     def _on_reset(self, request, response):
-        self._reset_requested = True
         x0 = self.pcfg.x0
+        self.loop.send('reset', tuple(x0))
         response.success = True
         response.message = f'reset to alpha={x0[0]:g} rad, alpha_dot={x0[1]:g} rad/s'
         self.get_logger().info(response.message)
         return response
 
     def _rebuild(self):
-        for host in self.hosts.values():
-            host.apply_pending()  # builds here, in the executor thread, not in the loop
+        for kind, host in self.hosts.items():
+            host.apply_pending()  # builds here, in the executor thread, to validate it
+            if host.controller is not None and host.controller is not self._controllers[kind]:
+                self._controllers[kind] = host.controller
+                self.loop.send('controller', kind, host.recipe())  # the loop builds its own
+
+    def _take_changes(self):
+        """Accepted belt_plant parameters, to the loop's mailbox (the drain thread, per
+        record: a swap reaches the loop within a cycle or two)."""
+        cfg = self.plant_host.bridge.take()
+        if cfg is None:
+            return
+        if cfg.active_controller != self.pcfg.active_controller:
+            self.get_logger().info(f'active_controller {self.pcfg.active_controller} -> '
+                                   f'{cfg.active_controller}')
+            self.loop.send('active', cfg.active_controller)
+        self.loop.send('plant', cfg.disturbance, cfg.noise, cfg.command_timeout)
+        self.pcfg = cfg
 
     def stop(self):
-        """Stop the loop thread (before any publisher goes away)."""
+        """Stop the loop, then the thread that publishes its records."""
         self._stop.set()
+        self.loop.stop()
         if self.thread.is_alive():
             self.thread.join(timeout=2.0)
 
@@ -237,153 +262,86 @@ class ControlNode(GuardedNode, Node):
         self.stop()
         return super().destroy_node()
 
-    # -- the loop thread ------------------------------------------------------------------
+    # -- the thread that publishes the loop's records -------------------------------------
 
     def _set_realtime(self):
-        cpu = self.opts['cpu_affinity']
-        # Lockstep runs cycles back to back, as fast as it can: not real time, and at FIFO it
-        # would starve every normal process of the machine.
-        prio = 0 if self.pcfg.lockstep else self.opts['realtime_priority']
-        rt = realtime.apply(prio, memory=self.opts['lock_memory'],
-                            cpus=(cpu,) if cpu >= 0 else ())
-        self.rt_policy = rt.policy
-        self.memory_locked = rt.memory_locked
-        for why in rt.warnings:  # once, at start: the loop runs on without it
-            self.get_logger().warn(f'loop thread: {why}; running without it')
-        self.get_logger().info(f'loop thread: {rt.policy}, memory '
-                               f'{"locked" if rt.memory_locked else "not locked"}'
-                               + (f', CPU {cpu}' if rt.cpus else ''))
+        prio = self.executor_priority()
+        rt = realtime.apply(prio, memory=False)
+        self.drain_policy = rt.policy
+        for why in rt.warnings:
+            self.get_logger().warn(f'publishing thread: {why}; running without it')
 
-    def _run(self):
+    def _drain(self):
         try:
             self._set_realtime()
             if self.pcfg.lockstep:
-                self._run_lockstep()
-            else:
-                self._run_realtime()
+                self._start_lockstep()
+            while not self._stop.is_set():
+                self._take_changes()
+                rec = self.loop.read(0.1)
+                if rec is None:
+                    if not self.loop.alive() and not self._stop.is_set() \
+                            and not self._loop_gone_logged:
+                        self._loop_gone_logged = True
+                        self.get_logger().error(f'the loop stopped ({self.loop.failed or "exit"}'
+                                                '); no more states or commands')
+                    continue
+                self._publish(rec)
         except Exception as exc:  # noqa: B902 - a publish racing shutdown, or a real fault
             if not self._stop.is_set() and rclpy.ok():
-                self.get_logger().error(f'loop thread stopped: {exc!r}')
+                self.get_logger().error(f'publishing thread stopped: {exc!r}')
 
-    def _run_realtime(self):
-        pacer = Pacer(self.pcfg.dt, spin=self.opts['spin_margin'])
-        self.origin_ns = self.get_clock().now().nanoseconds
-        pacer.begin()
-        k = 0
-        while not self._stop.is_set():
-            late = pacer.wait(k)
-            start = time.monotonic()
-            self._cycle()
-            self.cycle_stats.add(k, late, time.monotonic() - start)
-            k += 1
-            due = pacer.due()
-            if due >= k + 1:  # deadlines k .. due-1 passed during this cycle: skip them
-                self.loop.skip(due - k)
-                self.cycle_stats.add_skipped(due - k)
-                k = due
-
-    def _run_lockstep(self):
+    def _start_lockstep(self):
         # Deterministic runs are for recording: start once someone listens to the state (the
         # separate lockstep plant waits for its controller the same way).
         while not self._stop.is_set() and self.state_pub.get_subscription_count() == 0:
             self._stop.wait(0.05)
         self._stop.wait(0.2)  # let the other topics of that subscriber match too
-        d = self.pcfg.lockstep_duration
-        end = round(d * 1e9) if d > 0.0 else None
-        while not self._stop.is_set():
-            if end is not None and self.loop.tick * self.dt_ns >= end:
-                self._publish_state(self.loop.tick, self.sim.x)  # the final state, again
-                self._stop.wait(0.1)
-                continue
-            start = time.monotonic()
-            self._cycle()
-            self.cycle_stats.add(self.loop.tick - 1, 0.0, time.monotonic() - start)
-            if self.clock_pub is not None:
-                self.clock_pub.publish(Clock(clock=_msg_time(self._stamp(self.loop.tick))))
+        self.loop.send('start')
 
-    def _stamp(self, tick):
-        return self.origin_ns + tick * self.dt_ns
-
-    def _take_changes(self):
-        cfg = self.plant_host.bridge.take()
-        if cfg is not None:
-            if cfg.active_controller != self.loop.active:
-                self.get_logger().info(f'active_controller {self.loop.active} -> '
-                                       f'{cfg.active_controller}')
-                self.loop.set_active(cfg.active_controller)
-            self.sim.disturbance = cfg.disturbance
-            self.sim.noise = cfg.noise
-            self.loop.command_timeout = cfg.command_timeout
-            self.pcfg = cfg
-        for kind, host in self.hosts.items():
-            if host.controller is not None and host.controller is not self.loop.controllers[kind]:
-                self.loop.replace_controller(kind, host.controller)
-        if self._reset_requested:
-            self._reset_requested = False
-            # The held command stays until the active controller's next control instant (at
-            # most one control period), as on belt_plant: clearing it tripped the watchdog
-            # ('no command yet') at every reset (found by belt_soak).
-            self.loop.joint.reset(self.pcfg.x0)
-            self.resets += 1
-
-    def _cycle(self):
+    def _publish(self, rec):
         pc = time.thread_time_ns
         sec = self.sections
-        began = self.plant_stats.tick_start()
         t0 = pc()
-        self._take_changes()
-        tick = self.loop.tick
-        stamp = self._stamp(tick)
-        t1 = pc()
-        c = self.loop.cycle()
-        t2 = pc()
+        ns = rec.stamp_ns
         # The sample of this cycle, as the plant node publishes it (effort: the torque applied
         # over the tick that ended at the stamp).
-        self._publish_state(tick, c.y, c.u_prev)
-        t3 = pc()
-        if c.results:
+        self.state_pub.publish(self._state_cdr.bytes_for(
+            ns // 1_000_000_000, ns % 1_000_000_000, rec.alpha, rec.alpha_dot, rec.u_prev))
+        t1 = pc()
+        if rec.results:
             now_ns = self.get_clock().now().nanoseconds
-            for kind, res in c.results.items():
+            for kind, res in rec.results.items():
                 host = self.hosts[kind]
                 if host.active:  # the controller node's own post-step path
-                    host.finish_step(stamp, res, res.status, res.message, now_ns)
+                    host.finish_step(ns, res, res.status, res.message, now_ns)
                     self.received[kind] += 1
-        t4 = pc()
-        sec.add('changes', t1 - t0)
-        sec.add('publish_state', t3 - t2)
-        sec.add('publish_commands', t4 - t3)
+        if self.clock_pub is not None and rec.kind == loop_process.REC_CYCLE:
+            self.clock_pub.publish(Clock(clock=_msg_time(ns + self.dt_ns)))
+        sec.add('publish_state', t1 - t0)
+        sec.add('publish_commands', pc() - t1)
         sec.cycle()
-        self.plant_stats.tick_end(began)
-
-    def _publish_state(self, tick, y, effort=None):
-        ns = self._stamp(tick)
-        self.state_pub.publish(self._state_cdr.bytes_for(
-            ns // 1_000_000_000, ns % 1_000_000_000, float(y[ALPHA]), float(y[ALPHA_DOT]),
-            float(self.sim.u if effort is None else effort)))
+        self.published += 1
 
     # -- diagnostics ----------------------------------------------------------------------
 
     def _publish_diagnostics(self):
+        snap = self.loop.snapshot
+        if snap is None:
+            return  # the loop has not reported yet (its first snapshot is one period in)
         cfg = self.pcfg
-        loop = self.loop
         stamp_ns = self.get_clock().now().nanoseconds
         statuses = []
-        level, message = diagnostics.OK, f'running, applying {loop.source}'
-        if loop.watchdog_tripped and loop.active != SOURCE_NONE:
+        tripped = snap['watchdog_tripped'] and snap['active_controller'] != SOURCE_NONE
+        level, message = diagnostics.OK, f'running, applying {snap["applied_source"]}'
+        if tripped:
             level = diagnostics.ERROR
-            message = (f'watchdog: no fresh command from {loop.active}, applying safe '
-                       f'torque {SAFE_TORQUE:g} N*m')
-        values = dict(self.plant_stats.report())
-        values.update({
-            'active_controller': loop.active, 'applied_source': loop.source,
-            'applied_torque_nm': float(self.sim.u), 'watchdog_tripped': loop.watchdog_tripped,
-            'watchdog_trips_total': loop.watchdog_trips,
-            'watchdog_recent_trips': diagnostics.take_trip_log(loop.trip_log, self._stamp),
-            'command_timeout_s': loop.command_timeout, 'swaps_total': loop.swaps,
-            'resets_total': self.resets, 'sim_time_s': self.sim.t,
-            'alpha_rad': float(self.sim.x[ALPHA]),
-            'alpha_dot_rad_s': float(self.sim.x[ALPHA_DOT]), 'lockstep': cfg.lockstep,
-            'hosted_by': CONTROL_NODE})
+            message = (f'watchdog: no fresh command from {snap["active_controller"]}, applying '
+                       f'safe torque {SAFE_TORQUE:g} N*m')
+        values = dict(snap['plant'])
+        for key in PLANT_KEYS:
+            values[key] = snap[key]
+        values.update({'lockstep': cfg.lockstep, 'hosted_by': CONTROL_NODE})
         values.update({f'commands_{c}': n for c, n in self.received.items()})
         # Rejections of this node and of the hosted belt_plant (its parameters, reset service).
         guards = (self.guard, self.plant_host.guard)
@@ -396,7 +354,7 @@ class ControlNode(GuardedNode, Node):
                                            values, hardware_id=topics.JOINT_NAME))
         for host in self.hosts.values():
             statuses.append(self._controller_status(host))
-        statuses.append(self._loop_status())
+        statuses.append(self._loop_status(snap))
         diagnostics.publish(self.diag_pub, stamp_ns, statuses)
 
     def _controller_status(self, host):
@@ -408,33 +366,36 @@ class ControlNode(GuardedNode, Node):
         return diagnostics.status(f'{host.node_name}: control loop', level, message, values,
                                   hardware_id=topics.JOINT_NAME)
 
-    def _loop_status(self):
-        s = self.cycle_stats
-        w = s.take()
-        values = {
-            'cycles_total': s.cycles_total, 'overruns_total': s.overruns_total,
-            'overrun_worst_ms': s.overrun_worst * 1e3, 'overrun_last_ms': s.overrun_last * 1e3,
-            'overrun_last_tick': s.overrun_last_tick, 'skipped_ticks_total': s.skipped_total,
-            'overruns': w['overruns'], 'cycles': w['cycles'],
-            'memory_locked': self.memory_locked,
-            'late_p50_ms': w['late'][0] * 1e3, 'late_p99_ms': w['late'][1] * 1e3,
-            'late_max_ms': w['late'][2] * 1e3, 'late_worst_ms': s.late_worst * 1e3,
-            'work_p50_ms': w['work'][0] * 1e3, 'work_p99_ms': w['work'][1] * 1e3,
-            'work_max_ms': w['work'][2] * 1e3, 'scheduling': self.rt_policy,
+    def _loop_status(self, snap):
+        values = {key: snap[key] for key in LOOP_KEYS}
+        values.update({key: v for key, v in snap.items() if key.startswith(('section_', 'gc_'))})
+        alive = self.loop.alive()
+        values.update({
+            'loop_process': self.loop.process, 'loop_pid': snap['loop_pid'],
+            'loop_rclpy_loaded': snap['loop_rclpy_loaded'],
             'executor_scheduling': getattr(self, 'executor_policy', 'SCHED_OTHER'),
-            'keep_hot': self.opts['keep_hot'], 'switch_interval_s': sys.getswitchinterval(),
-            'loop_thread_alive': self.thread.is_alive()}
-        # Mean time per cycle in each section of the loop thread, us (the rest of the cycle's
-        # work is pacing and bookkeeping; the executor thread and DDS are outside it).
-        values.update(self.sections.report())
-        values.update(gcpause.PAUSES.report())  # the collector's pauses in this process
+            'publish_scheduling': self.drain_policy, 'records_published_total': self.published,
+            'loop_thread_alive': alive})
+        # Mean time per record of the publishing thread here, us.
+        values.update({f'publish_{k}': v for k, v in self.sections.report().items()})
         level, message = diagnostics.OK, 'running'
-        if not self.thread.is_alive() and not self._stop.is_set():
-            level, message = diagnostics.ERROR, 'loop thread stopped'
-        elif w['overruns']:
-            level, message = diagnostics.WARN, f'{w["overruns"]} overruns in the last window'
+        if not alive and not self._stop.is_set():
+            level, message = diagnostics.ERROR, 'loop stopped'
+        elif snap['overruns']:
+            level, message = diagnostics.WARN, f'{snap["overruns"]} overruns in the last window'
         return diagnostics.status(f'{CONTROL_NODE}: loop', level, message, values,
                                   hardware_id=topics.JOINT_NAME)
+
+
+# What belt_plant's and belt_control's statuses take from the loop's snapshot.
+PLANT_KEYS = ('active_controller', 'applied_source', 'applied_torque_nm', 'watchdog_tripped',
+              'watchdog_trips_total', 'watchdog_recent_trips', 'command_timeout_s',
+              'swaps_total', 'resets_total', 'sim_time_s', 'alpha_rad', 'alpha_dot_rad_s')
+LOOP_KEYS = ('cycles_total', 'overruns_total', 'overrun_worst_ms', 'overrun_last_ms',
+             'overrun_last_tick', 'skipped_ticks_total', 'overruns', 'cycles', 'memory_locked',
+             'late_p50_ms', 'late_p99_ms', 'late_max_ms', 'late_worst_ms', 'work_p50_ms',
+             'work_p99_ms', 'work_max_ms', 'scheduling', 'keep_hot', 'switch_interval_s',
+             'handoff_dropped_total', 'handoff_slots')
 
 
 def _msg_time(ns):

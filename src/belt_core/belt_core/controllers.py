@@ -5,7 +5,10 @@ are functions fn(plant: PlantParams) -> params. ``belt_core.mpc`` is imported la
 and everything else keep working where the MPC (or OSQP) is unavailable.
 """
 
+from dataclasses import dataclass
 import importlib
+
+from belt_core.delay import compensated_for
 
 CONTROLLER_KINDS = ('mpc', 'smc')
 
@@ -52,6 +55,26 @@ def make_controller(kind, preset, plant, **overrides):
     ctrl.kind = kind
     ctrl.preset = preset
     return ctrl
+
+
+@dataclass(frozen=True)
+class Recipe:
+    """Everything a controller node's controller is built from (picklable: belt_control sends it
+    to its loop process, which builds its own copy): ``make_controller(kind, preset, plant,
+    **params)``, compensating an input delay of ``delay`` s (``belt_core.delay``) at control
+    period ``ts`` when ``delay`` > 0."""
+
+    kind: str
+    preset: str
+    plant: object  # PlantParams
+    params: dict  # field values of the preset's params
+    delay: float = 0.0  # s
+    ts: float = 0.0  # s
+
+    def build(self):
+        ctrl = make_controller(self.kind, self.preset, self.plant, **self.params)
+        return compensated_for(ctrl, self.plant, self.delay, self.ts) if self.delay > 0.0 \
+            else ctrl
 
 
 def parse_controller_list(text, allow_open=False):

@@ -46,6 +46,7 @@ import sys
 import time
 
 from belt_core import topics
+from belt_core.stats import LoopStats
 from belt_core.control_loop import Sections
 from belt_core.control_loop import TRIP_LOG_LENGTH
 from belt_core.controller import SAFE_TORQUE
@@ -61,7 +62,7 @@ from belt_core.plant import PlantSim
 from belt_core.scenario import PAPER_X0
 from belt_core.scenario import ticks_per
 from belt_ros import diagnostics
-from belt_ros import gcpause
+from belt_core import gcpause
 from belt_ros import qos
 from belt_ros.cdr import joint_state_patcher
 from belt_ros.guard import GuardedNode
@@ -275,7 +276,7 @@ class PlantNode(GuardedNode, Node):
                                      qos.COMMAND_QOS)
             for c in topics.COMMAND_SOURCES]
         self.reset_srv = self.create_service(Trigger, topics.RESET_SERVICE, self._on_reset)
-        self.stats = diagnostics.LoopStats(cfg.dt)
+        self.stats = LoopStats(cfg.dt)
         self.diag_timer = self.create_timer(cfg.diagnostics_period, self._publish_diagnostics)
         self.add_on_set_parameters_callback(self._check_swap)
         self.reject_live_sim_time(SIM_TIME_REASON)

@@ -52,6 +52,7 @@ import time
 from belt_core import controllers
 from belt_core import status as status_doc
 from belt_core import topics
+from belt_core.stats import LoopStats
 from belt_core.control_loop import Sections
 from belt_core.controller import invalid_state_result
 from belt_core.controller import Reference
@@ -59,13 +60,12 @@ from belt_core.controller import SAFE_TORQUE
 from belt_core.controller import STATUS_FALLBACK_SAFE
 from belt_core.controller import STATUS_FALLBACK_SHIFTED
 from belt_core.delay import check_delay
-from belt_core.delay import compensated_for
 from belt_core.params import check_finite
 from belt_core.params import check_positive
 from belt_core.params import PAPER_PLANT
 from belt_core.params import PlantParams
 from belt_ros import diagnostics
-from belt_ros import gcpause
+from belt_core import gcpause
 from belt_ros import qos
 from belt_ros import usage
 from belt_ros.cdr import wrench_torque_z_patcher
@@ -229,7 +229,7 @@ class ControllerNode(GuardedNode, LifecycleNode):
                                       strict_declare=False, expand=self._expand_preset)
         self.autostart = self.get_parameter('autostart').value
         self.executor_kind = self.get_parameter('executor').value
-        self.stats = diagnostics.LoopStats(1.0 / self.get_parameter('rate_hz').value)
+        self.stats = LoopStats(1.0 / self.get_parameter('rate_hz').value)
         self.diag_pub = self.create_publisher(diagnostics.DiagnosticArray, topics.DIAGNOSTICS,
                                               qos.DIAGNOSTICS_QOS)
         self.diag_timer = self.create_timer(self.get_parameter('diagnostics_period').value,
@@ -413,7 +413,7 @@ class ControllerNode(GuardedNode, LifecycleNode):
             return TransitionCallbackReturn.FAILURE
         self.cfg = cfg
         self.period_ns = int(round(cfg.ts * 1e9))
-        self.stats = diagnostics.LoopStats(cfg.ts)
+        self.stats = LoopStats(cfg.ts)
         self.status_window = status_doc.StatusWindow(cfg.status_steps)
         self.cmd_pub = self.create_lifecycle_publisher(
             WrenchStamped, topics.torque_cmd(self.kind), qos.copy_of(qos.COMMAND_QOS),
@@ -443,12 +443,15 @@ class ControllerNode(GuardedNode, LifecycleNode):
         """The tail of the 'configured' log line: how this node gets its samples."""
         return f', lockstep={cfg.lockstep}, delay_compensation={cfg.delay_compensation:g} s'
 
-    def _make_controller(self, cfg):
-        ctrl = controllers.make_controller(self.kind, cfg.preset, cfg.plant,
-                                           **cfg.params.as_dict())
+    def recipe(self, cfg=None):
+        """What this node's controller is built from (``belt_core.controllers.Recipe``)."""
+        cfg = self.cfg if cfg is None else cfg
         # Lockstep: the plant applies each command at the sample it came from (no delay).
-        if not cfg.lockstep:
-            ctrl = compensated_for(ctrl, cfg.plant, cfg.delay_compensation, cfg.ts)
+        return controllers.Recipe(self.kind, cfg.preset, cfg.plant, cfg.params.as_dict(),
+                                  0.0 if cfg.lockstep else cfg.delay_compensation, cfg.ts)
+
+    def _make_controller(self, cfg):
+        ctrl = self.recipe(cfg).build()
         self._take_raw_state()
         u0 = self.state.effort if self.state is not None else SAFE_TORQUE
         ctrl.reset(u0 if math.isfinite(u0) else SAFE_TORQUE)

@@ -1,11 +1,8 @@
-"""Loop statistics and /diagnostics messages (diagnostic_msgs/DiagnosticArray, ~1 Hz).
+"""/diagnostics messages (diagnostic_msgs/DiagnosticArray, ~1 Hz) and their window counters.
 
-``LoopStats`` collects, per reporting window, the tick instants (monotonic wall clock) and
-the work time of each tick; ``report()`` gives the achieved rate, the period jitter
-(|period - nominal|) p50/p99/max, deadline misses and work-time percentiles, then starts a new
-window. A *deadline miss* is a tick that began more than 1.5 nominal periods after the one
-before it (a late or skipped tick) or whose own work took longer than one period. Counters that
-matter over the whole run (misses, fallbacks, statuses) are also kept as totals.
+A loop's rate, jitter and deadline misses are ``belt_core.stats.LoopStats`` (loop maths, also
+used by belt_control's loop process). Counters that matter over the whole run (misses,
+fallbacks, statuses) are also kept as totals.
 
 The builders are plain functions so nodes stay thin. ``status()`` makes a light ``Status``
 record (no ROS message objects); ``cdr(stamp_ns, statuses)`` serializes the DiagnosticArray in
@@ -20,88 +17,22 @@ releases the GIL between bytecodes like any Python code, and ``publish(bytes)`` 
 from collections import Counter
 import math
 import struct
-import time
 from typing import NamedTuple
 
 from belt_core.stats import summary
 from diagnostic_msgs.msg import DiagnosticArray
 from diagnostic_msgs.msg import DiagnosticStatus
 from diagnostic_msgs.msg import KeyValue
-import numpy as np
 
 OK = DiagnosticStatus.OK
 WARN = DiagnosticStatus.WARN
 ERROR = DiagnosticStatus.ERROR
 STALE = DiagnosticStatus.STALE
 
-LATE_FACTOR = 1.5  # a tick starting later than 1.5 nominal periods after the last one is missed
-
 
 def percentiles(samples, qs=(50.0, 99.0)):
     """Percentiles of ``samples`` (nan for none) plus the max, as a tuple (belt_core.stats)."""
     return summary(samples, qs)
-
-
-class LoopStats:
-    """Rate, jitter, deadline misses and work time of a periodic loop."""
-
-    def __init__(self, period, clock=time.monotonic):
-        self.period = float(period)  # s, nominal
-        self._clock = clock
-        self.misses_total = 0
-        self.ticks_total = 0
-        self._last_start = None
-        self._reset_window()
-
-    def _reset_window(self):
-        self._starts = []
-        self._work = []
-        self._misses = 0
-        self._window_start = self._clock()
-
-    def tick_start(self):
-        """Call at the start of a tick; returns the start instant."""
-        now = self._clock()
-        if self._last_start is not None and now - self._last_start > LATE_FACTOR * self.period:
-            self._misses += 1
-            self.misses_total += 1
-        self._starts.append(now)
-        self._last_start = now
-        self.ticks_total += 1
-        return now
-
-    def tick_end(self, start):
-        """Call at the end of a tick with the value ``tick_start`` returned."""
-        work = self._clock() - start
-        self._work.append(work)
-        if work > self.period:
-            self._misses += 1
-            self.misses_total += 1
-
-    def report(self):
-        """Dict of the window's numbers (then a new window starts)."""
-        now = self._clock()
-        span = now - self._window_start
-        n = len(self._starts)
-        periods = np.diff(self._starts) if n > 1 else np.array([])
-        jitter = np.abs(periods - self.period) if periods.size else periods
-        j50, j99, jmax = percentiles(jitter)
-        w50, w99, wmax = percentiles(self._work)
-        out = {
-            'rate_nominal_hz': 1.0 / self.period,
-            'rate_achieved_hz': n / span if span > 0 else math.nan,
-            'jitter_p50_ms': j50 * 1e3,
-            'jitter_p99_ms': j99 * 1e3,
-            'jitter_max_ms': jmax * 1e3,
-            'work_p50_ms': w50 * 1e3,
-            'work_p99_ms': w99 * 1e3,
-            'work_max_ms': wmax * 1e3,
-            'deadline_misses': self._misses,
-            'deadline_misses_total': self.misses_total,
-            'ticks_total': self.ticks_total,
-        }
-        self._reset_window()
-        return out
 
 
 class SampleWindow:

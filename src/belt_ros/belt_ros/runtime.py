@@ -2,7 +2,7 @@
 
 ``run_nodes(prog, build, args)`` is the body of each ``main()``: rclpy.init, build the nodes,
 spin them on one executor (the start-up heap frozen out of the garbage collector's scans,
-``belt_ros.gcpause``), shut down cleanly on SIGINT. A start-up problem (a parameter file
+``belt_core.gcpause``), shut down cleanly on SIGINT. A start-up problem (a parameter file
 rclpy cannot parse, a value of the wrong type or out of range, a set the core rejects) ends
 with one line ``<prog>: error: ...`` on stderr and exit code 2, never a traceback.
 """
@@ -12,7 +12,7 @@ import sys
 
 from belt_core import realtime
 from belt_core.params import ParameterError
-from belt_ros import gcpause
+from belt_core import gcpause
 from belt_ros.params import ParamSpec
 from belt_ros.usage import print_help
 from belt_ros.usage import wants_help
@@ -52,7 +52,7 @@ def spin_executor(executor):
     wake-up. Bounded ``spin_once`` calls do not hit that path.
 
     Before the first spin, the start-up heap is frozen out of the garbage collector's scans (a
-    full collection of it took 35 ms) and the collector's pauses are timed (``belt_ros.gcpause``).
+    full collection of it took 35 ms) and the collector's pauses are timed (``belt_core.gcpause``).
     """
     if gcpause.freeze_wanted():
         gcpause.freeze()
