@@ -106,9 +106,9 @@ def test_missed_cycles_hold_the_command_then_the_watchdog_applies_the_safe_torqu
         applied.append(loop.joint.u)
     # Ages 1..12 ms are within the 12 ms timeout: held. From 13 ms on: safe torque, one trip.
     assert applied[:12] == [held] * 12 and applied[12:] == [SAFE_TORQUE] * 7
-    assert loop.watchdog_tripped and loop.watchdog_trips == 1 and loop.source == SOURCE_SAFE
+    assert loop.watchdog.tripped and loop.watchdog.trips == 1 and loop.source == SOURCE_SAFE
     loop.cycle()  # tick 30 is an SMC instant: control is back
-    assert not loop.watchdog_tripped and loop.source == 'smc'
+    assert not loop.watchdog.tripped and loop.source == 'smc'
 
 
 class FakeClock:
@@ -175,3 +175,19 @@ def test_the_loop_times_read_each_compute_and_write_without_changing_the_run():
     assert set(means) == {'read', 'compute_mpc', 'compute_smc', 'write'}
     assert all(math.isfinite(v) and v >= 0.0 for v in means.values())
     assert means['compute_mpc'] > 0.0  # an OSQP/DAQP solve takes CPU time (ns clock)
+
+
+def test_the_one_watchdog_trips_once_per_stale_stretch_and_says_why():
+    from belt_core.control_loop import Watchdog
+    wd = Watchdog(0.05)
+    assert not wd.fresh(0, None, None) and wd.just_tripped == 'no command yet'
+    assert not wd.fresh(1, None, None) and wd.just_tripped is None  # the same stretch
+    assert wd.fresh(2, 1.0, 0.0) and wd.just_cleared and not wd.tripped
+    assert wd.fresh(3, 1.0, 0.05) and not wd.just_cleared  # exactly the timeout: still fresh
+    assert not wd.fresh(4, 1.0, 0.0501) and wd.just_tripped == 'command 0.050 s old'
+    assert wd.fresh(5, -1.0, 0.01)
+    assert not wd.fresh(6, 1.0, -0.001) and wd.just_tripped == 'command stamped in the future'
+    assert wd.fresh(7, 1.0, 0.0)
+    assert not wd.fresh(8, math.nan, 0.0) and wd.just_tripped == 'non-finite command'
+    assert wd.trips == 4
+    assert [k for k, _ in wd.trip_log] == [0, 4, 6, 8]

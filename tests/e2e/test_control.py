@@ -71,13 +71,25 @@ def test_live_swap_is_bumpless_and_both_controllers_publish(procs, probe, tmp_pa
         probe.spin_for(0.3)
         new_cmds = {c[1] for c in probe.commands[new]}
         old_cmds = {c[1] for c in probe.commands[old]}
-        after = [s for s in probe.states if s[0] * 1e-9 >= t_resp + 0.002]
-        before = [s for s in probe.states if s[0] * 1e-9 < t_req]
-        # From the cycle after the parameter answer on, the new controller's torque (the
-        # effort of a state is the torque of the tick before it: one tick of slack).
-        assert all(s[3] in new_cmds for s in after[1:50]), f'{old}->{new}: not {new}'
-        assert before[-1][3] in old_cmds
-        seq = [s for s in probe.states if s[0] * 1e-9 >= t_req - 0.05]
+        # The torque source switches once, old to new, at a tick after the request: each state's
+        # effort (the torque of the tick before it) is a command of the old law up to a tick k
+        # and of the new one from k on. Efforts both laws sent (equal, e.g. saturated) tell
+        # nothing; one that neither sent is a command the probe lost (0.01-0.08 % measured).
+        seq = [s for s in probe.states if t_req - 0.05 <= s[0] * 1e-9 <= t_resp + 0.25]
+        labels = [('both' if s[3] in old_cmds else 'new') if s[3] in new_cmds
+                  else 'old' if s[3] in old_cmds else 'lost' for s in seq]
+        told = [lab for lab in labels if lab in ('old', 'new')]
+        assert told and told[0] == 'old' and told[-1] == 'new', f'{old}->{new}: {told[:3]}...'
+        first_new = told.index('new')
+        assert 'old' not in told[first_new:], f'{old}->{new}: the old law came back'
+        assert labels.count('lost') <= 5, labels.count('lost')
+        k_new = labels.index('new')
+        switch = seq[k_new][0] * 1e-9
+        # When: after the request, and within 0.1 s of the answer (the mailbox path takes
+        # 1-3 ms here: a 30x margin; the delay is printed, not asserted tighter).
+        assert t_req - 0.001 <= switch <= t_resp + 0.1, (switch - t_req, t_resp - t_req)
+        print(f'{old}->{new}: the new law applied {1e3 * (switch - t_resp):+.1f} ms after '
+              f'the parameter answer')
         k = next((i for i, s in enumerate(seq) if i > 0 and s[3] in new_cmds
                   and s[3] not in old_cmds), None)
         jump = 0.0 if k is None else abs(seq[k][3] - seq[k - 1][3])

@@ -136,9 +136,10 @@ def control_specs():
                   -1, 1023, read_only=True),
         ParamSpec('spin_margin', 0.0002, 'Busy wait before each deadline after the sleep, s.',
                   0.0, 0.002, read_only=True),
-        ParamSpec('switch_interval', 0.0005, 'Python GIL switch interval (sys.'
-                  'setswitchinterval) of the loop and of this process, s.', 1e-5, 0.1,
-                  read_only=True),
+        ParamSpec('switch_interval', 0.0001, 'Python GIL switch interval (sys.'
+                  'setswitchinterval) of the loop and of this process, s: how long another '
+                  'thread (a controller rebuild in the loop process) may hold the lock the '
+                  'loop wants.', 1e-5, 0.1, read_only=True),
     ]
 
 
@@ -178,8 +179,13 @@ class ControlNode(GuardedNode, Node):
             lock_memory=self.opts['lock_memory'], cpu=self.opts['cpu_affinity'],
             spin_margin=self.opts['spin_margin'], switch_interval=self.opts['switch_interval'],
             snapshot_period=cfg.diagnostics_period)
+        # Each snapshot of the loop becomes one /diagnostics array, published on arrival: a
+        # timer of the same period drifted against the loop's and now and then dropped one
+        # snapshot, its watchdog trips with it (belt_soak found a fault without its trip).
         self.loop = loop_process.LoopHost(spec, process=self.opts['loop_process'],
-                                          on_message=self._on_loop_message)
+                                          on_message=self._on_loop_message,
+                                          on_snapshot=self._publish_diagnostics,
+                                          priority=self.executor_priority())
         for k, host in enumerate(hosts.values()):  # their JSON documents in different cycles
             host.stagger_status(k, len(hosts))
         self.sections = Sections(('publish_state', 'publish_commands'))
@@ -190,7 +196,6 @@ class ControlNode(GuardedNode, Node):
         self.state_pub, self.clock_pub, self.diag_pub = create_plant_publishers(self, cfg)
         self.reset_srv = plant_host.create_service(Trigger, topics.RESET_SERVICE,
                                                    self._on_reset)
-        self.diag_timer = self.create_timer(cfg.diagnostics_period, self._publish_diagnostics)
         self.rebuild_timer = self.create_timer(REBUILD_PERIOD, self._rebuild)
         self._stop = threading.Event()
         self._loop_gone_logged = False
@@ -325,10 +330,10 @@ class ControlNode(GuardedNode, Node):
 
     # -- diagnostics ----------------------------------------------------------------------
 
-    def _publish_diagnostics(self):
-        snap = self.loop.snapshot
-        if snap is None:
-            return  # the loop has not reported yet (its first snapshot is one period in)
+    def _publish_diagnostics(self, snap):
+        """One /diagnostics array per snapshot of the loop (the thread that receives them)."""
+        if self._stop.is_set():
+            return
         cfg = self.pcfg
         stamp_ns = self.get_clock().now().nanoseconds
         statuses = []

@@ -107,6 +107,51 @@ class Cycle:
     source: str  # controller name, SOURCE_SAFE or SOURCE_NONE
 
 
+class Watchdog:
+    """The actuator's one rule, for every arrangement (belt_plant's tick and this loop):
+    the held command may be applied only while it is fresh.
+
+    ``fresh(key, u, age)``: u is the held command's torque (None: no command yet), age how long
+    before the sample it was computed, s (negative: stamped after the sample, which no state of
+    this plant can have produced: a clock mix-up or a stray publisher). Fresh means a finite
+    torque with 0 <= age <= ``timeout``. The first stale sample after a fresh one is a trip:
+    counted in ``trips``, kept as (key, why) in ``trip_log`` (bounded; the host drains it into
+    its diagnostics) and flagged in ``just_tripped`` for the host to log; the first fresh one
+    after a trip sets ``just_cleared``."""
+
+    def __init__(self, timeout, log_length=TRIP_LOG_LENGTH):
+        self.timeout = float(timeout)  # s
+        self.tripped = False
+        self.trips = 0
+        self.trip_log = collections.deque(maxlen=log_length)
+        self.just_tripped = None  # why, on the sample that tripped; else None
+        self.just_cleared = False
+
+    @staticmethod
+    def why(u, age):
+        if u is None:
+            return 'no command yet'
+        if not math.isfinite(u):
+            return 'non-finite command'
+        if age < 0.0:
+            return 'command stamped in the future'
+        return f'command {age:.3f} s old'
+
+    def fresh(self, key, u, age):
+        ok = u is not None and math.isfinite(u) and 0.0 <= age <= self.timeout + 1e-12
+        self.just_tripped = None
+        self.just_cleared = ok and self.tripped
+        if ok:
+            self.tripped = False
+            return True
+        if not self.tripped:
+            self.tripped = True
+            self.trips += 1
+            self.just_tripped = self.why(u, age)
+            self.trip_log.append((key, self.just_tripped))
+        return False
+
+
 class ControlLoop:
     """Joint + controllers, one cycle per tick. Not thread-safe: one thread drives it."""
 
@@ -119,18 +164,13 @@ class ControlLoop:
         self.controllers = dict(controllers)
         self.control_ticks = {n: int(control_ticks[n]) for n in self.controllers}
         self.active = active
-        self.command_timeout = float(command_timeout)
+        self.watchdog = Watchdog(command_timeout)
         self.keep_hot = bool(keep_hot)
         self.reference = reference
         self.tick = 0
         self.commands = {n: None for n in self.controllers}
         self.held: Optional[Command] = None
         self.source = SOURCE_NONE
-        self.watchdog_tripped = False
-        self.watchdog_trips = 0
-        # (tick, why) of the latest trips, bounded: a soak tells trips at injected faults from
-        # trips in normal running (the host drains it into its diagnostics).
-        self.trip_log = collections.deque(maxlen=TRIP_LOG_LENGTH)
         self.swaps = 0
         self.skipped_ticks = 0
         self._pending_active = None
@@ -169,22 +209,20 @@ class ControlLoop:
     def _is_running(self, name):
         return name == self.active or self.keep_hot
 
+    # The watchdog's trip log holds (tick, why): a soak tells trips at injected faults from
+    # trips in normal running.
+    command_timeout = property(lambda self: self.watchdog.timeout,
+                               lambda self, v: setattr(self.watchdog, 'timeout', float(v)))
+
     def _watchdog(self, t):
         """The torque to write at sample instant t, and its source."""
         if self.active == SOURCE_NONE:
             return SAFE_TORQUE, SOURCE_NONE
         held = self.held
-        if held is None or not 0.0 <= t - held.stamp <= self.command_timeout + 1e-12 \
-                or not math.isfinite(held.u):
-            if not self.watchdog_tripped:
-                self.watchdog_tripped = True
-                self.watchdog_trips += 1
-                self.trip_log.append((self.tick, 'no command yet' if held is None else
-                                      'non-finite command' if not math.isfinite(held.u) else
-                                      f'command {t - held.stamp:.3f} s old'))
-            return SAFE_TORQUE, SOURCE_SAFE
-        self.watchdog_tripped = False
-        return held.u, self.active
+        if self.watchdog.fresh(self.tick, None if held is None else held.u,
+                               None if held is None else t - held.stamp):
+            return held.u, self.active
+        return SAFE_TORQUE, SOURCE_SAFE
 
     def section_names(self):
         """The sections ``cycle`` times into ``self.sections`` (a ``Sections``) when set."""
@@ -301,11 +339,19 @@ class CycleStats:
 
     def take(self):
         """Window percentiles (lateness and work, s) and counts, then a new window."""
-        out = {'late': summary(self._late), 'work': summary(self._work),
-               'overruns': self._overruns,
-               'cycles': len(self._late)}
+        return self.summarize(self.take_window())
+
+    def take_window(self):
+        """The window's raw samples (cheap: no maths), then a new window (see ``summarize``)."""
+        out = {'late': self._late, 'work': self._work, 'overruns': self._overruns}
         self._late, self._work, self._overruns = [], [], 0
         return out
+
+    @staticmethod
+    def summarize(w):
+        """``take``'s dict from a ``take_window`` result."""
+        return {'late': summary(w['late']), 'work': summary(w['work']),
+                'overruns': w['overruns'], 'cycles': len(w['late'])}
 
 
 class Sections:

@@ -246,7 +246,7 @@ class LoopSpec:
     lock_memory: bool = True
     cpu: int = -1
     spin_margin: float = 2e-4  # s
-    switch_interval: float = 5e-4  # s (sys.setswitchinterval)
+    switch_interval: float = 1e-4  # s (sys.setswitchinterval)
     snapshot_period: float = 1.0  # s
     slots: int = RING_SLOTS
     sections: tuple = field(default=())  # filled by the loop
@@ -377,16 +377,17 @@ class Runner:
         self.plant_stats.tick_end(began)
 
     def _snapshot(self):
+        """The counts and the raw windows, taken in the loop thread at O(1) cost: the maths
+        (percentiles of a window, 0.9 ms for 500 cycles) is ``complete``'s, on the ROS side."""
         loop, s, sim = self.loop, self.stats, self.sim
-        w = s.take()
         trips = []
-        while loop.trip_log:
-            tick, why = loop.trip_log.popleft()
+        while loop.watchdog.trip_log:
+            tick, why = loop.watchdog.trip_log.popleft()
             trips.append(f'{self.origin_ns + tick * self.dt_ns}:{why}')
-        snap = {
+        return {
             'active_controller': loop.active, 'applied_source': loop.source,
-            'applied_torque_nm': float(sim.u), 'watchdog_tripped': loop.watchdog_tripped,
-            'watchdog_trips_total': loop.watchdog_trips,
+            'applied_torque_nm': float(sim.u), 'watchdog_tripped': loop.watchdog.tripped,
+            'watchdog_trips_total': loop.watchdog.trips,
             'watchdog_recent_trips': ';'.join(trips),
             'command_timeout_s': loop.command_timeout, 'swaps_total': loop.swaps,
             'resets_total': self.resets, 'sim_time_s': sim.t,
@@ -394,20 +395,14 @@ class Runner:
             'cycles_total': s.cycles_total, 'overruns_total': s.overruns_total,
             'overrun_worst_ms': s.overrun_worst * 1e3, 'overrun_last_ms': s.overrun_last * 1e3,
             'overrun_last_tick': s.overrun_last_tick, 'skipped_ticks_total': s.skipped_total,
-            'overruns': w['overruns'], 'cycles': w['cycles'],
-            'late_p50_ms': w['late'][0] * 1e3, 'late_p99_ms': w['late'][1] * 1e3,
-            'late_max_ms': w['late'][2] * 1e3, 'late_worst_ms': s.late_worst * 1e3,
-            'work_p50_ms': w['work'][0] * 1e3, 'work_p99_ms': w['work'][1] * 1e3,
-            'work_max_ms': w['work'][2] * 1e3, 'scheduling': self.policy,
+            'late_worst_ms': s.late_worst * 1e3, 'scheduling': self.policy,
             'memory_locked': self.memory_locked, 'keep_hot': loop.keep_hot,
             'switch_interval_s': sys.getswitchinterval(),
             'handoff_dropped_total': self.ring.dropped, 'handoff_slots': self.ring.slots,
             'loop_pid': os.getpid(), 'loop_rclpy_loaded': 'rclpy' in sys.modules,
+            'cycle_window': s.take_window(), 'plant_window': self.plant_stats.take_window(),
+            'sections': self.sections.take(), **self.gc.report(),
         }
-        snap['plant'] = self.plant_stats.report()
-        snap.update(self.sections.report())
-        snap.update(self.gc.report())
-        return snap
 
     def _publish_snapshot(self):
         self.outbox = self._snapshot()
@@ -534,16 +529,33 @@ def run(spec, conn, ring, stop=None, own_process=False):
     return 0
 
 
+def complete(snap):
+    """A snapshot as the loop sent it -> the /diagnostics values (window percentiles, section
+    means, the collector's figures); the raw windows go."""
+    w = CycleStats.summarize(snap.pop('cycle_window'))
+    snap['plant'] = LoopStats.summarize(snap.pop('plant_window'))
+    snap.update({'overruns': w['overruns'], 'cycles': w['cycles'],
+                 'late_p50_ms': w['late'][0] * 1e3, 'late_p99_ms': w['late'][1] * 1e3,
+                 'late_max_ms': w['late'][2] * 1e3, 'work_p50_ms': w['work'][0] * 1e3,
+                 'work_p99_ms': w['work'][1] * 1e3, 'work_max_ms': w['work'][2] * 1e3})
+    means, n = snap.pop('sections')
+    snap.update({f'section_{k}_us': v for k, v in means.items()})
+    snap['section_cycles'] = n
+    return snap
+
+
 class LoopHost:
     """The ROS side's handle on the loop (ROS-free): start, send, read, snapshot, stop.
 
     ``process`` True: a child process (``python -m belt_core.loop_process``) that imports no
     rclpy; False: a thread of this process, with the same ring, pipe and code."""
 
-    def __init__(self, spec, process=True, on_message=None):
+    def __init__(self, spec, process=True, on_message=None, on_snapshot=None, priority=0):
         self.spec = spec
         self.process = bool(process)
         self.on_message = on_message  # called with ('log', level, text) and ('failed', why)
+        self.on_snapshot = on_snapshot  # called with each completed snapshot (a dict)
+        self.priority = int(priority)  # SCHED_FIFO of the thread that receives (0: normal)
         self.ring = Ring(spec.recipes, spec.slots)
         self.snapshot = None  # the latest dict the loop sent
         self.failed = None
@@ -584,13 +596,23 @@ class LoopHost:
             self.conn.send(self.spec)
 
     def _receive(self):
+        # At the priority of the threads it shares this process's interpreter lock with (the
+        # publishing thread, the executor): at normal priority, preempted while holding it (a
+        # snapshot's maths), it stalled them for a time slice of a busy machine.
+        if self.priority > 0:
+            realtime.apply(self.priority, memory=False)
         while True:
             try:
                 msg = self.conn.recv()
             except (OSError, EOFError, ValueError, TypeError):  # TypeError: closed meanwhile
                 return
             if msg[0] == 'snapshot':
-                self.snapshot = msg[1]
+                self.snapshot = complete(msg[1])
+                if self.on_snapshot is not None:
+                    try:
+                        self.on_snapshot(self.snapshot)
+                    except Exception:  # noqa: B902 - a publish racing shutdown
+                        pass
             else:
                 if msg[0] == 'failed':
                     self.failed = msg[1]

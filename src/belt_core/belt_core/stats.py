@@ -73,15 +73,27 @@ class LoopStats:
 
     def report(self):
         """Dict of the window's numbers (then a new window starts)."""
-        now = self._clock()
-        span = now - self._window_start
-        n = len(self._starts)
-        periods = np.diff(self._starts) if n > 1 else np.array([])
-        jitter = np.abs(periods - self.period) if periods.size else periods
+        return self.summarize(self.take_window())
+
+    def take_window(self):
+        """The window's raw samples and counts (cheap: no maths), then a new window; a loop
+        that must not compute hands this to another thread or process for ``summarize``."""
+        window = {'period': self.period, 'span': self._clock() - self._window_start,
+                  'starts': self._starts, 'work': self._work, 'misses': self._misses,
+                  'misses_total': self.misses_total, 'ticks_total': self.ticks_total}
+        self._reset_window()
+        return window
+
+    @staticmethod
+    def summarize(w):
+        """``report``'s dict from a ``take_window`` result."""
+        n, span, period = len(w['starts']), w['span'], w['period']
+        periods = np.diff(w['starts']) if n > 1 else np.array([])
+        jitter = np.abs(periods - period) if periods.size else periods
         j50, j99, jmax = summary(jitter)
-        w50, w99, wmax = summary(self._work)
-        out = {
-            'rate_nominal_hz': 1.0 / self.period,
+        w50, w99, wmax = summary(w['work'])
+        return {
+            'rate_nominal_hz': 1.0 / period,
             'rate_achieved_hz': n / span if span > 0 else math.nan,
             'jitter_p50_ms': j50 * 1e3,
             'jitter_p99_ms': j99 * 1e3,
@@ -89,9 +101,7 @@ class LoopStats:
             'work_p50_ms': w50 * 1e3,
             'work_p99_ms': w99 * 1e3,
             'work_max_ms': wmax * 1e3,
-            'deadline_misses': self._misses,
-            'deadline_misses_total': self.misses_total,
-            'ticks_total': self.ticks_total,
+            'deadline_misses': w['misses'],
+            'deadline_misses_total': w['misses_total'],
+            'ticks_total': w['ticks_total'],
         }
-        self._reset_window()
-        return out

@@ -39,7 +39,6 @@ time source (``publish_clock``), it cannot follow one. Another publisher on the 
 second plant) is an ERROR on /diagnostics.
 """
 
-import collections
 from dataclasses import dataclass
 import math
 import sys
@@ -48,7 +47,7 @@ import time
 from belt_core import topics
 from belt_core.stats import LoopStats
 from belt_core.control_loop import Sections
-from belt_core.control_loop import TRIP_LOG_LENGTH
+from belt_core.control_loop import Watchdog
 from belt_core.controller import SAFE_TORQUE
 from belt_core.disturbance import Disturbance
 from belt_core.disturbance import MeasurementNoise
@@ -260,11 +259,10 @@ class PlantNode(GuardedNode, Node):
         self.received = {c: 0 for c in topics.COMMAND_SOURCES}
         self.active = cfg.active_controller
         self.source = 'safe'  # what the last tick applied: a controller name or 'safe'
-        self.watchdog_tripped = False
-        self.watchdog_trips = 0
-        # The trips since the last diagnostics, each (stamp_ns, why) (bounded): a soak or an
-        # operator can tell a trip at an injected fault from one in normal running.
-        self.watchdog_recent = collections.deque(maxlen=TRIP_LOG_LENGTH)
+        # The one watchdog (belt_core.control_loop): its trip log keeps (stamp_ns, why) since
+        # the last diagnostics, so a soak or an operator can tell a trip at an injected fault
+        # from one in normal running.
+        self.watchdog = Watchdog(cfg.command_timeout)
         self.swaps = 0
         self.resets = 0
         self.u_hold = SAFE_TORQUE  # lockstep: command held over the control period
@@ -382,31 +380,24 @@ class PlantNode(GuardedNode, Node):
         if self.active == topics.OPEN_LOOP:
             return SAFE_TORQUE, 'none'
         cmd = self.commands[self.active]
-        timeout_ns = self.cfg.command_timeout * 1e9
+        wd = self.watchdog
+        wd.timeout = self.cfg.command_timeout
         # A command stamped after this sample cannot have been computed from a state of this
         # plant (clock mix-up or a stray publisher): it is as unusable as a stale one.
-        if (cmd is None or not 0 <= stamp_ns - cmd.stamp_ns <= timeout_ns
-                or not math.isfinite(cmd.u)):
-            if not self.watchdog_tripped:
-                self.watchdog_tripped = True
-                self.watchdog_trips += 1
-                why = ('no command yet' if cmd is None else
-                       'non-finite command' if not math.isfinite(cmd.u) else
-                       'command stamped in the future' if cmd.stamp_ns > stamp_ns else
-                       f'command {(stamp_ns - cmd.stamp_ns) * 1e-9:.3f} s old')
-                self.watchdog_recent.append((stamp_ns, why))
-                # Throttled: under load the watchdog can trip and clear many times a second;
-                # every trip is counted (watchdog_trips_total), one line per period is logged.
-                self.guard.log('watchdog_trip', 'warning',
-                               f'watchdog: {why} from {self.active} (timeout '
-                               f'{self.cfg.command_timeout:g} s): applying safe torque '
-                               f'{SAFE_TORQUE:g} N*m (trip {self.watchdog_trips})')
-            return SAFE_TORQUE, 'safe'
-        if self.watchdog_tripped:
-            self.watchdog_tripped = False
-            self.guard.log('watchdog_clear', 'info',
-                           f'watchdog: commands from {self.active} are fresh again')
-        return cmd.u, self.active
+        if wd.fresh(stamp_ns, None if cmd is None else cmd.u,
+                    None if cmd is None else (stamp_ns - cmd.stamp_ns) * 1e-9):
+            if wd.just_cleared:
+                self.guard.log('watchdog_clear', 'info',
+                               f'watchdog: commands from {self.active} are fresh again')
+            return cmd.u, self.active
+        if wd.just_tripped:
+            # Throttled: under load the watchdog can trip and clear many times a second;
+            # every trip is counted (watchdog_trips_total), one line per period is logged.
+            self.guard.log('watchdog_trip', 'warning',
+                           f'watchdog: {wd.just_tripped} from {self.active} (timeout '
+                           f'{self.cfg.command_timeout:g} s): applying safe torque '
+                           f'{SAFE_TORQUE:g} N*m (trip {wd.trips})')
+        return SAFE_TORQUE, 'safe'
 
     # -- real time ------------------------------------------------------------------------
 
@@ -520,7 +511,7 @@ class PlantNode(GuardedNode, Node):
             level = diagnostics.WARN
             message = (f'lockstep: waiting {time.monotonic() - self._waiting_since:.1f} s for '
                        f'the {self.active} command at t={self.sim.t:.3f} s')
-        elif self.watchdog_tripped:
+        elif self.watchdog.tripped:
             level = diagnostics.ERROR
             message = (f'watchdog: no fresh command from {self.active}, applying safe '
                        f'torque {SAFE_TORQUE:g} N*m')
@@ -538,9 +529,9 @@ class PlantNode(GuardedNode, Node):
             'active_controller': self.active,
             'applied_source': self.source,
             'applied_torque_nm': float(self.sim.u),
-            'watchdog_tripped': self.watchdog_tripped,
-            'watchdog_trips_total': self.watchdog_trips,
-            'watchdog_recent_trips': diagnostics.take_trip_log(self.watchdog_recent),
+            'watchdog_tripped': self.watchdog.tripped,
+            'watchdog_trips_total': self.watchdog.trips,
+            'watchdog_recent_trips': diagnostics.take_trip_log(self.watchdog.trip_log),
             'command_timeout_s': cfg.command_timeout,
             'swaps_total': self.swaps,
             'resets_total': self.resets,
