@@ -68,28 +68,38 @@ def test_live_swap_is_bumpless_and_both_controllers_publish(procs, probe, tmp_pa
         res = probe.set_params(topics.PLANT_NODE, active_controller=new)
         t_resp = time.time()
         assert res[0].successful
-        probe.spin_for(0.3)
+        probe.spin_for(0.8)  # past the saturated start of the transient (both laws at -5)
         new_cmds = {c[1] for c in probe.commands[new]}
         old_cmds = {c[1] for c in probe.commands[old]}
         # The torque source switches once, old to new, at a tick after the request: each state's
         # effort (the torque of the tick before it) is a command of the old law up to a tick k
         # and of the new one from k on. Efforts both laws sent (equal, e.g. saturated) tell
         # nothing; one that neither sent is a command the probe lost (0.01-0.08 % measured).
-        seq = [s for s in probe.states if t_req - 0.05 <= s[0] * 1e-9 <= t_resp + 0.25]
+        seq = [s for s in probe.states if t_req - 0.05 <= s[0] * 1e-9 <= t_resp + 0.75]
         labels = [('both' if s[3] in old_cmds else 'new') if s[3] in new_cmds
                   else 'old' if s[3] in old_cmds else 'lost' for s in seq]
         told = [lab for lab in labels if lab in ('old', 'new')]
-        assert told and told[0] == 'old' and told[-1] == 'new', f'{old}->{new}: {told[:3]}...'
-        first_new = told.index('new')
-        assert 'old' not in told[first_new:], f'{old}->{new}: the old law came back'
+        runs = []  # (label, first stamp - t_req ms, count): what the probe saw, for a failure
+        for s_, lab in zip(seq, labels):
+            if runs and runs[-1][0] == lab:
+                runs[-1][2] += 1
+            else:
+                runs.append([lab, round(s_[0] * 1e-6 - t_req * 1e3, 1), 1])
+        assert told and told[0] == 'old' and told[-1] == 'new', \
+            f'{old}->{new}: answer after {1e3 * (t_resp - t_req):.0f} ms; {runs[:12]}'
+        i_new = told.index('new')
+        assert 'old' not in told[i_new:], f'{old}->{new}: the old law came back: {runs}'
         assert labels.count('lost') <= 5, labels.count('lost')
         k_new = labels.index('new')
-        switch = seq[k_new][0] * 1e-9
-        # When: after the request, and within 0.1 s of the answer (the mailbox path takes
-        # 1-3 ms here: a 30x margin; the delay is printed, not asserted tighter).
-        assert t_req - 0.001 <= switch <= t_resp + 0.1, (switch - t_req, t_resp - t_req)
-        print(f'{old}->{new}: the new law applied {1e3 * (switch - t_resp):+.1f} ms after '
-              f'the parameter answer')
+        k_old = len(labels) - 1 - labels[::-1].index('old')
+        last_old, first_new = seq[k_old][0] * 1e-9, seq[k_new][0] * 1e-9
+        # When: the new law after the request, the old one no later than 0.1 s after the answer
+        # (the mailbox path takes 1-3 ms on a quiet machine: a 30x margin; while both laws ask
+        # for the same saturated torque the switch cannot be seen, hence two bounds).
+        assert first_new >= t_req - 0.001, (first_new - t_req, runs)
+        assert last_old <= t_resp + 0.1, (last_old - t_resp, runs)
+        print(f'{old}->{new}: switched between {1e3 * (last_old - t_resp):+.1f} and '
+              f'{1e3 * (first_new - t_resp):+.1f} ms after the parameter answer')
         k = next((i for i, s in enumerate(seq) if i > 0 and s[3] in new_cmds
                   and s[3] not in old_cmds), None)
         jump = 0.0 if k is None else abs(seq[k][3] - seq[k - 1][3])

@@ -45,8 +45,6 @@ from belt_core import loop_process
 from belt_core import realtime
 from belt_core import topics
 from belt_core.control_loop import Sections
-from belt_core.control_loop import SOURCE_NONE
-from belt_core.controller import SAFE_TORQUE
 from belt_core.params import ParameterError
 from belt_core.scenario import ticks_per
 from belt_mpc_node.mpc_node import MpcNode
@@ -336,16 +334,7 @@ class ControlNode(GuardedNode, Node):
             return
         cfg = self.pcfg
         stamp_ns = self.get_clock().now().nanoseconds
-        statuses = []
-        tripped = snap['watchdog_tripped'] and snap['active_controller'] != SOURCE_NONE
-        level, message = diagnostics.OK, f'running, applying {snap["applied_source"]}'
-        if tripped:
-            level = diagnostics.ERROR
-            message = (f'watchdog: no fresh command from {snap["active_controller"]}, applying '
-                       f'safe torque {SAFE_TORQUE:g} N*m')
         values = dict(snap['plant'])
-        for key in PLANT_KEYS:
-            values[key] = snap[key]
         values.update({'lockstep': cfg.lockstep, 'hosted_by': CONTROL_NODE})
         values.update({f'commands_{c}': n for c, n in self.received.items()})
         # Rejections of this node and of the hosted belt_plant (its parameters, reset service).
@@ -355,8 +344,7 @@ class ControlNode(GuardedNode, Node):
         for g in guards:
             for key, n in g.rejected.items():
                 values[f'rejected_{key}_total'] = values.get(f'rejected_{key}_total', 0) + n
-        statuses.append(diagnostics.status(f'{topics.PLANT_NODE}: loop', level, message,
-                                           values, hardware_id=topics.JOINT_NAME))
+        statuses = [diagnostics.plant_status(snap, values)]
         for host in self.hosts.values():
             statuses.append(self._controller_status(host))
         statuses.append(self._loop_status(snap))
@@ -392,10 +380,8 @@ class ControlNode(GuardedNode, Node):
                                   hardware_id=topics.JOINT_NAME)
 
 
-# What belt_plant's and belt_control's statuses take from the loop's snapshot.
-PLANT_KEYS = ('active_controller', 'applied_source', 'applied_torque_nm', 'watchdog_tripped',
-              'watchdog_trips_total', 'watchdog_recent_trips', 'command_timeout_s',
-              'swaps_total', 'resets_total', 'sim_time_s', 'alpha_rad', 'alpha_dot_rad_s')
+# What belt_control's status takes from the loop's snapshot (belt_plant's: diagnostics.
+# PLANT_JOINT_KEYS).
 LOOP_KEYS = ('cycles_total', 'overruns_total', 'overrun_worst_ms', 'overrun_last_ms',
              'overrun_last_tick', 'skipped_ticks_total', 'overruns', 'cycles', 'memory_locked',
              'late_p50_ms', 'late_p99_ms', 'late_max_ms', 'late_worst_ms', 'work_p50_ms',

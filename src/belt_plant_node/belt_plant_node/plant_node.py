@@ -493,65 +493,52 @@ class PlantNode(GuardedNode, Node):
             float(self.sim.u)))
 
     def _publish_diagnostics(self):
-        loop = self.stats.report()
         cfg = self.cfg
-        level = diagnostics.OK
-        message = f'running, applying {self.source}'
         rejected = self.guard.take_window()
         publishers = self.other_publishers(topics.JOINT_STATE)
         cmd_publishers = {c: self.other_publishers(topics.torque_cmd(c))
                           for c in topics.CONTROLLERS}
+        first = then = None
         if publishers > 1:
             self.guard.log('duplicate_state', 'error',
                            f'{publishers} publishers on {topics.JOINT_STATE}: another plant '
                            '(same name?) or a stray publisher; controllers mix the streams')
-            level = diagnostics.ERROR
-            message = f'{publishers} publishers on {topics.JOINT_STATE} (expected this plant only)'
+            first = (diagnostics.ERROR, f'{publishers} publishers on {topics.JOINT_STATE} '
+                     '(expected this plant only)')
         elif cfg.lockstep and self._waiting_since is not None:
-            level = diagnostics.WARN
-            message = (f'lockstep: waiting {time.monotonic() - self._waiting_since:.1f} s for '
-                       f'the {self.active} command at t={self.sim.t:.3f} s')
-        elif self.watchdog.tripped:
-            level = diagnostics.ERROR
-            message = (f'watchdog: no fresh command from {self.active}, applying safe '
-                       f'torque {SAFE_TORQUE:g} N*m')
-        elif rejected:
-            level = diagnostics.WARN
-            message = f'running, applying {self.source}; rejected input ' + ', '.join(
-                f'{k} x{v}' for k, v in sorted(rejected.items()))
+            first = (diagnostics.WARN, f'lockstep: waiting '
+                     f'{time.monotonic() - self._waiting_since:.1f} s for the {self.active} '
+                     f'command at t={self.sim.t:.3f} s')
+        if rejected:
+            then = (diagnostics.WARN, f'running, applying {self.source}; rejected input '
+                    + ', '.join(f'{k} x{v}' for k, v in sorted(rejected.items())))
         elif any(n > 1 for n in cmd_publishers.values()):
-            level = diagnostics.WARN
-            message = f'running, applying {self.source}; several publishers on a command ' \
-                f'topic: {cmd_publishers}'
-        cmd = {f'commands_{c}': n for c, n in self.received.items()}
-        values = dict(loop)
-        values.update({
-            'active_controller': self.active,
-            'applied_source': self.source,
-            'applied_torque_nm': float(self.sim.u),
-            'watchdog_tripped': self.watchdog.tripped,
+            then = (diagnostics.WARN, f'running, applying {self.source}; several publishers '
+                    f'on a command topic: {cmd_publishers}')
+        joint = {
+            'active_controller': self.active, 'applied_source': self.source,
+            'applied_torque_nm': float(self.sim.u), 'watchdog_tripped': self.watchdog.tripped,
             'watchdog_trips_total': self.watchdog.trips,
             'watchdog_recent_trips': diagnostics.take_trip_log(self.watchdog.trip_log),
-            'command_timeout_s': cfg.command_timeout,
-            'swaps_total': self.swaps,
-            'resets_total': self.resets,
-            'sim_time_s': self.sim.t,
-            'alpha_rad': float(self.sim.x[ALPHA]),
-            'alpha_dot_rad_s': float(self.sim.x[ALPHA_DOT]),
+            'command_timeout_s': cfg.command_timeout, 'swaps_total': self.swaps,
+            'resets_total': self.resets, 'sim_time_s': self.sim.t,
+            'alpha_rad': float(self.sim.x[ALPHA]), 'alpha_dot_rad_s': float(self.sim.x[ALPHA_DOT]),
+        }
+        values = dict(self.stats.report())
+        values.update({
             'damping': f'{cfg.plant.damping} (d={cfg.plant.d:+.0f})',
             'model': model_summary(cfg.plant, cfg.plant_set),
             'lockstep': cfg.lockstep,
             'state_publishers': publishers,
         })
-        values.update(cmd)
+        values.update({f'commands_{c}': n for c, n in self.received.items()})
         values.update({f'command_publishers_{c}': n for c, n in cmd_publishers.items()})
         values.update(self.guard.values())
         values['executor_scheduling'] = getattr(self, 'executor_policy', 'SCHED_OTHER')
         # Mean time per plant tick: the step (watchdog + RK4) and the state's publish, us.
         values.update(self.sections.report())
         values.update(gcpause.PAUSES.report())  # the collector's pauses in this process
-        st = diagnostics.status(f'{topics.PLANT_NODE}: loop', level, message, values,
-                                hardware_id=topics.JOINT_NAME)
+        st = diagnostics.plant_status(joint, values, first, then)
         diagnostics.publish(self.diag_pub, self.get_clock().now().nanoseconds, [st])
 
 

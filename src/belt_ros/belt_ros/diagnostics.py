@@ -19,6 +19,8 @@ import math
 import struct
 from typing import NamedTuple
 
+from belt_core import topics
+from belt_core.controller import SAFE_TORQUE
 from belt_core.stats import summary
 from diagnostic_msgs.msg import DiagnosticArray
 from diagnostic_msgs.msg import DiagnosticStatus
@@ -118,6 +120,39 @@ def status(name, level, message, values, hardware_id=''):
     lvl = level[0] if isinstance(level, (bytes, bytearray)) else int(level)
     return Status(lvl, str(name), str(message), str(hardware_id),
                   [(str(k), _fmt(v)) for k, v in values.items()])
+
+
+# The joint's values every arrangement reports on ``belt_plant: loop`` (the plant node's own
+# tick, and belt_control's loop through its snapshot).
+PLANT_JOINT_KEYS = ('active_controller', 'applied_source', 'applied_torque_nm',
+                    'watchdog_tripped', 'watchdog_trips_total', 'watchdog_recent_trips',
+                    'command_timeout_s', 'swaps_total', 'resets_total', 'sim_time_s',
+                    'alpha_rad', 'alpha_dot_rad_s')
+
+
+def plant_status(joint, values, first=None, then=None):
+    """The one ``belt_plant: loop`` status of every arrangement.
+
+    ``joint`` holds the values of ``PLANT_JOINT_KEYS``; ``values`` the host's own (its loop
+    figures first, they are listed before the joint's). The level and message: ``first`` (a
+    (level, message) of the host that outranks the watchdog, or None), else the watchdog's
+    ERROR while it trips with an active controller, else ``then`` (a lesser finding of the
+    host), else OK, running."""
+    out = dict(values)
+    out.update({k: joint[k] for k in PLANT_JOINT_KEYS})
+    active, source = joint['active_controller'], joint['applied_source']
+    if first is not None:
+        level, message = first
+    elif joint['watchdog_tripped'] and active != topics.OPEN_LOOP:
+        level = ERROR
+        message = (f'watchdog: no fresh command from {active}, applying safe torque '
+                   f'{SAFE_TORQUE:g} N*m')
+    elif then is not None:
+        level, message = then
+    else:
+        level, message = OK, f'running, applying {source}'
+    return status(f'{topics.PLANT_NODE}: loop', level, message, out,
+                  hardware_id=topics.JOINT_NAME)
 
 
 def array(stamp, statuses):
