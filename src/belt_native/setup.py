@@ -17,10 +17,11 @@ with open(os.path.join(here, source), 'rb') as fh:
 # Python reference (belt_core.integrators), operation for operation.
 # BELT_KERNELS_SHA256: the source's hash, compiled in, so that belt_native can tell a build that
 # is older than its source (an editable install does not rebuild by itself).
+# libdl: MpcKernel.attach finds DAQP's C functions in the loaded daqp module (dlopen, dlsym).
 kernels = Extension('belt_native._kernels', sources=[source],
                     extra_compile_args=['-O2', '-ffp-contract=off', '-std=c99'],
                     define_macros=[('BELT_KERNELS_SHA256', f'"{source_sha}"')],
-                    libraries=['m'], optional=True)
+                    libraries=['m', 'dl'], optional=True)
 
 setup(
     name=package_name,

@@ -199,3 +199,92 @@ def test_short_horizons(horizon, terminal, linearization):
         got = ctrls['compiled'].compute(sim.t, x, u)
         assert_same_result(ref, got, (horizon, k))
         sim.step(ref.u)
+
+
+# ------------------------------------------------------------ DAQP's C functions (attach)
+
+def _daqp_is_the_known_version():
+    from importlib.metadata import version
+    from belt_core.mpc_qp_daqp import DAQP_C_VERSION
+    return version('daqp') == DAQP_C_VERSION
+
+
+needs_c_daqp = pytest.mark.skipif(not _daqp_is_the_known_version(),
+                                  reason='daqp is not the version whose C layout is known')
+
+
+@needs_c_daqp
+@pytest.mark.parametrize('preset', sorted(PLANTS))
+@pytest.mark.parametrize('linearization', ['current', 'trajectory'])
+def test_daqp_called_in_c_equals_the_model_path(preset, linearization):
+    """The compiled step calling DAQP's C functions (attached, the default) against the same
+    compiled step calling the Model's Python methods (detached): the same DAQP on the same
+    arrays, so the same answers, iteration for iteration, on the closed loop of every preset
+    (the attached step also takes DAQP's early exit where the unconstrained optimum is
+    feasible: one iteration there on both)."""
+    plant = PLANTS[preset]
+    params = MPC_PRESETS[preset](plant).replace(linearization=linearization,
+                                                step_impl='compiled')
+    ctrls = {'c': MpcController(plant, params), 'model': MpcController(plant, params)}
+    sim = PlantSim(plant, X0.get(preset, (math.pi / 3, -2.0)), params.ts)
+
+    def entries(c):
+        return list(c.schedule_entries.values()) if preset == 'adaptive' else [c]
+
+    for k in range(200):
+        x, u = sim.measure(), sim.u
+        got = ctrls['c'].compute(sim.t, x, u)
+        for e in entries(ctrls['c']):  # set up by its first solve, then attached
+            assert e.qp._kern.attached == (e.qp._model is not None), (preset, k)
+        for e in entries(ctrls['model']):
+            e.qp._kern.detach()
+        ref = ctrls['model'].compute(sim.t, x, u)
+        assert_same_result(ref, got, (preset, linearization, k))
+        assert got.iterations == ref.iterations, (preset, linearization, k)
+        sim.step(got.u)
+    if preset == 'adaptive':
+        assert ctrls['c'].switch_count == ctrls['model'].switch_count > 0
+
+
+@needs_c_daqp
+def test_attach_refuses_what_it_cannot_check():
+    """attach() says why, and changes nothing, for an object that is not a set-up daqp.Model
+    reading the kernel's arrays; the step then keeps calling the Model's methods."""
+    import daqp
+    ctrl = MpcController(WRIST, MPC_PRESETS['wrist_belt'](WRIST))
+    ctrl.compute(0.0, np.array([0.02, -2.0]), 0.0)
+    kern = ctrl.qp._kern
+    assert kern.attached
+    kern.detach()
+    assert not kern.attached
+    assert 'daqp.Model' in kern.attach(object(), daqp.__file__)
+    assert 'workspace' in kern.attach(daqp.Model(), daqp.__file__)  # never set up
+    other = MpcController(WRIST, MPC_PRESETS['wrist_belt'](WRIST))
+    other.compute(0.0, np.array([0.02, -2.0]), 0.0)  # set up on its own arrays
+    assert 'arrays' in kern.attach(other.qp._model, daqp.__file__)
+    assert 'dlopen' in kern.attach(ctrl.qp._model, '/nonexistent/daqp.so')
+    assert not kern.attached
+    res = ctrl.compute(0.001, np.array([0.01, -1.0]), 0.5)
+    assert res.status == 'solved'
+    assert kern.attach(ctrl.qp._model, daqp.__file__) == ''
+    assert kern.attached
+
+
+def test_another_daqp_version_keeps_the_model_path(monkeypatch, caplog):
+    """A daqp whose C layout is not the known one: not attached (logged once), the compiled
+    step on the Model's methods, still equal to the reference."""
+    from belt_core import mpc_qp_daqp
+    monkeypatch.setattr(mpc_qp_daqp, 'DAQP_C_VERSION', '0.0.0-not-this-one')
+    monkeypatch.setattr(mpc_qp_daqp, '_daqp_c', {})
+    params = MPC_PRESETS['wrist_belt'](WRIST)
+    ctrls = pair(WRIST, params)
+    sim = PlantSim(WRIST, (0.02, -2.0), params.ts)
+    with caplog.at_level('WARNING', logger='belt_core.mpc_qp_daqp'):
+        for k in range(40):
+            x, u = sim.measure(), sim.u
+            ref = ctrls['reference'].compute(sim.t, x, u)
+            got = ctrls['compiled'].compute(sim.t, x, u)
+            assert_same_result(ref, got, k)
+            sim.step(ref.u)
+    assert not ctrls['compiled'].qp._kern.attached
+    assert sum('known for 0.0.0-not-this-one' in r.getMessage() for r in caplog.records) == 1

@@ -23,12 +23,20 @@ allocated once; DAQP's update() refactorises H and the constraint matrix in C.
 
 ``step_impl='compiled'`` (MpcParams; belt_native's MpcKernel on these same arrays): the
 linearisation, condensing (G by its recursion, H in O(N^2) for one model) and extraction in C,
-and ``step()``, which does the whole step, DAQP's update() and solve() included, in one call
-from Python. The numpy code here stays the reference; both agree to round-off
-(tests/core/test_native_mpc.py). Where a stage needs the matrix exponential (|s| Ts^2 tiny)
-the step runs on the reference path.
+and ``step()``, which does the whole step, DAQP's update and solve included, in one call
+from Python. After the first solve (which sets DAQP's Model up, settings and soft weights
+included) the kernel calls DAQP's own C functions ``daqp_update_ldp`` and ``daqp_solve`` on
+that Model's workspace (``MpcKernel.attach``; only for the daqp version ``DAQP_C_VERSION``
+whose layout it knows, and after a self-test against ``Model.solve``): what ``Model.update``
+and ``Model.solve`` do without their Python argument handling, plus DAQP's early exit when
+the unconstrained optimum is feasible (the update flag its own set-up uses), which skips
+inverting R and forming the constraint rows M = A R^-1 on most steps of a closed loop. Elsewhere it
+calls the Model's methods (logged once). The numpy code here stays the reference; both agree
+to round-off (tests/core/test_native_mpc.py). Where a stage needs the matrix exponential
+(|s| Ts^2 tiny) the step runs on the reference path.
 """
 
+import logging
 import time
 
 import daqp
@@ -43,6 +51,39 @@ SLACK_TOL = 1e-5  # rad, rad/s: 10x DAQP's primal tolerance (1e-6); below it, ro
 _EXIT = {-1: 'primal infeasible', -2: 'cycling', -3: 'unbounded',
          -4: 'maximum iterations reached', -5: 'nonconvex',
          -6: 'overdetermined initial active set'}
+
+
+_LOG = logging.getLogger(__name__)
+DAQP_C_VERSION = '0.11.0'  # the daqp whose C layouts belt_native's attach() assumes
+_daqp_c = {}
+
+
+def _attach(kern, model, x, flag, its):
+    """Let the kernel call DAQP's C functions on ``model`` (just set up and solved cold, with
+    result x, flag, its): where the daqp wheel is the known version, attach() accepts the
+    Model's layout and the same cold solve through the C functions gives the same answer;
+    else the kernel keeps calling the Model's Python methods (logged once per process)."""
+    why = _daqp_c.get('why')
+    if why is None:
+        try:
+            from importlib.metadata import version
+            got = version('daqp')
+        except Exception as exc:  # noqa: BLE001 - any failure only means: not attached
+            got = f'unknown ({exc})'
+        why = _daqp_c['why'] = ('' if got == DAQP_C_VERSION else
+                                f'daqp {got} is installed, its C layout is known for '
+                                f'{DAQP_C_VERSION} only')
+    if not why:
+        why = kern.attach(model, daqp.__file__)
+    if not why:
+        f2, its2, x2 = kern.direct(False, False)
+        if f2 != flag or its2 != its or not np.allclose(x2, x, rtol=1e-9, atol=1e-12):
+            kern.detach()
+            why = (f'the self-test of the C call disagrees with Model.solve (flag {f2} / '
+                   f'{flag}, iterations {its2} / {its})')
+    if why and not _daqp_c.get('told'):
+        _daqp_c['told'] = True
+        _LOG.warning('DAQP through its Python Model (not its C functions): %s', why)
 
 
 class DaqpCondensedQp:
@@ -190,6 +231,7 @@ class DaqpCondensedQp:
         """Solve with the current data (exit flag > 0: optimal, soft rows possibly relaxed)."""
         p = self.params
         n_h = self._n_h
+        first = False
         t0 = time.perf_counter()
         if self._model is None:
             self._model = daqp.Model()
@@ -201,6 +243,7 @@ class DaqpCondensedQp:
             if self._kern is not None:
                 warm = dict(H=self._h, f=self._f, A=self._a, bupper=self._bu, blower=self._bl)
                 self._kern.bind(self._model, warm, dict(warm, sense=self._sense0))
+            first = True
         elif self._warm and p.warm_start:
             self._model.update(H=self._h, f=self._f, A=self._a, bupper=self._bu,
                                blower=self._bl)
@@ -210,6 +253,8 @@ class DaqpCondensedQp:
         x, _, flag, info = self._model.solve()
         own = time.perf_counter() - t0
         its = int(info['iterations'])
+        if first and self._kern is not None:
+            _attach(self._kern, self._model, x, flag, its)
         if flag <= 0 or not np.isfinite(x).all():
             self._warm = False
             why = _EXIT.get(flag, 'not solved')

@@ -11,7 +11,9 @@ rebuild by itself: ``pip install --no-build-isolation -e src/belt_native`` again
 - ``rk4_hold``: the plant's RK4 hold step, the arithmetic of ``integrators.integrate_hold``
   operation for operation (no fused multiply-adds), so both round identically.
 - ``MpcKernel``: the condensed delta-u QP of ``mpc_qp_daqp`` (linearise, condense, extract) on
-  the arrays of the Python backend; DAQP, called from Python, reads the same arrays.
+  the arrays of the Python backend; DAQP reads the same arrays, called through its Python
+  ``Model`` or (``attach``) through the C functions of the loaded daqp module on that Model's
+  workspace (``dlopen`` of the module already loaded, so the extension links against nothing).
 """
 
 import hashlib

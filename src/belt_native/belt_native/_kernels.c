@@ -6,13 +6,17 @@
  *   Python backend owns (DAQP's Model reads H, f, A and the bounds from those same arrays):
  *   linearise() writes the stage models, condense() the QP, extract() the plan and its cost;
  *   step() does all of it around DAQP's update() and solve() (bind()'s Model) in one call.
+ *   attach() lets step() call DAQP's own C functions on that Model's workspace instead of its
+ *   Python methods (see "DAQP below its Python wrapper").
  *
  * Plain Python C API and the buffer protocol only (no numpy headers): the arrays are handed
  * over once, as float64 C-contiguous buffers of checked sizes, and kept for the object's life.
  */
 #define PY_SSIZE_T_CLEAN /* Python.h comes first; it also declares POSIX (clock_gettime) */
 #include <Python.h>
+#include <dlfcn.h>
 #include <math.h>
+#include <stddef.h>
 #include <string.h>
 #include <time.h>
 
@@ -113,6 +117,50 @@ static PyObject *rk4_hold(PyObject *self, PyObject *const *args, Py_ssize_t narg
     return Py_BuildValue("(dd)", a, v);
 }
 
+/* ------------------------------------------------------------------ DAQP below its Python wrapper
+ *
+ * The daqp wheel (0.11.0, pinned in both locks) is one Cython module with DAQP's C library
+ * linked in and its functions exported. attach() finds two of them in that already loaded
+ * module (dlopen RTLD_NOLOAD of daqp.__file__, dlsym) and calls them on the workspace the
+ * Model set up (settings, soft weights and all): exactly what Model.update and Model.solve do,
+ * minus their Python argument handling, plus DAQP's own early exit for a QP whose
+ * unconstrained optimum is feasible (the update flag daqp.solve's set-up uses; Model.update
+ * does not pass it). Only these layouts of DAQP 0.11.0 are assumed, and attach() checks them
+ * against what it can see before it accepts the Model (belt_core checks the version first):
+ * the problem struct, the result struct, the workspace's first four fields, and the Model
+ * object's first two (Cython lays out a cdef class's attributes in declaration order). */
+
+typedef struct {
+    int n, m, ms;
+    double *h, *f, *a, *bupper, *blower;
+    int *sense, *break_points;
+    int nh, problem_type;
+} DaqpProblem;
+
+typedef struct {
+    double *x, *lam;
+    double fval, soft_slack;
+    int exitflag, iter, nodes;
+    double solve_time, setup_time;
+} DaqpResult;
+
+typedef struct { /* the leading fields of DAQPWorkspace */
+    DaqpProblem *qp;
+    int n, m, ms;
+} DaqpWorkHead;
+
+typedef struct { /* the leading fields of the Cython object daqp.Model */
+    PyObject_HEAD
+    DaqpWorkHead *work;
+    DaqpProblem qp;
+} DaqpModelHead;
+
+typedef int (*daqp_update_fn)(int mask, void *work, DaqpProblem *qp);
+typedef void (*daqp_solve_fn)(DaqpResult *res, void *work);
+
+/* DAQP_UPDATE_* of DAQP's constants.h */
+enum { UPD_RINV = 1, UPD_M = 2, UPD_V = 4, UPD_D = 8, UPD_SENSE = 16, UPD_UNCONSTRAINED = 64 };
+
 /* ------------------------------------------------------------------ MPC kernel */
 
 enum { B_WTERM, B_XR, B_MA, B_MB, B_ME, B_GM, B_XF, B_H, B_F, B_A, B_BL, B_BU, N_BUF };
@@ -131,6 +179,14 @@ typedef struct {
     /* bind(): DAQP's Model.update and Model.solve, and update's keyword arguments (the same
      * arrays as the buffers above) for a warm and a cold start */
     PyObject *update, *solve, *kw_warm, *kw_cold, *no_args;
+    /* attach(): DAQP's C functions on the bound Model's workspace */
+    PyObject *model;      /* held: the workspace lives as long as the Model */
+    void *lib;            /* dlopen handle of the daqp module (RTLD_NOLOAD) */
+    daqp_update_fn daqp_update;
+    daqp_solve_fn daqp_solve;
+    int *sense0;          /* the cold-start sense (bind's kw_cold['sense'], kept alive there) */
+    double *x;            /* DAQP's primal solution (N) */
+    int unconstrained;    /* pass DAQP_UPDATE_unconstrained */
 } MpcKernel;
 
 static void kernel_release(MpcKernel *k)
@@ -140,8 +196,22 @@ static void kernel_release(MpcKernel *k)
     k->nbuf = 0;
 }
 
+static void kernel_detach(MpcKernel *k)
+{
+    Py_CLEAR(k->model);
+    if (k->lib)
+        dlclose(k->lib);
+    k->lib = NULL;
+    k->daqp_update = NULL;
+    k->daqp_solve = NULL;
+    k->sense0 = NULL;
+    PyMem_Free(k->x);
+    k->x = NULL;
+}
+
 static void kernel_unbind(MpcKernel *k)
 {
+    kernel_detach(k);
     Py_CLEAR(k->update);
     Py_CLEAR(k->solve);
     Py_CLEAR(k->kw_warm);
@@ -552,6 +622,146 @@ static PyObject *kernel_bind(MpcKernel *k, PyObject *const *args, Py_ssize_t nar
     Py_RETURN_NONE;
 }
 
+/* attach(model, path) -> '' (DAQP's C functions in use from now on) or why not (nothing
+ * changed): the bound Model (after its setup), the path of the loaded daqp module. */
+static PyObject *kernel_attach(MpcKernel *k, PyObject *const *args, Py_ssize_t nargs)
+{
+    if (nargs != 2 || !PyUnicode_Check(args[1])) {
+        PyErr_SetString(PyExc_TypeError, "attach(model, path): the Model and a str");
+        return NULL;
+    }
+    if (k->update == NULL) {
+        PyErr_SetString(PyExc_RuntimeError, "attach() before bind()");
+        return NULL;
+    }
+    PyObject *model = args[0];
+    PyTypeObject *tp = Py_TYPE(model);
+    if (strcmp(tp->tp_name, "daqp.Model") != 0 || tp->tp_basicsize < (Py_ssize_t)sizeof(DaqpModelHead))
+        return PyUnicode_FromFormat("not a daqp.Model of the known layout (%s, %zd bytes)",
+                                    tp->tp_name, tp->tp_basicsize);
+    /* the cold-start sense: kw_cold['sense'], int32, 4N */
+    PyObject *sense = PyDict_GetItemString(k->kw_cold, "sense");
+    Py_buffer sv;
+    if (sense == NULL || PyObject_GetBuffer(sense, &sv, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) < 0) {
+        PyErr_Clear();
+        return PyUnicode_FromString("bind()'s kw_cold has no sense array");
+    }
+    int sense_ok = sv.itemsize == 4 && sv.len == 16 * (Py_ssize_t)k->n && sv.format &&
+                   (strcmp(sv.format, "i") == 0 || strcmp(sv.format, "<i") == 0 ||
+                    strcmp(sv.format, "=i") == 0);
+    int *sense0 = (int *)sv.buf;
+    PyBuffer_Release(&sv); /* kw_cold keeps the array alive while bound */
+    if (!sense_ok)
+        return PyUnicode_FromString("the sense array is not int32 of 4N items");
+    const DaqpModelHead *head = (const DaqpModelHead *)model;
+    const DaqpWorkHead *work = head->work;
+    const DaqpProblem *qp = &head->qp;
+    const int n = k->n;
+    if (work == NULL || work->qp != qp)
+        return PyUnicode_FromString("the Model's workspace does not point at its problem "
+                                    "(not set up, or another layout)");
+    if (work->n != n || work->m != 4 * n || work->ms != n || qp->n != n || qp->m != 4 * n ||
+        qp->ms != n || qp->nh != 0 || qp->problem_type != 0)
+        return PyUnicode_FromString("the Model's sizes are not this QP's");
+    if (qp->h != BUF(k, B_H) || qp->f != BUF(k, B_F) || qp->a != BUF(k, B_A) ||
+        qp->bupper != BUF(k, B_BU) || qp->blower != BUF(k, B_BL))
+        return PyUnicode_FromString("the Model does not read this kernel's arrays");
+    /* (its sense: bind()'s array after setup(), the workspace's own after a warm update()) */
+    const char *path = PyUnicode_AsUTF8(args[1]);
+    if (path == NULL)
+        return NULL;
+    void *lib = dlopen(path, RTLD_NOW | RTLD_NOLOAD);
+    if (lib == NULL)
+        return PyUnicode_FromFormat("dlopen(%s) of the loaded module failed", path);
+    daqp_update_fn upd = (daqp_update_fn)dlsym(lib, "daqp_update_ldp");
+    daqp_solve_fn sol = (daqp_solve_fn)dlsym(lib, "daqp_solve");
+    if (upd == NULL || sol == NULL) {
+        dlclose(lib);
+        return PyUnicode_FromString("the daqp module exports no daqp_update_ldp / daqp_solve");
+    }
+    double *x = PyMem_Malloc(sizeof(double) * (size_t)n);
+    if (x == NULL) {
+        dlclose(lib);
+        return PyErr_NoMemory();
+    }
+    kernel_detach(k);
+    k->lib = lib;
+    k->daqp_update = upd;
+    k->daqp_solve = sol;
+    k->sense0 = sense0;
+    k->x = x;
+    k->unconstrained = 1;
+    Py_INCREF(model);
+    k->model = model;
+    return PyUnicode_FromString("");
+}
+
+/* DAQP's update and solve in C on the attached workspace, as Model.update(H, f, A, bupper,
+ * blower[, sense]) and Model.solve() do; into *res (res->x = k->x). A warm start keeps the
+ * workspace's constraint states (Model.update points the problem's sense at them and marks
+ * it updated, which copies them onto themselves: the same). */
+static void direct_solve(MpcKernel *k, int warm, int unconstrained, DaqpResult *res)
+{
+    DaqpModelHead *head = (DaqpModelHead *)k->model;
+    int mask = UPD_RINV | UPD_M | UPD_V | UPD_D;
+    if (unconstrained)
+        mask |= UPD_UNCONSTRAINED;
+    if (!warm) {
+        head->qp.sense = k->sense0;
+        mask |= UPD_SENSE;
+    }
+    k->daqp_update(mask, head->work, &head->qp); /* its flag, like Model.update's, unused */
+    memset(res, 0, sizeof(*res));
+    res->x = k->x;
+    res->lam = NULL;
+    k->daqp_solve(res, head->work);
+}
+
+/* direct(warm, unconstrained) -> (flag, iterations, x): one direct update + solve on the
+ * current data (the attach self-test of belt_core, and tests). */
+static PyObject *kernel_direct(MpcKernel *k, PyObject *const *args, Py_ssize_t nargs)
+{
+    if (nargs != 2) {
+        PyErr_SetString(PyExc_TypeError, "direct(warm, unconstrained) takes 2 arguments");
+        return NULL;
+    }
+    if (k->model == NULL) {
+        PyErr_SetString(PyExc_RuntimeError, "direct() before attach()");
+        return NULL;
+    }
+    int warm = PyObject_IsTrue(args[0]), unc = PyObject_IsTrue(args[1]);
+    if (warm < 0 || unc < 0)
+        return NULL;
+    DaqpResult res;
+    direct_solve(k, warm, unc, &res);
+    PyObject *x = PyTuple_New(k->n);
+    if (x == NULL)
+        return NULL;
+    for (int j = 0; j < k->n; j++) {
+        PyObject *v = PyFloat_FromDouble(k->x[j]);
+        if (v == NULL) {
+            Py_DECREF(x);
+            return NULL;
+        }
+        PyTuple_SET_ITEM(x, j, v);
+    }
+    return Py_BuildValue("(iiN)", res.exitflag, res.iter, x);
+}
+
+/* detach(): back to the Model's Python methods */
+static PyObject *kernel_detach_m(MpcKernel *k, PyObject *unused)
+{
+    (void)unused;
+    kernel_detach(k);
+    Py_RETURN_NONE;
+}
+
+static PyObject *kernel_get_attached(MpcKernel *k, void *closure)
+{
+    (void)closure;
+    return PyBool_FromLong(k->model != NULL);
+}
+
 static double now_s(void)
 {
     struct timespec t;
@@ -594,6 +804,25 @@ static PyObject *kernel_step(MpcKernel *k, PyObject *const *args, Py_ssize_t nar
     const double xi0[3] = {v[0], v[1], v[2]};
     do_condense(k, stages, xi0);
     double t0 = now_s();
+    if (k->model != NULL) {
+        DaqpResult dr;
+        direct_solve(k, warm, k->unconstrained, &dr);
+        double own = now_s() - t0;
+        double du0 = NAN, cost = NAN, smax = NAN;
+        if (dr.exitflag > 0) {
+            int finite = 1;
+            for (int j = 0; j < k->n; j++)
+                finite &= isfinite(k->x[j]) != 0;
+            if (finite) {
+                if (take_buffer(args[6], &prv, 3 * (Py_ssize_t)(k->n + 1), "pred", 1) < 0)
+                    return NULL;
+                du0 = k->x[0];
+                do_extract(k, k->x, (double *)prv.buf, xi0, &cost, &smax);
+                PyBuffer_Release(&prv);
+            }
+        }
+        return Py_BuildValue("(iidddd)", dr.exitflag, dr.iter, own, du0, cost, smax);
+    }
     PyObject *r = PyObject_Call(k->update, k->no_args, warm ? k->kw_warm : k->kw_cold);
     if (r == NULL)
         return NULL;
@@ -661,6 +890,13 @@ static PyMethodDef kernel_methods[] = {
      "extract(x, pred, alpha0, alpha_dot0, u0) -> (cost, largest slack)"},
     {"bind", (PyCFunction)(void (*)(void))kernel_bind, METH_FASTCALL,
      "bind(model, kw_warm, kw_cold): DAQP's Model and its update() keywords"},
+    {"attach", (PyCFunction)(void (*)(void))kernel_attach, METH_FASTCALL,
+     "attach(model, path) -> '' (step() calls DAQP's C functions on the bound Model's "
+     "workspace from now on) or why not"},
+    {"direct", (PyCFunction)(void (*)(void))kernel_direct, METH_FASTCALL,
+     "direct(warm, unconstrained) -> (flag, iterations, x): one update + solve in C"},
+    {"detach", (PyCFunction)kernel_detach_m, METH_NOARGS,
+     "detach(): step() calls the Model's Python methods again"},
     {"step", (PyCFunction)(void (*)(void))kernel_step, METH_FASTCALL,
      "step(alpha0, alpha_dot0, u0, w, plan, warm, pred) -> None or (flag, iterations, own, "
      "du0, cost, slack)"},
@@ -668,6 +904,7 @@ static PyMethodDef kernel_methods[] = {
 
 static PyGetSetDef kernel_getset[] = {
     {"c0", (getter)kernel_get_c0, NULL, "constant part of the cost of the last condense()", NULL},
+    {"attached", (getter)kernel_get_attached, NULL, "whether step() calls DAQP in C", NULL},
     {NULL, NULL, NULL, NULL, NULL}};
 
 static PyTypeObject MpcKernelType = {
