@@ -205,8 +205,9 @@ def test_short_horizons(horizon, terminal, linearization):
 
 def _daqp_is_the_known_version():
     from importlib.metadata import version
+    from belt_core.mpc_qp_daqp import _daqp_version_problem
     from belt_core.mpc_qp_daqp import DAQP_C_VERSION
-    return version('daqp') == DAQP_C_VERSION
+    return version('daqp') == DAQP_C_VERSION and _daqp_version_problem() == ''
 
 
 needs_c_daqp = pytest.mark.skipif(not _daqp_is_the_known_version(),
@@ -287,4 +288,4 @@ def test_another_daqp_version_keeps_the_model_path(monkeypatch, caplog):
             assert_same_result(ref, got, k)
             sim.step(ref.u)
     assert not ctrls['compiled'].qp._kern.attached
-    assert sum('known for 0.0.0-not-this-one' in r.getMessage() for r in caplog.records) == 1
+    assert sum('release 0.0.0-not-this-one' in r.getMessage() for r in caplog.records) == 1

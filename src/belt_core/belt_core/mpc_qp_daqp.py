@@ -37,6 +37,7 @@ to round-off (tests/core/test_native_mpc.py). Where a stage needs the matrix exp
 """
 
 import logging
+import os
 import time
 
 import daqp
@@ -65,14 +66,7 @@ def _attach(kern, model, x, flag, its):
     else the kernel keeps calling the Model's Python methods (logged once per process)."""
     why = _daqp_c.get('why')
     if why is None:
-        try:
-            from importlib.metadata import version
-            got = version('daqp')
-        except Exception as exc:  # noqa: BLE001 - any failure only means: not attached
-            got = f'unknown ({exc})'
-        why = _daqp_c['why'] = ('' if got == DAQP_C_VERSION else
-                                f'daqp {got} is installed, its C layout is known for '
-                                f'{DAQP_C_VERSION} only')
+        why = _daqp_c['why'] = _daqp_version_problem()
     if not why:
         why = kern.attach(model, daqp.__file__)
     if not why:
@@ -84,6 +78,23 @@ def _attach(kern, model, x, flag, its):
     if why and not _daqp_c.get('told'):
         _daqp_c['told'] = True
         _LOG.warning('DAQP through its Python Model (not its C functions): %s', why)
+
+
+def _daqp_version_problem():
+    """'' when the loaded daqp module is DAQP_C_VERSION's, else why not. From the name of the
+    dist-info folder beside the module (one directory listing, about 0.1 ms; the version
+    lookup of importlib.metadata scans every installed package, about 8 ms, which would land
+    in a control loop's first cycle)."""
+    where = os.path.dirname(os.path.abspath(daqp.__file__))
+    try:
+        infos = sorted(n for n in os.listdir(where)
+                       if n.startswith('daqp-') and n.endswith('.dist-info'))
+    except OSError as exc:
+        infos = [f'none readable ({exc})']
+    if infos == [f'daqp-{DAQP_C_VERSION}.dist-info']:
+        return ''
+    return (f'the daqp module is not the installed release {DAQP_C_VERSION}, whose C layout is '
+            f'known (dist-info beside it: {", ".join(infos) or "none"})')
 
 
 class DaqpCondensedQp:
