@@ -132,3 +132,103 @@ def test_headless_closed_loop_is_bit_identical(controller):
         runs[impl] = simulate(sc, ctrl, plant_step_impl=impl)
     assert same_bits(runs['compiled'].x, runs['reference'].x)
     assert same_bits(runs['compiled'].u, runs['reference'].u)
+
+
+# ------------------------------------------------------------ simulate()'s loop in C
+
+def _loop_cases():
+    from belt_core.disturbance import MeasurementNoise
+    from belt_core.params import PlantParams
+    from belt_core.scenario import Scenario
+    base = paper_scenario(duration=1.0)
+    rough = base.replace(noise=MeasurementNoise(0.002, 0.02), seed=4, input_delay_ticks=3,
+                         disturbance=Disturbance(load_step_torque=0.5, load_step_time=0.4,
+                                                 drive_sine_amplitude=0.1,
+                                                 drive_sine_frequency=5.0))
+    wrist = WRIST_BELT.to_plant()
+    linear = Scenario(plant=PlantParams(omega0_sq=1e-4, k2=0.0, k3=0.0), duration=0.3)
+
+    def mpc(preset, plant, **kw):
+        return lambda: make_controller('mpc', preset, plant, **kw)
+
+    return {
+        'open loop': (rough, lambda: None),
+        'smc': (rough, lambda: make_controller('smc', 'paper', rough.plant)),
+        'mpc paper': (base, mpc('paper', base.plant)),
+        'mpc recommended 1 ms': (base, mpc('recommended', base.plant, ts=0.001)),
+        'mpc noise, delay, load, sine': (rough, mpc('recommended', rough.plant, ts=0.002)),
+        'mpc trajectory': (rough, mpc('recommended', rough.plant, ts=0.002,
+                                      linearization='trajectory')),
+        'mpc wrist_belt': (base.replace(plant=wrist, x0=(0.02, -2.0), duration=0.3),
+                           mpc('wrist_belt', wrist)),
+        'mpc adaptive': (rough, mpc('adaptive', rough.plant)),
+        'mpc reference step': (rough, mpc('recommended', rough.plant, ts=0.002,
+                                          step_impl='reference')),
+        'mpc feed-forward load': (rough.replace(feed_forward_load=True),
+                                  mpc('recommended', rough.plant, ts=0.002)),
+        'mpc failing solves (max_iter 2)': (base, mpc('recommended', base.plant, ts=0.001,
+                                                      max_iter=2)),
+        'mpc unusable state': (base.replace(x0=(2e6, 0.0), duration=0.02),
+                               mpc('recommended', base.plant, ts=0.001)),
+        'mpc matrix exponential': (linear, mpc('paper', linear.plant)),
+    }
+
+
+LOOP_CASES = _loop_cases()
+FIELDS = ('t', 'x', 'u', 't_ctrl', 'x_meas', 'u_cmd', 'du', 'status', 'source', 'iterations',
+          'slack')
+
+
+def assert_same_run(got, ref, what):
+    for name in FIELDS:
+        a, b = getattr(got, name), getattr(ref, name)
+        assert a.dtype == b.dtype and a.shape == b.shape, (what, name, a.dtype, b.dtype)
+        if a.dtype.kind == 'f':
+            assert same_bits(a, b), (what, name)
+        else:
+            assert np.array_equal(a, b), (what, name)
+
+
+@needs_kernels
+@pytest.mark.parametrize('case', sorted(LOOP_CASES))
+def test_the_loop_in_c_is_bit_identical_to_the_python_loop(case):
+    """simulate(loop_impl='compiled') against loop_impl='reference' (the same compiled plant
+    and controller steps, the loop in Python): every array the same bits, the controller left
+    in the same state, also when it runs a second scenario warm."""
+    sc, make = LOOP_CASES[case]
+    ctrls = {impl: make() for impl in ('reference', 'compiled')}
+    runs = {impl: simulate(sc, ctrls[impl], loop_impl=impl) for impl in ctrls}
+    assert_same_run(runs['compiled'], runs['reference'], case)
+    if ctrls['reference'] is None:
+        return
+    again = {impl: simulate(sc.replace(x0=(0.3, 1.0)), ctrls[impl], loop_impl=impl)
+             for impl in ctrls}
+    assert_same_run(again['compiled'], again['reference'], (case, 'second run'))
+    pairs = [(ctrls['reference'], ctrls['compiled'])]
+    if case == 'mpc adaptive':
+        pairs = [(ctrls['reference'].schedule_entries[e], ctrls['compiled'].schedule_entries[e])
+                 for e in ('far', 'near')]
+    for ref, got in pairs:
+        if hasattr(ref, '_plan'):
+            assert (ref._plan is None) == (got._plan is None), case
+            if ref._plan is not None:
+                assert same_bits(got._plan, ref._plan) and got._plan_age == ref._plan_age
+            assert got.qp._warm == ref.qp._warm
+            assert got.last_solution.du0 == ref.last_solution.du0, case
+            assert got.last_solution.iterations == ref.last_solution.iterations, case
+
+
+def test_noise_samples_at_once_are_the_draws_one_by_one():
+    from belt_core.disturbance import MeasurementNoise
+    noise = MeasurementNoise(0.003, 0.04)
+    one = np.random.default_rng(7)
+    many = np.random.default_rng(7)
+    singles = np.array([noise.sample(one) for _ in range(500)])
+    assert same_bits(noise.samples(many, 500), singles)
+    assert same_bits(one.normal(), many.normal())  # the generator left in the same state
+    assert same_bits(MeasurementNoise().samples(many, 3), np.zeros((3, 2)))
+
+
+def test_an_unknown_loop_impl_is_refused():
+    with pytest.raises(ValueError, match='loop_impl'):
+        simulate(paper_scenario(duration=0.01), None, loop_impl='fast')

@@ -75,3 +75,10 @@ class MeasurementNoise:
         if self.is_zero:
             return np.zeros(2)
         return rng.normal(0.0, 1.0, 2) * np.array([self.alpha_std, self.alpha_dot_std])
+
+    def samples(self, rng, count):
+        """``count`` noise vectors at once, (count, 2): the same values as ``count`` calls of
+        ``sample`` in a row (a Generator fills an array draw by draw, in order)."""
+        if self.is_zero:
+            return np.zeros((count, 2))
+        return rng.normal(0.0, 1.0, (count, 2)) * np.array([self.alpha_std, self.alpha_dot_std])

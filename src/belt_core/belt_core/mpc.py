@@ -156,10 +156,26 @@ class MpcController:
             a, b, e = self._models
             self.qp.update(xi0, a[:k], b[:k], e[:k])
             sol = self.qp.solve()
+        return self._finish(t_start, xi0, u0, u_prev, sol)
+
+    def _finish(self, t_start, xi0, u0, u_prev, sol):
+        """The result of a step whose QP gave ``sol`` (also belt_core.simulate's native loop,
+        for a step whose QP the kernel solved and DAQP did not)."""
         self.last_solution = sol  # QpSolution (solver_time: benchmarks)
         if sol.status and math.isfinite(sol.du0):
             return self._from_solution(t_start, sol, u0, u_prev)
         return self._fallback(t_start, xi0, u0, u_prev, sol)
+
+    def _native_steps(self, ref):
+        """For belt_core.simulate's native loop: (kernel, w) when its C loop may run this
+        controller's steps at the target ``ref`` (set here), else None: a fixed schedule on the
+        compiled DAQP step, no time limit (that needs the solver's time checked in Python).
+        The kernel is None until the first solve has set DAQP up (Python runs that step)."""
+        if (self._sched is not None or not self._fused or self.params.time_limit > 0.0):
+            return None
+        self._set_reference(ref)
+        kern = self.qp._kern if self.qp._model is not None else None
+        return kern, disturbance_accel(self.plant, load_torque=ref.load_torque)
 
     def _from_solution(self, t_start, sol, u0, u_prev):
         du_max = self.params.du_max

@@ -306,12 +306,17 @@ class DaqpCondensedQp:
         sets DAQP up; a stage that needs the matrix exponential)."""
         if self._model is None:
             return None
-        p = self.params
         pred = np.empty((self._n_h + 1, 3))
-        out = self._kern.step(xi0[0], xi0[1], xi0[2], w, plan, self._warm and p.warm_start,
-                              pred)
+        out = self._kern.step(xi0[0], xi0[1], xi0[2], w, plan,
+                              self._warm and self.params.warm_start, pred)
         if out is None:
             return None
+        return self.solution_of(out, pred)
+
+    def solution_of(self, out, pred):
+        """The QpSolution of the kernel's step outcome ``out`` = (flag, iterations, own, du0,
+        cost, slack) with the plan in ``pred`` (also for belt_core.simulate's native loop)."""
+        p = self.params
         flag, its, own, du0, cost, slack = out
         if flag <= 0 or du0 != du0:  # not solved, or a non-finite x (du0 is nan then)
             self._warm = False

@@ -9,12 +9,18 @@ from collections import deque
 from dataclasses import dataclass
 from dataclasses import field
 import math
+import time
 from typing import Optional
 
 import numpy as np
 
+from belt_core import native
 from belt_core.controller import Reference
 from belt_core.controller import SAFE_TORQUE
+from belt_core.controller import SOURCE_QP
+from belt_core.controller import STATUS_SOLVED
+from belt_core.disturbance import MeasurementNoise
+from belt_core.integrators import rk4_args
 from belt_core.model import ALPHA
 from belt_core.plant import PlantSim
 from belt_core.scenario import ticks_per
@@ -80,7 +86,8 @@ def controller_ts(controller, ctrl_ts=None):
     return float(ts)
 
 
-def simulate(scenario, controller=None, ctrl_ts=None, plant_step_impl='compiled'):
+def simulate(scenario, controller=None, ctrl_ts=None, plant_step_impl='compiled',
+             loop_impl='compiled'):
     """Run ``scenario`` in closed loop with ``controller`` (None: open loop, u = 0).
 
     Rates: the plant ticks every ``scenario.plant_dt`` (RK4, ``scenario.substeps`` steps per
@@ -113,7 +120,12 @@ def simulate(scenario, controller=None, ctrl_ts=None, plant_step_impl='compiled'
     substeps)`` gives a controller that predicts over the delay. Open loop: no control steps,
     u = 0 throughout. The final sample's u[K-1] repeats the last applied torque (the hold
     continues). ``plant_step_impl`` is the PlantSim's ``step_impl`` ('compiled': the same bits
-    as 'reference', belt_core.native); the controller's own is in its params.
+    as 'reference', belt_core.native); the controller's own is in its params. ``loop_impl``:
+    'compiled' (with a compiled plant step and a plain Disturbance and MeasurementNoise) runs
+    this loop in C (belt_native's closed_loop: the plant ticks, and the control steps of an
+    MpcController on the compiled DAQP step whenever its QP is solved; every other control
+    step calls ``controller.compute`` as above), with the same results bit for bit;
+    'reference' the Python loop above.
     """
     sc = scenario
     n_ticks = sc.n_ticks
@@ -123,10 +135,18 @@ def simulate(scenario, controller=None, ctrl_ts=None, plant_step_impl='compiled'
     else:
         ts = None
         m = 0
+    if loop_impl not in native.STEP_IMPLS:
+        raise ValueError(f'loop_impl={loop_impl!r} is invalid: must be one of '
+                         f'{native.STEP_IMPLS}')
     rng = np.random.default_rng(sc.seed)
     plant = PlantSim(sc.plant, np.array(sc.x0), sc.plant_dt, sc.substeps, sc.disturbance,
                      sc.noise, rng=rng, step_impl=plant_step_impl)
     t = np.arange(n_ticks + 1) * sc.plant_dt
+    if loop_impl == 'compiled' and plant.step_impl == 'compiled':
+        out = _native_loop(sc, controller, plant, m)
+        if out is not None:
+            return SimResult(t=t, **out, scenario=sc,
+                             controller=describe_controller(controller, ts), ctrl_ts=ts)
     # Plain lists while running (an append costs a fraction of a numpy item assignment),
     # arrays at the end: the same values.
     xs = [plant.x]
@@ -169,6 +189,115 @@ def simulate(scenario, controller=None, ctrl_ts=None, plant_step_impl='compiled'
         source=np.array(cols[5], dtype=str), solve_time=floats(6),
         iterations=np.array(cols[7], dtype=np.int64), slack=floats(8), scenario=sc,
         controller=describe_controller(controller, ts), ctrl_ts=ts)
+
+
+# closed_loop's state vectors (belt_native/_kernels.c: L_* of ist and st)
+_K, _DONE, _PLAN, _PLAN_AGE, _WARM, _LAST_C, _FLAG, _ITS = range(8)
+_A, _V, _U, _OWN, _DU0, _COST, _SLACK, _XI = 0, 1, 2, 3, 4, 5, 6, 7
+
+
+def _native_loop(sc, controller, plant, m):
+    """simulate()'s loop in C (belt_native's closed_loop), or None where it cannot run (no
+    kernels, a disturbance or noise of another type than the plain ones). The arrays of the
+    SimResult as a dict. Python runs what the C loop hands back: every control step of a
+    controller that is not an MpcController on the compiled DAQP step, and of one that is,
+    the first (it sets DAQP up), those with an unusable state or a stage that needs the matrix
+    exponential (the whole step), and those whose QP DAQP did not solve (the fallback)."""
+    kernels = native.kernels()
+    args = rk4_args(plant.dt, plant.params, plant.substeps, plant.disturbance)
+    if (kernels is None or args is None or type(plant.noise) is not MeasurementNoise
+            or plant.t != 0.0 or plant.ticks != 0):
+        return None
+    n_ticks = sc.n_ticks
+    control = controller is not None
+    n_ctrl = (n_ticks + m - 1) // m if control else 0
+    xs = np.empty((n_ticks + 1, 2))
+    xs[0] = plant.x
+    us = np.empty(n_ticks + 1)
+    cf = np.zeros((n_ctrl, 7))  # t, y (2), u, du, solve_time, slack per control step
+    its = np.zeros(n_ctrl, dtype=np.int64)
+    labels = {}  # control step -> (status, source) where Python ran it
+    noise = None if plant.noise.is_zero else plant.noise.samples(plant.rng, n_ctrl)
+    st = np.zeros(11)
+    st[_A:_V + 1] = plant.x
+    st[_U] = plant.u
+    ist = np.zeros(8, dtype=np.int64)
+    ist[_PLAN] = -1
+    ref = sc.reference
+    if control:
+        controller.reset(plant.u)
+    mpc = None
+    if control and not sc.feed_forward_load and hasattr(controller, '_native_steps'):
+        mpc = controller if controller._native_steps(ref) is not None else None
+    plans, p, slack_tol = (None, None), None, 0.0
+    if mpc is not None:
+        from belt_core.mpc_qp import QpSolution
+        from belt_core.mpc_qp_daqp import SLACK_TOL as slack_tol
+        plans = (np.empty((mpc._n_h + 1, 3)), np.empty((mpc._n_h + 1, 3)))
+        p = mpc.params
+    consts = [0.0, plant.dt, plant.params.u_max, mpc.plant.u_max if mpc else 0.0,
+              p.du_max if mpc else 0.0, 0.0, slack_tol, m if control else 0,
+              sc.input_delay_ticks, int(bool(p and p.warm_start)),
+              int(bool(p and p.linearization == 'trajectory'))]
+    loop = kernels.closed_loop
+    while True:
+        kern = None
+        if mpc is not None:
+            kern, consts[5] = mpc._native_steps(ref)
+            if kern is not None:  # the controller's state into the loop's
+                ist[_PLAN] = -1
+                if mpc._plan is not None:
+                    plans[0][:] = mpc._plan
+                    ist[_PLAN] = 0
+                ist[_PLAN_AGE] = mpc._plan_age
+                ist[_WARM] = int(mpc.qp._warm)
+                ist[_LAST_C] = 0
+        why = loop(kern, args, tuple(consts), st, ist, xs, us, cf, its, noise, *plans)
+        if kern is not None:  # and back: what the C steps left
+            plan = None if ist[_PLAN] < 0 else plans[ist[_PLAN]].copy()
+            mpc._plan, mpc._plan_age = plan, int(ist[_PLAN_AGE])
+            mpc.qp._warm = bool(ist[_WARM])
+            if ist[_LAST_C]:
+                mpc.last_solution = QpSolution(STATUS_SOLVED, float(st[_DU0]), plan,
+                                               float(st[_SLACK]), float(st[_COST]),
+                                               int(ist[_ITS]), float(st[_OWN]), '')
+        k = int(ist[_K])
+        plant.x = st[_A:_V + 1].copy()
+        plant.u = float(st[_U])
+        plant.ticks = k
+        plant.t = plant._t0 + k * plant.dt
+        if why == 0:
+            break
+        j = k // m
+        tk = plant.t
+        if why == 1:  # the whole control step in Python
+            y = plant.x + noise[j] if noise is not None else plant.x.copy()
+            if sc.feed_forward_load:
+                ref = Reference(alpha=sc.reference.alpha,
+                                load_torque=sc.disturbance.load_torque(tk))
+            res = controller.compute(tk, y, plant.u, ref)
+        else:  # the kernel's QP not solved: the controller's fallback, as compute() does
+            t_start = time.perf_counter()
+            xi0 = mpc._xi0
+            xi0[:] = st[_XI:_XI + 3]
+            y = xi0[:2].copy()
+            sol = mpc.qp.solution_of((int(ist[_FLAG]), int(ist[_ITS]), float(st[_OWN]),
+                                      math.nan, math.nan, math.nan), None)
+            res = mpc._finish(t_start - float(st[_OWN]), xi0, float(xi0[2]),
+                              float(st[_XI + 3]), sol)
+        cf[j] = (tk, y[0], y[1], res.u, res.du, res.solve_time, res.slack)
+        its[j] = res.iterations
+        labels[j] = (res.status, res.source)
+        ist[_DONE] = 1
+    status = [STATUS_SOLVED] * n_ctrl
+    source = [SOURCE_QP] * n_ctrl
+    for j, (a, b) in labels.items():
+        status[j] = a
+        source[j] = b
+    return dict(x=xs, u=us, t_ctrl=cf[:, 0].copy(), x_meas=np.ascontiguousarray(cf[:, 1:3]),
+                u_cmd=cf[:, 3].copy(), du=cf[:, 4].copy(), status=np.array(status, dtype=str),
+                source=np.array(source, dtype=str), solve_time=cf[:, 5].copy(),
+                iterations=its, slack=cf[:, 6].copy())
 
 
 def final_error(result, alpha_ref=0.0):

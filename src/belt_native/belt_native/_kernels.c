@@ -38,45 +38,56 @@ static int get_doubles(PyObject *const *args, Py_ssize_t n, double *out)
     return 0;
 }
 
-/* rk4_hold(t, a, v, u, dt, substeps, d, mu, omega0_sq, k2, k3, b, b_load,
- *          disturbed, amp, freq, phase, load_torque, load_time) -> (a, v)
+/* The constant arguments of a hold step (belt_core.integrators.rk4_args's tuple). */
+typedef struct {
+    double dt, d, mu, w2, k2, k3, b, b_load;
+    long substeps, disturbed;
+    double amp, freq, phase, load, t_load;
+} Rk4Args;
+
+/* args[0..14]: dt, substeps, d, mu, omega0_sq, k2, k3, b, b_load, disturbed, amp, freq,
+ * phase, load_torque, load_time */
+static int parse_rk4_args(PyObject *const *args, Rk4Args *r)
+{
+    double q[8], dist[5];
+    if (get_doubles(args, 1, &r->dt) < 0)
+        return -1;
+    r->substeps = PyLong_AsLong(args[1]);
+    if (r->substeps == -1 && PyErr_Occurred())
+        return -1;
+    if (r->substeps < 1) {
+        PyErr_Format(PyExc_ValueError, "substeps=%ld is invalid: must be >= 1", r->substeps);
+        return -1;
+    }
+    if (get_doubles(args + 2, 7, q) < 0)
+        return -1;
+    r->d = q[0]; r->mu = q[1]; r->w2 = q[2]; r->k2 = q[3]; r->k3 = q[4]; r->b = q[5];
+    r->b_load = q[6];
+    r->disturbed = PyLong_AsLong(args[9]);
+    if (r->disturbed == -1 && PyErr_Occurred())
+        return -1;
+    if (get_doubles(args + 10, 5, dist) < 0)
+        return -1;
+    r->amp = dist[0]; r->freq = dist[1]; r->phase = dist[2]; r->load = dist[3];
+    r->t_load = dist[4];
+    return 0;
+}
+
+/* One hold interval from (t, *pa, *pv) with torque u: integrate_hold's arithmetic.
  * disturbed = 0: the branch of integrate_hold without a disturbance (also for is_zero);
  * else the Disturbance's accel(): b * drive_torque(t) + b_load * load_torque(t). */
-static PyObject *rk4_hold(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+static void rk4_core(const Rk4Args *r, double t, double *pa, double *pv, double u)
 {
-    (void)self;
-    if (nargs != 19) {
-        PyErr_SetString(PyExc_TypeError, "rk4_hold takes 19 arguments");
-        return NULL;
-    }
-    double t, a, v, u, dt;
-    double q[8], dist[5];
-    long substeps, disturbed;
-    double head[5];
-    if (get_doubles(args, 5, head) < 0)
-        return NULL;
-    t = head[0]; a = head[1]; v = head[2]; u = head[3]; dt = head[4];
-    substeps = PyLong_AsLong(args[5]);
-    if (substeps == -1 && PyErr_Occurred())
-        return NULL;
-    if (substeps < 1) {
-        PyErr_Format(PyExc_ValueError, "substeps=%ld is invalid: must be >= 1", substeps);
-        return NULL;
-    }
-    if (get_doubles(args + 6, 7, q) < 0)
-        return NULL;
-    disturbed = PyLong_AsLong(args[13]);
-    if (disturbed == -1 && PyErr_Occurred())
-        return NULL;
-    if (get_doubles(args + 14, 5, dist) < 0)
-        return NULL;
-    const double d = q[0], mu = q[1], w2 = q[2], k2 = q[3], k3 = q[4], b = q[5], b_load = q[6];
-    const double h = dt / (double)substeps;
+    double a = *pa, v = *pv;
+    const double d = r->d, mu = r->mu, w2 = r->w2, k2 = r->k2, k3 = r->k3, b = r->b;
+    const double b_load = r->b_load;
+    const long substeps = r->substeps;
+    const double h = r->dt / (double)substeps;
     const double hh = 0.5 * h;
     const double h6 = h / 6.0;
     const double c = 2.0 * d * mu;
     const double bu = b * u;
-    if (!disturbed) {
+    if (!r->disturbed) {
         for (long i = 0; i < substeps; i++) {
             double k1v = bu - c * v - a * (w2 + a * (k2 + a * k3));
             double a2 = a + hh * v, v2 = v + hh * k1v;
@@ -89,8 +100,8 @@ static PyObject *rk4_hold(PyObject *self, PyObject *const *args, Py_ssize_t narg
             v += h6 * (k1v + 2.0 * k2v + 2.0 * k3v + k4v);
         }
     } else {
-        const double amp = dist[0], freq = dist[1], phase = dist[2];
-        const double load = dist[3], t_load = dist[4];
+        const double amp = r->amp, freq = r->freq, phase = r->phase;
+        const double load = r->load, t_load = r->t_load;
         const double pi = 3.141592653589793; /* math.pi */
         for (long i = 0; i < substeps; i++) {
             double tt[3], f[3];
@@ -114,6 +125,25 @@ static PyObject *rk4_hold(PyObject *self, PyObject *const *args, Py_ssize_t narg
             v += h6 * (k1v + 2.0 * k2v + 2.0 * k3v + k4v);
         }
     }
+    *pa = a;
+    *pv = v;
+}
+
+/* rk4_hold(t, a, v, u, dt, substeps, d, mu, omega0_sq, k2, k3, b, b_load,
+ *          disturbed, amp, freq, phase, load_torque, load_time) -> (a, v) */
+static PyObject *rk4_hold(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    (void)self;
+    if (nargs != 19) {
+        PyErr_SetString(PyExc_TypeError, "rk4_hold takes 19 arguments");
+        return NULL;
+    }
+    double head[4];
+    Rk4Args r;
+    if (get_doubles(args, 4, head) < 0 || parse_rk4_args(args + 4, &r) < 0)
+        return NULL;
+    double a = head[1], v = head[2];
+    rk4_core(&r, head[0], &a, &v, head[3]);
     return Py_BuildValue("(dd)", a, v);
 }
 
@@ -769,11 +799,93 @@ static double now_s(void)
     return (double)t.tv_sec + 1e-9 * (double)t.tv_nsec;
 }
 
+/* One step's outcome (step_core) */
+typedef struct {
+    long flag, its;
+    double own, du0, cost, smax;
+} StepOut;
+
+/* The whole step: linearise (about xi0, or with a plan along it), condense, DAQP's update and
+ * solve (its C functions when attached, else the bound Model's methods; timed as `own` like
+ * the reference times them), and on success (flag > 0, finite x) the plan into pred (N+1
+ * rows), its cost and largest slack (du0, cost, slack nan when not solved or x not finite).
+ * v = {alpha0, alpha_dot0, u0, w}. Returns 0, 1 when a stage needs the matrix exponential
+ * (nothing solved: the caller runs the reference step), -1 with an exception set. */
+static int step_core(MpcKernel *k, const double v[4], const double *plan, int warm,
+                     double *pred, StepOut *out)
+{
+    int stages = do_linearise(k, v[0], v[3], plan);
+    if (stages < 0)
+        return 1;
+    const double xi0[3] = {v[0], v[1], v[2]};
+    do_condense(k, stages, xi0);
+    out->du0 = out->cost = out->smax = NAN;
+    double t0 = now_s();
+    const double *x;
+    PyObject *res = NULL;
+    Py_buffer xv;
+    int held = 0;
+    if (k->model != NULL) {
+        DaqpResult dr;
+        direct_solve(k, warm, k->unconstrained, &dr);
+        out->own = now_s() - t0;
+        out->flag = dr.exitflag;
+        out->its = dr.iter;
+        x = k->x;
+    } else {
+        PyObject *r = PyObject_Call(k->update, k->no_args, warm ? k->kw_warm : k->kw_cold);
+        if (r == NULL)
+            return -1;
+        Py_DECREF(r);
+        res = PyObject_Call(k->solve, k->no_args, NULL);
+        if (res == NULL)
+            return -1;
+        out->own = now_s() - t0;
+        if (!PyTuple_Check(res) || PyTuple_GET_SIZE(res) < 4) {
+            Py_DECREF(res);
+            PyErr_SetString(PyExc_TypeError, "DAQP's solve() did not return (x, fval, flag, info)");
+            return -1;
+        }
+        out->flag = PyLong_AsLong(PyTuple_GET_ITEM(res, 2));
+        if (out->flag == -1 && PyErr_Occurred()) {
+            Py_DECREF(res);
+            return -1;
+        }
+        PyObject *info = PyTuple_GET_ITEM(res, 3);
+        PyObject *its_obj = PyDict_Check(info) ? PyDict_GetItemString(info, "iterations") : NULL;
+        out->its = its_obj ? PyLong_AsLong(its_obj) : -1;
+        if (out->its == -1 && PyErr_Occurred()) {
+            Py_DECREF(res);
+            return -1;
+        }
+        x = NULL;
+        if (out->flag > 0) {
+            if (take_buffer(PyTuple_GET_ITEM(res, 0), &xv, k->n, "x", 0) < 0) {
+                Py_DECREF(res);
+                return -1;
+            }
+            held = 1;
+            x = (const double *)xv.buf;
+        }
+    }
+    if (out->flag > 0) {
+        int finite = 1;
+        for (int j = 0; j < k->n; j++)
+            finite &= isfinite(x[j]) != 0;
+        if (finite) { /* else du0 stays nan: the caller's failed-solve branch */
+            out->du0 = x[0];
+            do_extract(k, x, pred, xi0, &out->cost, &out->smax);
+        }
+    }
+    if (held)
+        PyBuffer_Release(&xv);
+    Py_XDECREF(res);
+    return 0;
+}
+
 /* step(alpha0, alpha_dot0, u0, w, plan, warm, pred) -> None when a stage needs the matrix
  * exponential (the caller runs the reference step), else (flag, iterations, own, du0, cost,
- * slack): linearise, condense, DAQP's update and solve (through the bound Model, timed as
- * `own` like the reference times them), and on success (flag > 0, finite x) the plan into
- * pred, its cost and largest slack (du0, cost, slack nan when not solved or x not finite). */
+ * slack) of step_core, the plan in pred. */
 static PyObject *kernel_step(MpcKernel *k, PyObject *const *args, Py_ssize_t nargs)
 {
     if (nargs != 7) {
@@ -796,83 +908,253 @@ static PyObject *kernel_step(MpcKernel *k, PyObject *const *args, Py_ssize_t nar
     int held = get_plan(k, args[4], &plv, &plan);
     if (held < 0)
         return NULL;
-    int stages = do_linearise(k, v[0], v[3], plan);
+    if (take_buffer(args[6], &prv, 3 * (Py_ssize_t)(k->n + 1), "pred", 1) < 0) {
+        if (held)
+            PyBuffer_Release(&plv);
+        return NULL;
+    }
+    StepOut o;
+    int rc = step_core(k, v, plan, warm, (double *)prv.buf, &o);
     if (held)
         PyBuffer_Release(&plv);
-    if (stages < 0)
+    PyBuffer_Release(&prv);
+    if (rc < 0)
+        return NULL;
+    if (rc > 0)
         Py_RETURN_NONE;
-    const double xi0[3] = {v[0], v[1], v[2]};
-    do_condense(k, stages, xi0);
-    double t0 = now_s();
-    if (k->model != NULL) {
-        DaqpResult dr;
-        direct_solve(k, warm, k->unconstrained, &dr);
-        double own = now_s() - t0;
-        double du0 = NAN, cost = NAN, smax = NAN;
-        if (dr.exitflag > 0) {
-            int finite = 1;
-            for (int j = 0; j < k->n; j++)
-                finite &= isfinite(k->x[j]) != 0;
-            if (finite) {
-                if (take_buffer(args[6], &prv, 3 * (Py_ssize_t)(k->n + 1), "pred", 1) < 0)
-                    return NULL;
-                du0 = k->x[0];
-                do_extract(k, k->x, (double *)prv.buf, xi0, &cost, &smax);
-                PyBuffer_Release(&prv);
-            }
-        }
-        return Py_BuildValue("(iidddd)", dr.exitflag, dr.iter, own, du0, cost, smax);
+    return Py_BuildValue("(lldddd)", o.flag, o.its, o.own, o.du0, o.cost, o.smax);
+}
+
+/* ------------------------------------------------------------------ the headless closed loop
+ *
+ * closed_loop(kern, rk4, consts, st, ist, xs, us, cf, its, noise, plan0, plan1) -> why:
+ * belt_core.simulate's loop (its docstring has it) from tick ist[L_K] on, in C where it can
+ * be. The plant ticks always run here (rk4_core, the PlantSim step: actuator saturation, time
+ * from the tick count). A control instant runs here only with a fused MPC kernel and only its
+ * common case, MpcController.compute's fast path with a solved QP: state plausible, the QP set
+ * up (bound), no stage needing the matrix exponential, DAQP solved with a finite x. Then
+ * the command is min(max(du0, -du_max), du_max) on the clipped u_prev, saturated, the plan
+ * kept for the next step, the row recorded (the slack below slack_tol as 0). Anything else
+ * returns to Python before the step (L_CONTROL: Python runs the whole control step, then
+ * calls again with ist[L_DONE] = 1) or, for a QP that DAQP did not solve, after it (L_FINISH:
+ * the outcome in st and ist, Python finishes the step through the controller's fallback).
+ * The command acting at tick k is that of the latest control step j with j m + delay <= k
+ * (u = 0 before the first acts): the simulate loop's in-flight queue.
+ *
+ * kern: an MpcKernel or None (every control step in Python); rk4: rk4_args's tuple;
+ * consts: (t0, dt, the actuator's u_max, the controller model's u_max, du_max, w, slack_tol,
+ * m (0: open loop, no control instants), delay, warm_start, trajectory);
+ * st (float64, L_NST), ist (int64, L_NIST): the loop's state between calls;
+ * xs (K+1, 2), us (K+1): x_k and the applied torque; cf (J, 7): t, y0, y1, u, du, wall time
+ * and slack of control step j; its (J, int64) its iterations; noise (J, 2) or None: the
+ * measurement noise of control step j; plan0, plan1 ((N+1, 3), or None without kern): the
+ * plan buffers (ist[L_PLAN]: which one holds the plan, -1 none). */
+enum { L_DONE_ALL = 0, L_CONTROL = 1, L_FINISH = 2 };
+enum { L_K, L_DONE, L_PLAN, L_PLAN_AGE, L_WARM, L_LAST_C, L_FLAG, L_ITS, L_NIST };
+enum { L_A, L_V, L_U, L_OWN, L_DU0, L_COST, L_SLACK, L_XI0, L_XI1, L_XI2, L_UPREV, L_NST = 11 };
+
+static PyTypeObject MpcKernelType;
+
+static int take_int64(PyObject *obj, Py_buffer *view, Py_ssize_t count, const char *name)
+{
+    if (PyObject_GetBuffer(obj, view, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | PyBUF_WRITABLE) < 0)
+        return -1;
+    const char *f = view->format ? view->format : "B";
+    if (*f == '<' || *f == '=' || *f == '@')
+        f++;
+    if (view->itemsize != 8 || !(strcmp(f, "q") == 0 || strcmp(f, "l") == 0)) {
+        PyErr_Format(PyExc_TypeError, "%s must be an int64 array", name);
+        PyBuffer_Release(view);
+        return -1;
     }
-    PyObject *r = PyObject_Call(k->update, k->no_args, warm ? k->kw_warm : k->kw_cold);
-    if (r == NULL)
-        return NULL;
-    Py_DECREF(r);
-    PyObject *res = PyObject_Call(k->solve, k->no_args, NULL);
-    if (res == NULL)
-        return NULL;
-    double own = now_s() - t0;
-    if (!PyTuple_Check(res) || PyTuple_GET_SIZE(res) < 4) {
-        Py_DECREF(res);
-        PyErr_SetString(PyExc_TypeError, "DAQP's solve() did not return (x, fval, flag, info)");
+    if (view->len != count * 8) {
+        PyErr_Format(PyExc_ValueError, "%s must have %zd elements, not %zd", name, count,
+                     view->len / 8);
+        PyBuffer_Release(view);
+        return -1;
+    }
+    return 0;
+}
+
+static inline double clip(double u, double lim)
+{
+    return u > lim ? lim : (u < -lim ? -lim : u);
+}
+
+static PyObject *closed_loop(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    (void)self;
+    if (nargs != 12) {
+        PyErr_SetString(PyExc_TypeError, "closed_loop takes 12 arguments");
         return NULL;
     }
-    long flag = PyLong_AsLong(PyTuple_GET_ITEM(res, 2));
-    if (flag == -1 && PyErr_Occurred()) {
-        Py_DECREF(res);
-        return NULL;
-    }
-    PyObject *info = PyTuple_GET_ITEM(res, 3);
-    PyObject *its_obj = PyDict_Check(info) ? PyDict_GetItemString(info, "iterations") : NULL;
-    long its = its_obj ? PyLong_AsLong(its_obj) : -1;
-    if (its == -1 && PyErr_Occurred()) {
-        Py_DECREF(res);
-        return NULL;
-    }
-    double du0 = NAN, cost = NAN, smax = NAN;
-    if (flag > 0) {
-        Py_buffer xv;
-        if (take_buffer(PyTuple_GET_ITEM(res, 0), &xv, k->n, "x", 0) < 0) {
-            Py_DECREF(res);
+    MpcKernel *kern = NULL;
+    if (args[0] != Py_None) {
+        if (!PyObject_TypeCheck(args[0], &MpcKernelType)) {
+            PyErr_SetString(PyExc_TypeError, "kern must be an MpcKernel or None");
             return NULL;
         }
-        const double *x = (const double *)xv.buf;
-        int finite = 1;
-        for (int j = 0; j < k->n; j++)
-            finite &= isfinite(x[j]) != 0;
-        if (finite) { /* else du0 stays nan: the caller's failed-solve branch */
-            if (take_buffer(args[6], &prv, 3 * (Py_ssize_t)(k->n + 1), "pred", 1) < 0) {
-                PyBuffer_Release(&xv);
-                Py_DECREF(res);
-                return NULL;
-            }
-            du0 = x[0];
-            do_extract(k, x, (double *)prv.buf, xi0, &cost, &smax);
-            PyBuffer_Release(&prv);
+        kern = (MpcKernel *)args[0];
+        if (kern->update == NULL) {
+            PyErr_SetString(PyExc_RuntimeError, "closed_loop() with a kernel before bind()");
+            return NULL;
         }
-        PyBuffer_Release(&xv);
     }
-    Py_DECREF(res);
-    return Py_BuildValue("(lldddd)", flag, its, own, du0, cost, smax);
+    if (!PyTuple_Check(args[1]) || PyTuple_GET_SIZE(args[1]) != 15 || !PyTuple_Check(args[2]) ||
+        PyTuple_GET_SIZE(args[2]) != 11) {
+        PyErr_SetString(PyExc_TypeError, "rk4 must be a 15-tuple and consts an 11-tuple");
+        return NULL;
+    }
+    Rk4Args r;
+    if (parse_rk4_args(&PyTuple_GET_ITEM(args[1], 0), &r) < 0)
+        return NULL;
+    double cd[7];
+    long ci[4];
+    if (get_doubles(&PyTuple_GET_ITEM(args[2], 0), 7, cd) < 0)
+        return NULL;
+    for (int i = 0; i < 4; i++) {
+        ci[i] = PyLong_AsLong(PyTuple_GET_ITEM(args[2], 7 + i));
+        if (ci[i] == -1 && PyErr_Occurred())
+            return NULL;
+    }
+    const double t0 = cd[0], dt = cd[1], u_act = cd[2], u_max = cd[3], du_max = cd[4];
+    const double w = cd[5], slack_tol = cd[6];
+    const long m = ci[0], delay = ci[1];
+    const int warm_start = ci[2] != 0, traj = ci[3] != 0, control = m > 0;
+    if (m < 0 || delay < 0) {
+        PyErr_SetString(PyExc_ValueError, "m (0: open loop) and delay must be >= 0");
+        return NULL;
+    }
+    Py_buffer v_st, v_ist, v_xs, v_us, v_cf, v_its, v_noise, v_p0, v_p1;
+    int n_views = 0;
+    Py_buffer *views[9];
+    PyObject *result = NULL;
+#define TAKE(call, view)         \
+    do {                         \
+        if ((call) < 0)          \
+            goto done;           \
+        views[n_views++] = view; \
+    } while (0)
+    TAKE(take_buffer(args[3], &v_st, L_NST, "st", 1), &v_st);
+    TAKE(take_int64(args[4], &v_ist, L_NIST, "ist"), &v_ist);
+    if (PyObject_GetBuffer(args[6], &v_us, PyBUF_C_CONTIGUOUS) < 0)
+        goto done;
+    const Py_ssize_t n_ticks = v_us.len / 8 - 1;
+    PyBuffer_Release(&v_us);
+    if (n_ticks < 1) {
+        PyErr_SetString(PyExc_ValueError, "us must have K + 1 >= 2 elements");
+        goto done;
+    }
+    const Py_ssize_t n_ctrl = control ? (n_ticks + m - 1) / m : 0;
+    TAKE(take_buffer(args[5], &v_xs, 2 * (n_ticks + 1), "xs", 1), &v_xs);
+    TAKE(take_buffer(args[6], &v_us, n_ticks + 1, "us", 1), &v_us);
+    TAKE(take_buffer(args[7], &v_cf, 7 * n_ctrl, "cf", 1), &v_cf);
+    TAKE(take_int64(args[8], &v_its, n_ctrl, "its"), &v_its);
+    const double *noise = NULL;
+    if (args[9] != Py_None) {
+        TAKE(take_buffer(args[9], &v_noise, 2 * n_ctrl, "noise", 0), &v_noise);
+        noise = (const double *)v_noise.buf;
+    }
+    double *plans[2] = {NULL, NULL};
+    if (kern != NULL) {
+        const Py_ssize_t np_ = 3 * (Py_ssize_t)(kern->n + 1);
+        TAKE(take_buffer(args[10], &v_p0, np_, "plan0", 1), &v_p0);
+        TAKE(take_buffer(args[11], &v_p1, np_, "plan1", 1), &v_p1);
+        plans[0] = (double *)v_p0.buf;
+        plans[1] = (double *)v_p1.buf;
+    }
+#undef TAKE
+    double *st = (double *)v_st.buf, *xs = (double *)v_xs.buf, *us = (double *)v_us.buf;
+    double *cf = (double *)v_cf.buf;
+    long long *ist = (long long *)v_ist.buf, *its = (long long *)v_its.buf;
+    double a = st[L_A], v = st[L_V], u_app = st[L_U];
+    long why = L_DONE_ALL;
+    Py_ssize_t k = (Py_ssize_t)ist[L_K];
+    if (k < 0 || k > n_ticks) {
+        PyErr_SetString(PyExc_ValueError, "ist[k] is out of range");
+        goto done;
+    }
+    for (; k < n_ticks; k++) {
+        const double t = t0 + (double)k * dt; /* PlantSim: t0 + ticks * dt */
+        if (control && k % m == 0 && !ist[L_DONE]) {
+            const Py_ssize_t j = k / m;
+            why = L_CONTROL;
+            if (kern == NULL)
+                break;
+            const double y0 = noise ? a + noise[2 * j] : a;
+            const double y1 = noise ? v + noise[2 * j + 1] : v;
+            if (!(fabs(y0) <= 1e6 && fabs(y1) <= 1e6) || !isfinite(u_app))
+                break; /* compute()'s checks: Python reports it */
+            const double u_prev = u_app, u0 = clip(u_prev, u_max);
+            const int cur = (int)ist[L_PLAN];
+            const double *plan = (traj && cur >= 0 && ist[L_PLAN_AGE] == 0 && kern->n > 1)
+                                     ? plans[cur] : NULL;
+            double *pred = plans[cur == 0 ? 1 : 0];
+            const double vv[4] = {y0, y1, u0, w};
+            const double tw = now_s();
+            StepOut o;
+            int rc = step_core(kern, vv, plan, ist[L_WARM] && warm_start, pred, &o);
+            if (rc < 0)
+                goto done;
+            if (rc > 0)
+                break; /* the matrix exponential: Python runs the reference step */
+            if (o.flag <= 0 || o.du0 != o.du0) { /* not solved: Python's fallback */
+                st[L_OWN] = o.own;
+                st[L_XI0] = y0;
+                st[L_XI1] = y1;
+                st[L_XI2] = u0;
+                st[L_UPREV] = u_prev;
+                ist[L_FLAG] = o.flag;
+                ist[L_ITS] = o.its;
+                why = L_FINISH;
+                break;
+            }
+            ist[L_WARM] = 1;
+            const double slack = o.smax <= slack_tol ? 0.0 : o.smax;
+            const double du = o.du0 < -du_max ? -du_max : (o.du0 > du_max ? du_max : o.du0);
+            const double u = clip(u0 + du, u_max);
+            ist[L_PLAN] = cur == 0 ? 1 : 0;
+            ist[L_PLAN_AGE] = 0;
+            ist[L_LAST_C] = 1;
+            ist[L_ITS] = o.its;
+            st[L_OWN] = o.own;
+            st[L_DU0] = o.du0;
+            st[L_COST] = o.cost;
+            st[L_SLACK] = slack;
+            double *row = cf + 7 * j;
+            row[0] = t;
+            row[1] = y0;
+            row[2] = y1;
+            row[3] = u;
+            row[4] = u - u_prev;
+            row[5] = now_s() - tw;
+            row[6] = slack;
+            its[j] = o.its;
+            why = L_DONE_ALL;
+        }
+        ist[L_DONE] = 0;
+        double u_hold = 0.0; /* SAFE_TORQUE until the first command acts */
+        if (control && k >= delay)
+            u_hold = cf[7 * ((k - delay) / m) + 3];
+        u_app = isfinite(u_hold) ? clip(u_hold, u_act) : 0.0; /* PlantSim.actuate */
+        rk4_core(&r, t, &a, &v, u_app);
+        xs[2 * (k + 1)] = a;
+        xs[2 * (k + 1) + 1] = v;
+        us[k] = u_app;
+    }
+    if (k == n_ticks) {
+        us[n_ticks] = u_app;
+        why = L_DONE_ALL;
+    }
+    ist[L_K] = k;
+    st[L_A] = a;
+    st[L_V] = v;
+    st[L_U] = u_app;
+    result = PyLong_FromLong(why);
+done:
+    for (int i = 0; i < n_views; i++)
+        PyBuffer_Release(views[i]);
+    return result;
 }
 
 static PyObject *kernel_get_c0(MpcKernel *k, void *closure)
@@ -923,6 +1205,9 @@ static PyTypeObject MpcKernelType = {
 };
 
 static PyMethodDef module_methods[] = {
+    {"closed_loop", (PyCFunction)(void (*)(void))closed_loop, METH_FASTCALL,
+     "closed_loop(kern, rk4, consts, st, ist, xs, us, cf, its, noise, plan0, plan1) -> why "
+     "(0 done, 1 a control step for Python, 2 a failed solve for Python to finish)"},
     {"rk4_hold", (PyCFunction)(void (*)(void))rk4_hold, METH_FASTCALL,
      "rk4_hold(t, a, v, u, dt, substeps, d, mu, omega0_sq, k2, k3, b, b_load, disturbed, amp, "
      "freq, phase, load_torque, load_time) -> (a, v)"},
