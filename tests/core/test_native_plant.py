@@ -137,6 +137,7 @@ def test_headless_closed_loop_is_bit_identical(controller):
 # ------------------------------------------------------------ simulate()'s loop in C
 
 def _loop_cases():
+    from belt_core.delay import compensated
     from belt_core.disturbance import MeasurementNoise
     from belt_core.params import PlantParams
     from belt_core.scenario import Scenario
@@ -162,6 +163,9 @@ def _loop_cases():
         'mpc wrist_belt': (base.replace(plant=wrist, x0=(0.02, -2.0), duration=0.3),
                            mpc('wrist_belt', wrist)),
         'mpc adaptive': (rough, mpc('adaptive', rough.plant)),
+        'mpc delay-compensated': (rough, lambda: compensated(
+            make_controller('mpc', 'recommended', rough.plant, ts=0.002), rough.plant, 3,
+            rough.plant_dt)),
         'mpc reference step': (rough, mpc('recommended', rough.plant, ts=0.002,
                                           step_impl='reference')),
         'mpc feed-forward load': (rough.replace(feed_forward_load=True),
@@ -208,6 +212,8 @@ def test_the_loop_in_c_is_bit_identical_to_the_python_loop(case):
     if case == 'mpc adaptive':
         pairs = [(ctrls['reference'].schedule_entries[e], ctrls['compiled'].schedule_entries[e])
                  for e in ('far', 'near')]
+    if case == 'mpc delay-compensated':
+        pairs = [(ctrls['reference'].inner, ctrls['compiled'].inner)]
     for ref, got in pairs:
         if hasattr(ref, '_plan'):
             assert (ref._plan is None) == (got._plan is None), case

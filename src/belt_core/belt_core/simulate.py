@@ -227,8 +227,11 @@ def _native_loop(sc, controller, plant, m):
     if control:
         controller.reset(plant.u)
     mpc = None
-    if control and not sc.feed_forward_load and hasattr(controller, '_native_steps'):
-        mpc = controller if controller._native_steps(ref) is not None else None
+    # The class's own method only: not a wrapper's delegation (belt_core.delay's compensator
+    # forwards attributes to the MPC it wraps, whose steps it changes) nor a subclass's.
+    native_steps = type(controller).__dict__.get('_native_steps') if control else None
+    if native_steps is not None and not sc.feed_forward_load:
+        mpc = controller if native_steps(controller, ref) is not None else None
     plans, p, slack_tol = (None, None), None, 0.0
     if mpc is not None:
         from belt_core.mpc_qp import QpSolution
