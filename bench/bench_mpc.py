@@ -13,10 +13,13 @@ Prints Markdown tables:
    pure-Python reference loop (the interpreter's speed on this machine).
 5. Real-time factor of the headless closed loop (belt_core.simulate: plant at 1 kHz with 10
    RK4 sub-steps, MPC N = 20 at Ts = 10 ms and 1 ms), with the plant integrator's share, on
-   the reference (numpy / Python) and the compiled (belt_native) step, and a short robustness
-   study on both.
+   the reference (numpy / Python) step and loop, the compiled (belt_native) step in the
+   Python loop, and the compiled step in the C loop, and a short robustness study on the
+   reference and the compiled path.
 6. The compiled step (step_impl='compiled') against the reference and against the same QP
-   handed to daqp.solve in one call, timed in the same run: the issue-22 ratios.
+   handed to daqp.solve in one call, timed in the same run: the issue-22 ratios; and where
+   its p99 comes from (steps with constraints active against the others, and each step's
+   least time over replays: the spread of the work without most of the machine's).
 Timings depend on the machine; run it on a quiet one.
 """
 
@@ -362,35 +365,42 @@ def table_realtime(duration, draws):
     from belt_core.simulate import simulate
     sc = paper_scenario(duration=duration)
 
-    def timed(impl, preset=None, **over):
+    variants = {'reference': ('reference', 'reference'), 'python loop': ('compiled', 'reference'),
+                'compiled': ('compiled', 'compiled')}  # name: (step_impl, loop_impl)
+
+    def timed(variant, preset=None, **over):
+        impl, loop = variants[variant]
         ctrl = (None if preset is None
                 else make_controller('mpc', preset, sc.plant, step_impl=impl, **over))
         t0 = time.perf_counter()
-        simulate(sc, ctrl, plant_step_impl=impl)
+        simulate(sc, ctrl, plant_step_impl=impl, loop_impl=loop)
         return time.perf_counter() - t0
 
     print(f'## Headless closed loop, real-time factor ({duration:g} s paper scenario, plant '
           f'1 kHz x 10 RK4 sub-steps)\n')
     print('Best of 2 (3 for the plant alone) per cell; "reference": step_impl=reference for '
-          'the plant and the MPC (the numpy / Python step), "compiled": the C step of '
-          'belt_native (the default where built). Plant share: the wall time of the plant-only '
+          'the plant and the MPC (the numpy / Python step) and the Python loop of simulate; '
+          '"compiled steps, Python loop": the C steps of belt_native in the Python loop '
+          "(loop_impl='reference'); \"compiled\": the C steps in the C loop (loop_impl="
+          "'compiled'), the default where built. Plant share: the wall time of the plant-only "
           'run over the row, same implementation.\n')
-    print('| controller | Ts | reference wall [s] / RTF | compiled wall [s] / RTF '
-          '| compiled / reference speed | plant share (ref / compiled) |')
-    print('|---|---|---:|---:|---:|---:|')
-    plant_only = {impl: min(timed(impl) for _ in range(3)) for impl in ('reference', 'compiled')}
+    print('| controller | Ts | reference wall [s] / RTF | compiled steps, Python loop wall [s] '
+          '/ RTF | compiled wall [s] / RTF | compiled / reference speed '
+          '| plant share (ref / compiled) |')
+    print('|---|---|---:|---:|---:|---:|---:|')
+    plant_only = {v: min(timed(v) for _ in range(3)) for v in variants}
     rows = [('open loop (plant only)', '-', plant_only)]
     for preset, ts in (('recommended', 0.01), ('recommended', 0.001), ('paper', 0.01)):
         over = {'ts': ts}
         if preset == 'paper':
             over['horizon'] = 20
-        walls = {impl: min(timed(impl, preset, **over) for _ in range(2))
-                 for impl in ('reference', 'compiled')}
+        walls = {v: min(timed(v, preset, **over) for _ in range(2)) for v in variants}
         rows.append((f'MPC {preset}, N = 20', f'{ts * 1e3:g} ms', walls))
     for label, ts_txt, w in rows:
-        r, c = w['reference'], w['compiled']
-        print(f'| {label} | {ts_txt} | {r:.3f} / {duration / r:.0f}x | {c:.3f} / '
-              f'{duration / c:.0f}x | {r / c:.1f}x | {100.0 * plant_only["reference"] / r:.0f} % '
+        r, pl, c = w['reference'], w['python loop'], w['compiled']
+        print(f'| {label} | {ts_txt} | {r:.3f} / {duration / r:.0f}x | {pl:.3f} / '
+              f'{duration / pl:.0f}x | {c:.3f} / {duration / c:.0f}x | {r / c:.1f}x '
+              f'| {100.0 * plant_only["reference"] / r:.0f} % '
               f'/ {100.0 * plant_only["compiled"] / c:.0f} % |')
     print()
     from belt_analysis import robustness as rob
@@ -449,6 +459,7 @@ def table_native(horizons, steps):
           '| one-call daqp.solve p50 / p99 (us) | compiled / one call (p50) '
           '| compiled p99 / p50 | reference / compiled (p50) | max abs(du - du_ref) |')
     print('|---|---|---|---|---|---|---|---|---|---|')
+    spread = []
     for name in ('wrist_belt', 'paper'):
         plant, _, _, x0 = SETS[name]
         for n_h in horizons:
@@ -479,7 +490,53 @@ def table_native(horizons, steps):
                   f'| {pct(own_c, 50):.1f} / {pct(own_c, 99):.1f} '
                   f'| {pct(one, 50):.1f} / {pct(one, 99):.1f} | {c50 / pct(one, 50):.2f} '
                   f'| {c99 / c50:.2f} | {pct(wall_r, 50) / c50:.1f} | {diff:.1e} |')
+            spread.append((name, n_h, wall_c, replay_min(plant, base, states, wall_c),
+                           unconstrained_feasible(qps)))
     print()
+    print('Where the p99 comes from (same run): "free" steps are those whose QP has its '
+          'unconstrained optimum inside every bound (DAQP ends its update there: no R^-1, no '
+          'M = A R^-1, one iteration); the others have constraints active. "per-step minimum": '
+          f'the least time of each step over {REPLAYS} replays of the same states (a fresh '
+          'controller each), which leaves the work of each step and little of the noise of the '
+          'machine; its '
+          'p99 / p50 is the spread of the work itself.\n')
+    print('| set | N | free steps | free p50 (us) | constrained p50 / max (us) '
+          '| per-step minimum p50 / p99 (us) | its p99 / p50 |')
+    print('|---|---|---|---|---|---|---|')
+    for name, n_h, wall_c, low, free in spread:
+        con = wall_c[~free]
+        con_txt = (f'{pct(con, 50):.1f} / {con.max() * 1e6:.0f}' if len(con) else '-')
+        print(f'| {name} | {n_h} | {int(free.sum())} of {len(free)} '
+              f'| {pct(wall_c[free], 50):.1f} | {con_txt} '
+              f'| {pct(low, 50):.1f} / {pct(low, 99):.1f} | {pct(low, 99) / pct(low, 50):.2f} |')
+    print()
+
+
+REPLAYS = 5
+
+
+def replay_min(plant, base, states, first):
+    """Per step, the least wall time over REPLAYS replays of ``states`` in order, each on a
+    fresh compiled controller (``first``: the times of one replay already made)."""
+    best = np.array(first, dtype=float)
+    for _ in range(REPLAYS - 1):
+        ctrl = MpcController(plant, base.replace(step_impl='compiled'))
+        for i, (x, u) in enumerate(states):
+            t0 = time.perf_counter()
+            ctrl.compute(0.0, x, u)
+            best[i] = min(best[i], time.perf_counter() - t0)
+    return best
+
+
+def unconstrained_feasible(qps, tol=1e-6):
+    """Per saved QP: whether -H^-1 f lies inside every bound (DAQP's early-exit test)."""
+    out = []
+    for h, f, a, bu, bl, _ in qps:
+        x = -np.linalg.solve(h, f)
+        n = len(x)
+        ax = np.concatenate((x, a @ x))
+        out.append(bool(np.all(ax <= bu + tol) and np.all(ax >= bl - tol)) and len(bu) >= n)
+    return np.array(out)
 
 
 def table_import():
