@@ -450,8 +450,10 @@ def table_native(horizons, steps):
           'step (H, f, A, bounds, sense) is then handed to daqp.solve in one call (a QP built '
           'outside the project: set-up, factorisation and a cold solve, no Python around '
           'it). wrist_belt: preset wrist_belt, Ts = 1 ms, x0 = [0.02, -2]; paper: preset paper, '
-          'Ts = 10 ms, x0 = [pi/3, -2]. "DAQP update + solve": the Model.update and '
-          'Model.solve calls inside the compiled step (warm working set), timed in C. '
+          'Ts = 10 ms, x0 = [pi/3, -2]. "DAQP update + solve": the update and solve of DAQP '
+          'inside the compiled step (warm working set; its C functions daqp_update_ldp and '
+          'daqp_solve where the kernel is attached, else Model.update and Model.solve), timed '
+          'in C. '
           'Targets of issue 22: compiled / one call <= 3 (N = 20),'
           ' <= 4 (N = 50); compiled p99 / p50 <= 2.\n')
     print('| set | N | reference p50 / p99 (us) | compiled p50 / p99 / max (us) '
