@@ -26,8 +26,6 @@ setup(
         'console_scripts': [
             'belt_demo = belt_core.entry:belt_demo',
             'belt_composed = belt_core.entry:belt_composed',
-            'belt_faults = belt_core.entry:belt_faults',
-            'belt_soak = belt_core.entry:belt_soak',
             'belt_excite = belt_core.entry:belt_excite',
             'belt_excitation = belt_core.entry:belt_excitation',
         ],

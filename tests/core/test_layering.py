@@ -3,6 +3,11 @@
 belt_core is what runs in the control loop: it must not pull in rclpy, matplotlib or mcap (a
 plotting or bag library has no business in a 1 kHz loop, and importing one costs start-up time).
 belt_mcap and belt_analysis run after the loop and stay ROS-free too.
+
+Between the workspace packages, imports run only downward through LAYERS: a package imports
+only packages of a lower layer, so the node packages never import each other, belt_bringup
+(launch, config, the demo) imports no harness, and belt_verify (the fault cases and the soak,
+which attack everything below) is imported by nothing.
 """
 
 import json
@@ -19,6 +24,19 @@ FORBIDDEN = {
     'belt_core': ('rclpy', 'matplotlib', 'mcap', 'mcap_ros2', 'belt_mcap', 'belt_analysis'),
     'belt_mcap': ('rclpy', 'matplotlib', 'belt_analysis'),
     'belt_analysis': ('rclpy',),
+}
+
+
+# Lower numbers first; a package may import only packages of a strictly lower layer.
+LAYERS = {
+    'belt_native': 0,  # the C extension of the core
+    'belt_core': 1,  # the loop's maths, ROS-free
+    'belt_mcap': 2, 'belt_ros': 2,  # bag I/O (ROS-free); the rclpy helpers of the nodes
+    'belt_analysis': 3, 'belt_bag': 3, 'belt_live': 3,
+    'belt_plant_node': 3, 'belt_mpc_node': 3, 'belt_smc_node': 3,
+    'belt_control': 4,  # hosts the three node packages' nodes in one loop
+    'belt_bringup': 5,  # launch, config, the demo, the supervisor and the probe
+    'belt_verify': 6,  # the verification harness: fault cases, soak
 }
 
 
@@ -80,3 +98,29 @@ def test_no_import_cycle_inside_belt_analysis():
         return None
     cycles = [c for c in (cycle_from(m) for m in sorted(graph)) if c]
     assert not cycles, cycles
+
+
+def workspace_packages():
+    src = os.path.join(harness.REPO, 'src')
+    return sorted(d for d in os.listdir(src)
+                  if os.path.isfile(os.path.join(src, d, 'package.xml')))
+
+
+def test_every_workspace_package_has_a_layer():
+    assert set(workspace_packages()) == set(LAYERS), set(workspace_packages()) ^ set(LAYERS)
+
+
+def test_workspace_imports_run_only_downward():
+    """No module of a package imports a package of its own layer or above (ast, every import,
+    also inside functions): belt_verify sits above belt_bringup, nothing imports it."""
+    upward = []
+    for pkg in workspace_packages():
+        root = os.path.join(harness.REPO, 'src', pkg, pkg)
+        for dirpath, _, files in os.walk(root):
+            for name in sorted(f for f in files if f.endswith('.py')):
+                path = os.path.join(dirpath, name)
+                for mod in sorted(_imports_of(path)):
+                    top = mod.split('.')[0]
+                    if top in LAYERS and top != pkg and LAYERS[top] >= LAYERS.get(pkg, -1):
+                        upward.append(f'{os.path.relpath(path, harness.REPO)} imports {mod}')
+    assert not upward, '\n'.join(sorted(set(upward)))

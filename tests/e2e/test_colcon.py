@@ -19,7 +19,7 @@ pytestmark = [pytest.mark.ros, pytest.mark.e2e]
 WORKSPACE = os.path.join(harness.REPO, 'ros2_ws')
 PACKAGES = ('belt_core', 'belt_mcap', 'belt_analysis', 'belt_ros', 'belt_plant_node',
             'belt_mpc_node', 'belt_smc_node', 'belt_bag', 'belt_bringup', 'belt_control',
-            'belt_native', 'belt_live')
+            'belt_native', 'belt_live', 'belt_verify')
 # (package, executable, node name): started with --ros-args, must appear in the graph.
 NODE_EXECUTABLES = (
     ('belt_plant_node', 'belt_plant', 'belt_plant'),
@@ -37,8 +37,8 @@ CLI_EXECUTABLES = (
     ('belt_analysis', 'belt_identify'),
     ('belt_bag', 'belt_bag_eval'),
     ('belt_bringup', 'belt_demo'),
-    ('belt_bringup', 'belt_faults'),
-    ('belt_bringup', 'belt_soak'),
+    ('belt_verify', 'belt_faults'),
+    ('belt_verify', 'belt_soak'),
     ('belt_bringup', 'belt_composed'),
     ('belt_control', 'belt_control'),
     ('belt_plant_node', 'belt_plant'),

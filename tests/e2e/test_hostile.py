@@ -1,11 +1,17 @@
-"""Tier 3: hostile input and clean shutdown against real processes (cases in belt_bringup.faults).
+"""Tier 3: hostile input and clean shutdown against real processes (cases in belt_verify).
 
 The same case functions fill the hostile-input rows of docs/reliability.md (``belt_faults
 --cases ...``); here their checks are asserted, with shorter runs: the fuzz 3 s per arrangement
 (belt_faults: 10 s) and the signal loop 2 rounds per signal and executable (belt_faults: 20).
 """
 
-from belt_bringup import faults
+from belt_bringup.probe import Probe
+from belt_verify import inputs
+from belt_verify import lifecycle
+from belt_verify import parameters
+from belt_verify import processes
+from belt_verify import recorder
+from belt_verify.common import Env
 import pytest
 
 pytestmark = [pytest.mark.ros, pytest.mark.e2e]
@@ -13,8 +19,8 @@ pytestmark = [pytest.mark.ros, pytest.mark.e2e]
 
 @pytest.fixture
 def env(procs, rclpy_context, tmp_path):
-    p = faults.Probe(rclpy_context)
-    yield faults.Env(procs, p, str(tmp_path))
+    p = Probe(rclpy_context)
+    yield Env(procs, p, str(tmp_path))
     p.close()
 
 
@@ -37,36 +43,36 @@ QUARANTINE_LOAD = pytest.mark.quarantine(
 @pytest.mark.parametrize('composed', [False, pytest.param(True, marks=QUARANTINE_LOAD)],
                          ids=['separate', 'composed'])
 def test_malformed_bytes_are_counted_and_kill_nothing(env, composed):
-    assert_rows(faults.case_malformed_bytes(env, seconds=1.0, composed=composed))
+    assert_rows(inputs.case_malformed_bytes(env, seconds=1.0, composed=composed))
 
 
 @QUARANTINE_LOAD
 def test_lifecycle_invalid_transition_shutdown_and_swaps(env):
-    rows = faults.case_lifecycle(env)
+    rows = lifecycle.case_lifecycle(env)
     assert len(rows) == 3
     assert_rows(rows)
 
 
 def test_future_stamped_command_is_never_applied(env):
-    assert_rows(faults.case_future_command(env))
+    assert_rows(inputs.case_future_command(env))
 
 
 @pytest.mark.quarantine(reason='2026-12-20, e2e tier beside other jobs: the recorder recorded '
                         '0 states of the right type (passes alone); find why, then lift')
 def test_recorder_records_the_project_type_beside_a_stray_one(env):
-    assert_rows(faults.case_recorder_two_types(env))
+    assert_rows(recorder.case_recorder_two_types(env))
 
 
 def test_use_sim_time_is_refused(env):
-    assert_rows(faults.case_sim_time(env))
+    assert_rows(parameters.case_sim_time(env))
 
 
 def test_second_plant_is_an_error_on_diagnostics(env):
-    assert_rows(faults.case_duplicate_plant(env))
+    assert_rows(processes.case_duplicate_plant(env))
 
 
 def test_fuzz_kills_nothing_and_applies_nothing_stale(env):
-    rows = faults.case_fuzz(env, seconds=3.0, seed=3)
+    rows = inputs.case_fuzz(env, seconds=3.0, seed=3)
     assert len(rows) == 7  # 4 separate processes + 3 nodes of belt_composed
     assert_rows(rows)
 
@@ -75,6 +81,6 @@ def test_fuzz_kills_nothing_and_applies_nothing_stale(env):
                         '2 under load; not reproduced in 80 SIGTERMs alone (a crash in '
                         "rclpy's shutdown path?); find it, then lift")
 def test_sigint_and_sigterm_are_quiet(env):
-    rows = faults.case_shutdown_signals(env, rounds=2)
-    assert len(rows) == 2 * len(faults.SHUTDOWN_EXES)
+    rows = lifecycle.case_shutdown_signals(env, rounds=2)
+    assert len(rows) == 2 * len(lifecycle.SHUTDOWN_EXES)
     assert_rows(rows)

@@ -10,7 +10,7 @@ import math
 import signal
 import time
 
-from belt_bringup import faults
+from belt_bringup.probe import PLANT_LOOP
 from belt_bringup.probe import Probe
 from belt_core import topics
 from belt_core.controllers import make_controller
@@ -99,7 +99,7 @@ def _newest_age(probe, controller):
 def _watchdog_trip_stamps(probe):
     """Stamps (ns) of every watchdog trip the plant logged in /diagnostics so far."""
     from belt_ros.diagnostics import parse_trip_log
-    return [stamp for _, name, _, _, values in probe.diag_log if name == faults.PLANT_LOOP
+    return [stamp for _, name, _, _, values in probe.diag_log if name == PLANT_LOOP
             for stamp, _ in parse_trip_log(values.get('watchdog_recent_trips', ''))]
 
 
@@ -121,7 +121,7 @@ def test_swap_is_next_tick_and_bounded(procs, probe):
             f'{old}->{new} refused: {res[0].reason}; the probe saw {len(probe.commands[new])} '
             f'commands of {new}, the newest stamped {_newest_age(probe, new):.3f} s before the '
             f"newest state; the plant's last diagnostics: "
-            f'{probe.diag.get(faults.PLANT_LOOP, (None, "", {}))[2]}')
+            f'{probe.diag.get(PLANT_LOOP, (None, "", {}))[2]}')
         probe.spin_for(0.3)
         swaps.append((old, new, t_reset, t_req, t_resp))
     probe.spin_for(0.6)  # the trip log of the last swap's window

@@ -1,11 +1,11 @@
 """Tier 2: belt_ros.guard with real rclpy in-process (no DDS peer needed), and its pure parts."""
 
 from belt_bag.record_node import pick_type
-from belt_bringup import faults
 from belt_ros.controller_node import parse_joint_state
 from belt_ros.guard import GuardedNode
 from belt_ros.guard import Rejected
 from belt_ros.guard import ThrottledLog
+from belt_verify.inputs import mutate
 import pytest
 from rclpy.node import Node
 from rclpy.serialization import deserialize_message
@@ -118,7 +118,7 @@ def test_mutations_stay_non_empty_and_most_do_not_decode():
                                         velocity=[0.0], effort=[0.0]))
     fails = 0
     for _ in range(300):
-        _, data = faults.mutate(good, rng)
+        _, data = mutate(good, rng)
         assert data  # an empty payload would stall the sender's own reliable stream
         try:
             deserialize_message(data, JointState)

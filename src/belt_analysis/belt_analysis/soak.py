@@ -1,6 +1,6 @@
 """The soak's figures: per time window, drift tests and stall attribution (pure, no ROS).
 
-``belt_bringup.soak`` runs the graph for minutes to hours with swaps and injected faults and
+``belt_verify.soak`` runs the graph for minutes to hours with swaps and injected faults and
 hands over what it saw (``Run``): the bag's state and command streams and /diagnostics, the
 fault windows, per-process RSS and CPU samples, the machine's steal time and the stalls of
 the soak process itself. ``analyse(run)`` cuts the run into windows and returns a ``Report``:

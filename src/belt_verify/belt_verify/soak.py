@@ -49,12 +49,13 @@ import tempfile
 import threading
 import time
 
-from belt_bringup import faults
-from belt_core import floor
-from belt_core import realtime
 from belt_bringup.launcher import ros_environ
 from belt_bringup.launcher import Supervisor
+from belt_bringup.probe import PLANT_LOOP
 from belt_bringup.probe import Probe
+from belt_core import floor
+from belt_core import realtime
+from belt_verify.common import PLANT_DT_NS
 
 REPO_CONFIG = os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(os.path.dirname(
     os.path.abspath(__file__))))), 'config')
@@ -325,7 +326,7 @@ def read_run(args, bag, t0_ns, t1_ns, fault_windows, events, samples, steal, soa
                 v = {kv.key: kv.value for kv in st.values}
                 if 'gc_full_collections_total' in v:
                     collector[st.name] = {k: float(v[k]) for k in gcpause.KEYS if k in v}
-                if st.name == faults.PLANT_LOOP:
+                if st.name == PLANT_LOOP:
                     logged = parse_trip_log(v.get('watchdog_recent_trips', ''))
                     trips += logged
                     if 'watchdog_trips_total' in v:
@@ -346,7 +347,7 @@ def read_run(args, bag, t0_ns, t1_ns, fault_windows, events, samples, steal, soa
     lost = sum(max(0, b[1] - a[1] - b[2]) for a, b in zip(totals, totals[1:]))
     trips_total = len(trips) + lost
     return Run(arrangement=args.arrangement, t0_ns=t0_ns, t1_ns=t1_ns,
-               plant_dt_ns=faults.PLANT_DT_NS, faults=fault_windows, events=events,
+               plant_dt_ns=PLANT_DT_NS, faults=fault_windows, events=events,
                states=states, commands=commands, misses=misses, trips=trips,
                trips_total=trips_total, procs=samples, steal=steal,
                soak_stalls=soak_stalls, behind=behind, cpus=os.cpu_count() or 1), collector

@@ -1,0 +1,198 @@
+"""What every fault case shares: the result rows and their table, the measurement helpers.
+
+A case returns one or more :class:`Result` rows; ``Result.checks`` says which expectations held
+(belt_verify.faults prints them as the table of docs/reliability.md, the tests assert them).
+The helpers judge what the probe recorded (belt_bringup.probe): behaviour, never wall-clock
+rates.
+"""
+
+from dataclasses import dataclass
+from dataclasses import field
+import math
+import os
+import time
+
+from belt_bringup.probe import PLANT_LOOP
+
+
+SAFE_TORQUE = 0.0  # N*m, belt_core.controller.SAFE_TORQUE (kept here: no rclpy at import)
+U_MAX = 5.0  # N*m, paper set
+PLANT_DT_NS = 1_000_000  # 1 kHz plant (the default)
+
+
+# ---------------------------------------------------------------------------------------------
+# Results
+
+
+@dataclass
+class Result:
+    """One row of the table."""
+
+    fault: str
+    expected: str
+    happened: str = ''
+    detect_s: float = math.nan  # s from injection to the expected reaction
+    recover_s: float = math.nan  # s from the end of the fault to normal operation
+    lost: str = ''
+    checks: list = field(default_factory=list)  # (what, bool)
+    details: dict = field(default_factory=dict)
+
+    def check(self, what, ok):
+        self.checks.append((what, bool(ok)))
+        return bool(ok)
+
+    @property
+    def ok(self):
+        return bool(self.checks) and all(ok for _, ok in self.checks)
+
+    def failures(self):
+        return [what for what, ok in self.checks if not ok]
+
+
+def _ms(s):
+    return '' if s is None or not math.isfinite(s) else f'{s * 1e3:.0f} ms'
+
+
+def table(results):
+    """The Markdown table of a list of results."""
+    lines = ['| # | fault | expected behaviour | what happened | detection | recovery | '
+             'messages lost | checks |', '|---|---|---|---|---|---|---|---|']
+    for i, r in enumerate(results, 1):
+        checks = 'pass' if r.ok else 'FAIL: ' + '; '.join(r.failures())
+        cells = [str(i), r.fault, r.expected, r.happened, _ms(r.detect_s), _ms(r.recover_s),
+                 r.lost, checks]
+        lines.append('| ' + ' | '.join(c.replace('|', '/').replace('\n', ' ')
+                                       for c in cells) + ' |')
+    return '\n'.join(lines)
+
+
+# ---------------------------------------------------------------------------------------------
+# What a case runs with
+
+
+@dataclass
+class Env:
+    """What a case runs with: a launcher, a probe (None for ROS-free cases), a scratch dir."""
+
+    procs: object
+    probe: object
+    tmp: str
+
+
+# ---------------------------------------------------------------------------------------------
+# Measurement helpers
+
+
+def missing_ticks(stamps, t0=None, t1=None, dt_ns=PLANT_DT_NS):
+    """Plant ticks missing between consecutive received stamps (within [t0, t1] ns)."""
+    s = sorted(x for x in stamps if (t0 is None or x >= t0) and (t1 is None or x <= t1))
+    return sum(max(0, round((b - a) / dt_ns) - 1) for a, b in zip(s, s[1:])), len(s)
+
+
+def state_rate(probe, wall0, wall1):
+    """States received per second in the window (printed, never judged: timing)."""
+    n = sum(1 for s in probe.states if wall0 <= s[4] <= wall1)
+    return n / max(wall1 - wall0, 1e-9)
+
+
+def plant_kept_publishing(probe, wall0, wall1):
+    """The plant published throughout the window: states arrived in each of its three thirds
+    and their stamps only increased (behaviour, not a rate: a dead, blocked or restarted plant
+    leaves a third empty or restarts its stamps; a slow machine only thins the stream)."""
+    got = [s for s in probe.states if wall0 <= s[4] <= wall1]
+    if not got or wall1 <= wall0:
+        return False
+    third = (wall1 - wall0) / 3.0
+    thirds = {min(2, int((s[4] - wall0) / third)) for s in got}
+    stamps = [s[0] for s in got]
+    return thirds == {0, 1, 2} and all(b > a for a, b in zip(stamps, stamps[1:]))
+
+
+def watchdog_violations(probe, c, wall0, wall1, timeout_s=0.05):
+    """States in the window that applied a torque although ``c``'s newest command was stale.
+
+    A state stamped more than timeout + one tick after the newest command of ``c`` (by stamp)
+    must carry SAFE_TORQUE: the watchdog rule, independent of how loaded the machine is.
+    """
+    import bisect
+    cmd_stamps = sorted(x[0] for x in probe.commands[c])
+    limit = timeout_s * 1e9 + 2 * PLANT_DT_NS
+    bad = []
+    for s in probe.states:
+        if not wall0 <= s[4] <= wall1 or s[3] == SAFE_TORQUE:
+            continue
+        k = bisect.bisect_right(cmd_stamps, s[0])
+        if k == 0 or s[0] - cmd_stamps[k - 1] > limit:
+            bad.append(s)
+    return bad
+
+
+def _first(seq, pred):
+    return next((x for x in seq if pred(x)), None)
+
+
+def start_loop(procs, controller='smc', timeout='0.05', extra=()):
+    """Plant with ``controller`` active plus that controller (fast-converging preset)."""
+    plant = procs.start(['belt_plant', '--ros-args', '-p', f'active_controller:={controller}',
+                         '-p', f'command_timeout:={timeout}', *extra])
+    preset = 'tuned' if controller == 'smc' else 'recommended'
+    ctrl = procs.start([f'belt_{controller}', '--ros-args', '-p', f'preset:={preset}'])
+    return plant, ctrl
+
+
+def _safe_after(probe, wall):
+    return _first(probe.states, lambda s: s[4] > wall and s[3] == SAFE_TORQUE)
+
+
+def _controlled_after(probe, c, wall):
+    """First state after ``wall`` whose applied torque is a command ``c`` sent after ``wall``."""
+    sent = {x[1] for x in probe.commands[c] if x[2] > wall}
+    return _first(probe.states, lambda s: s[4] > wall and s[3] != SAFE_TORQUE and s[3] in sent)
+
+
+def exit_times(procs, timeout):
+    """Wall time at which each process exited (polled every 20 ms; None if still running)."""
+    done = {}
+    end = time.monotonic() + timeout
+    while len(done) < len(procs) and time.monotonic() < end:
+        for pr in procs:
+            if id(pr) not in done and not pr.alive():
+                done[id(pr)] = time.time()
+        time.sleep(0.02)
+    return {id(pr): done.get(id(pr)) for pr in procs}
+
+
+# ---------------------------------------------------------------------------------------------
+# Reading the graph
+
+
+def _loop_name(node):
+    return PLANT_LOOP if node == 'belt_plant' else f'{node}: control loop'
+
+
+def _next_diag(p, node, timeout=5.0):
+    """Serve callbacks until ``node`` published /diagnostics again; its newest values."""
+    name = _loop_name(node)
+    n0 = sum(1 for d in p.diag_log if d[1] == name)
+    p.spin_until(lambda: sum(1 for d in p.diag_log if d[1] == name) > n0, timeout,
+                 f'{name} diagnostics')
+    return p.diag[name]
+
+
+def _cdr(msg):
+    from rclpy.serialization import serialize_message
+    return serialize_message(msg)
+
+
+def _lines(child, *words):
+    out, err = child.output()
+    return [ln for ln in (err + out).splitlines() if all(w in ln for w in words)]
+
+
+def _composed_yaml(tmp):
+    path = os.path.join(tmp, 'composed.yaml')
+    with open(path, 'w') as f:
+        f.write('belt_plant:\n  ros__parameters:\n    active_controller: smc\n'
+                'belt_smc:\n  ros__parameters:\n    preset: tuned\n'
+                'belt_mpc:\n  ros__parameters:\n    preset: recommended\n')
+    return path

@@ -1,0 +1,186 @@
+"""Fault cases, lifecycle and shutdown: invalid transitions, shutdown from active, swaps to
+inactive controllers; SIGINT and SIGTERM to every executable while it runs."""
+
+import os
+import random
+import signal
+import subprocess
+import time
+
+from belt_bringup.probe import PLANT_LOOP
+from belt_verify.common import _controlled_after
+from belt_verify.common import _lines
+from belt_verify.common import _next_diag
+from belt_verify.common import _safe_after
+from belt_verify.common import Result
+from belt_verify.common import SAFE_TORQUE
+from belt_verify.common import start_loop
+from belt_verify.recorder import write_state_bag
+
+
+# ---------------------------------------------------------------------------------------------
+# Cases: lifecycle
+
+
+def _lifecycle(p, node, transition_id=0, label=''):
+    from lifecycle_msgs.msg import Transition
+    from lifecycle_msgs.srv import ChangeState
+    req = ChangeState.Request(transition=Transition(id=transition_id, label=label))
+    return p.call(ChangeState, f'/{node}/change_state', req, resend_after=None).success
+
+
+def _lifecycle_state(p, node):
+    from lifecycle_msgs.srv import GetState
+    return p.call(GetState, f'/{node}/get_state', GetState.Request()).current_state.label
+
+
+def case_lifecycle(env):
+    """Invalid transition by id; shutdown from active; swaps to inactive/finalized controllers."""
+    from lifecycle_msgs.msg import Transition
+    p = env.probe
+    rows = []
+    plant, smc = start_loop(env.procs)
+    env.procs.start(['belt_mpc', '--ros-args', '-p', 'preset:=recommended'])
+    p.wait_commands(['smc', 'mpc'])
+
+    r = Result('ChangeState by id: TRANSITION_ACTIVATE to an active controller (issue item 2)',
+               'rejected (success false), counted as rejected_invalid_transition, node alive '
+               'and still active')
+    n0 = int(_next_diag(p, 'belt_smc')[2].get('rejected_invalid_transition_total', 0))
+    ok = _lifecycle(p, 'belt_smc', Transition.TRANSITION_ACTIVATE)
+    n1 = int(_next_diag(p, 'belt_smc')[2].get('rejected_invalid_transition_total', 0))
+    p.wait_commands(['smc'])
+    r.check('answered success=false', ok is False)
+    r.check('counted on /diagnostics', n1 - n0 == 1)
+    r.check('node alive and active', smc.alive() and _lifecycle_state(p, 'belt_smc') == 'active')
+    r.check('reason logged', bool(_lines(smc, 'invalid_transition')))
+    r.happened = (f'success={ok}; rejected_invalid_transition +{n1 - n0}; belt_smc '
+                  f'{_lifecycle_state(p, "belt_smc")}, commands continue')
+    r.lost = 'n/a'
+    rows.append(r)
+
+    r = Result('swap to an inactive, then a finalized controller (issue item 9)',
+               'refused with the reason (no fresh command from it), the active controller '
+               'stays in control')
+    assert _lifecycle(p, 'belt_mpc', label='deactivate')
+    p.spin_for(1.3)  # > SWAP_FRESHNESS (1 s): the inactive MPC's last command is stale
+    (res1,) = p.set_params('belt_plant', active_controller='mpc')
+    r_shutdown = Result('lifecycle shutdown of the active controller (issue item 9)',
+                        'safe torque sent and logged (as deactivate does); the plant goes safe '
+                        'by its watchdog; the node stays up finalized')
+    assert _lifecycle(p, 'belt_mpc', label='shutdown')
+    (res2,) = p.set_params('belt_plant', active_controller='mpc')
+    t = time.time()
+    p.spin_for(0.5)
+    r.check('swap to the inactive MPC refused', not res1.successful)
+    r.check('swap to the finalized MPC refused', not res2.successful)
+    r.check('reason names the stale commands', 'refused' in res1.reason
+            and 'refused' in res2.reason)
+    r.check('SMC still in control', _controlled_after(p, 'smc', t) is not None)
+    r.happened = f'refused: "{res1.reason}"; then "{res2.reason[:80]}"'
+    r.lost = 'n/a'
+    rows.append(r)
+
+    t_sd = time.time()
+    ok = _lifecycle(p, 'belt_smc', label='shutdown')
+    p.spin_for(0.5)
+    safe = [x for x in p.commands['smc'] if x[2] >= t_sd and x[1] == SAFE_TORQUE]
+    later = [x for x in p.commands['smc'] if x[2] > t_sd + 0.2]
+    r_shutdown.check('transition succeeded', ok)
+    r_shutdown.check('one safe-torque command sent', len(safe) >= 1)
+    r_shutdown.check('no command after it', not later)
+    r_shutdown.check('logged', bool(_lines(smc, 'shutting down from active')))
+    r_shutdown.check('node alive (finalized)', smc.alive()
+                     and _lifecycle_state(p, 'belt_smc') == 'finalized')
+    p.spin_until(lambda: p.diag_value(PLANT_LOOP, 'watchdog_tripped') == 'True', 5.0,
+                 'plant watchdog')
+    r_shutdown.check('the plant applies the safe torque', _safe_after(p, t_sd) is not None)
+    r_shutdown.happened = (f'{len(safe)} safe command(s) at shutdown, none after; '
+                           f'"{(_lines(smc, "shutting down from active") or [""])[0][-70:]}"')
+    r_shutdown.lost = 'n/a'
+    rows.append(r_shutdown)
+    return rows
+
+
+# ---------------------------------------------------------------------------------------------
+# Cases: shutdown
+
+
+SHUTDOWN_EXES = ('belt_plant', 'belt_mpc', 'belt_smc', 'belt_record', 'belt_replay',
+                 'belt_composed', 'belt_control', 'belt_excitation')
+
+
+def _start_shutdown_set(env, bag, k, tag):
+    argv = {
+        'belt_plant': ['belt_plant', '--ros-args', '-p', 'active_controller:=smc'],
+        'belt_mpc': ['belt_mpc', '--ros-args'],
+        'belt_smc': ['belt_smc', '--ros-args'],
+        'belt_record': ['belt_record', '--ros-args', '-p',
+                        f'output:={os.path.join(env.tmp, f"bag_{tag}_{k}")}',
+                        '-p', "topics:=['/belt/joint_state']"],
+        'belt_replay': ['belt_replay', '--ros-args', '-p', f'bag:={bag}', '-p', 'loop:=true',
+                        '-p', "remap:=['/belt/joint_state:=/replay/joint_state']"],
+        # its own namespace: a second plant and controllers beside the first set
+        'belt_composed': ['belt_composed', '--ros-args', '-r', '__ns:=/composed'],
+        # the loop arrangement and the excitation source, each in a namespace of its own
+        'belt_control': ['belt_control', '--ros-args', '-r', '__ns:=/control'],
+        'belt_excitation': ['belt_excitation', '--ros-args', '-r', '__ns:=/excitation'],
+    }
+    return {exe: env.procs.start(a, name=f'{exe}_{tag}_{k}') for exe, a in argv.items()}
+
+
+UP_LINES = {'belt_plant': 'belt_plant:', 'belt_mpc': 'mpc active', 'belt_smc': 'smc active',
+            'belt_record': 'recording /belt/joint_state', 'belt_replay': 'replaying',
+            'belt_composed': 'in one process', 'belt_control': 'belt_control: loop at',
+            'belt_excitation': 'N*m over'}
+
+
+def case_shutdown_signals(env, rounds=20):
+    """SIGINT and SIGTERM to every executable while it runs, ``rounds`` times each."""
+    bag = write_state_bag(os.path.join(env.tmp, 'replay.mcap'), n=2000)
+    rng = random.Random(5)
+    rows = []
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        outcome = {exe: [] for exe in SHUTDOWN_EXES}
+        for k in range(rounds):
+            children = _start_shutdown_set(env, bag, k, signal.Signals(sig).name)
+            end = time.monotonic() + 60.0
+            while time.monotonic() < end and not all(
+                    _lines(ch, UP_LINES[exe]) for exe, ch in children.items()):
+                if env.probe is not None:
+                    env.probe.spin_for(0.1)
+                else:
+                    time.sleep(0.1)
+            if env.probe is not None:
+                env.probe.spin_for(rng.uniform(0.1, 0.6))  # mid-loop: timers are publishing
+            for ch in children.values():
+                ch.signal(sig)
+            for exe, ch in children.items():
+                try:
+                    ch.popen.wait(timeout=20.0)
+                except subprocess.TimeoutExpired:
+                    pass
+                rc = ch.popen.poll()
+                ch.stop(grace=2.0)
+                out, err = ch.output()
+                text = out + err
+                outcome[exe].append((rc, 'Traceback' in text, 'FATAL' in text,
+                                     bool(_lines(ch, UP_LINES[exe]))))
+            env.procs.procs.clear()
+        name = signal.Signals(sig).name
+        for exe in SHUTDOWN_EXES:
+            res = outcome[exe]
+            codes = {}
+            for rc, *_ in res:
+                codes[rc] = codes.get(rc, 0) + 1
+            r = Result(f'{name} to {exe} while running, {rounds} times',
+                       'exit 0, no traceback, no FATAL line, every time')
+            r.check('running when signalled', all(x[3] for x in res))
+            r.check('exit 0 every time', codes == {0: rounds})
+            r.check('no traceback', not any(x[1] for x in res))
+            r.check('no FATAL line', not any(x[2] for x in res))
+            r.happened = (f'exit codes {codes}; tracebacks {sum(x[1] for x in res)}, FATAL '
+                          f'lines {sum(x[2] for x in res)}')
+            r.lost = 'n/a'
+            rows.append(r)
+    return rows
