@@ -556,11 +556,17 @@ class ControllerNode(GuardedNode, LifecycleNode):
             self.guard.reject('malformed', f'{len(data)} bytes on {topics.JOINT_STATE} that '
                               'cannot be a JointState (no CDR header and stamp)')
             return
-        self._raw_state = data
         # Hostile input must not buy computations: only a period later than the last one, and
-        # not beyond state_timeout in the future (that state is rejected on decoding anyway).
-        if stamp - self.get_clock().now().nanoseconds > self.cfg.state_timeout * 1e9:
+        # not beyond state_timeout in the future: that state is rejected now, counted and the
+        # old state kept, as its decoding would (kept as the newest bytes instead, it was
+        # overwritten by the next state before anything looked at it: never counted).
+        ahead = stamp - self.get_clock().now().nanoseconds
+        if ahead > self.cfg.state_timeout * 1e9:
+            self.guard.reject('future_stamp', f'state stamped {ahead * 1e-9:.3f} s ahead of '
+                              f'the node clock (tolerance state_timeout = '
+                              f'{self.cfg.state_timeout:g} s)')
             return
+        self._raw_state = data
         bucket = stamp // self.period_ns
         if self._last_bucket is None or bucket > self._last_bucket:  # a new period: compute
             self._last_bucket = bucket
