@@ -95,17 +95,26 @@ def state_rate(probe, wall0, wall1):
     return n / max(wall1 - wall0, 1e-9)
 
 
-def plant_kept_publishing(probe, wall0, wall1):
-    """The plant published throughout the window: states arrived in each of its three thirds
-    and their stamps only increased (behaviour, not a rate: a dead, blocked or restarted plant
-    leaves a third empty or restarts its stamps; a slow machine only thins the stream)."""
+# The least share of the nominal state rate a living plant's stream must keep in a window:
+# 10x below 1 kHz. Received here typically: 1000 states/s quiet, 860-950/s beside other jobs
+# (load average 6-17), 464/s for belt_composed under that load (docs/reliability.md tables).
+MIN_STATE_SHARE = 0.1
+
+
+def plant_kept_publishing(probe, wall0, wall1, dt_ns=PLANT_DT_NS):
+    """The plant published throughout the window: states arrived in each of its three thirds,
+    their stamps only increased, and there were at least MIN_STATE_SHARE of the nominal count
+    (behaviour, not a rate: a dead, blocked or restarted plant leaves a third empty or restarts
+    its stamps, a plant ticking 10x too slowly misses the count; a slow machine only thins the
+    stream)."""
     got = [s for s in probe.states if wall0 <= s[4] <= wall1]
     if not got or wall1 <= wall0:
         return False
     third = (wall1 - wall0) / 3.0
     thirds = {min(2, int((s[4] - wall0) / third)) for s in got}
     stamps = [s[0] for s in got]
-    return thirds == {0, 1, 2} and all(b > a for a, b in zip(stamps, stamps[1:]))
+    enough = len(got) >= MIN_STATE_SHARE * (wall1 - wall0) * 1e9 / dt_ns
+    return thirds == {0, 1, 2} and enough and all(b > a for a, b in zip(stamps, stamps[1:]))
 
 
 def watchdog_violations(probe, c, wall0, wall1, timeout_s=0.05):

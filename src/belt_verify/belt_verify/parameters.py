@@ -2,6 +2,7 @@
 
 import math
 import os
+import re
 import time
 
 from belt_bringup.probe import PLANT_LOOP
@@ -27,6 +28,45 @@ def _status_counts(probe, c, wall0, wall1):
     return counts
 
 
+SOLVED = ('solved', 'solved_inaccurate')  # a solve that leaves a fresh plan (belt_core.mpc)
+CHAIN = SOLVED + ('fallback_shifted', 'fallback_safe')
+
+
+def _move(message):
+    """k of a fallback_shifted step's 'move k of the previous plan' (None if absent)."""
+    m = re.search(r'move (\d+) of the previous plan', message or '')
+    return int(m.group(1)) if m else None
+
+
+def chain_violations(steps, horizon):
+    """Consecutive MPC steps (probe status rows) that the fallback chain does not allow.
+
+    belt_core.mpc: a solve that succeeds (solved, solved_inaccurate) leaves a fresh plan; a
+    failed solve then moves along that plan, 'move 1', each further failure the next move up
+    to horizon - 1; after that, and only then, the safe law, until a solve succeeds again.
+    Pairs with a step outside the chain (no solve: stale_state, invalid_state, ...) are not
+    judged; nor is the step after a rebuild, which starts without a plan: the caller passes
+    the steps from the first one the rebuilt controller made.
+    """
+    bad = []
+    for prev, cur in zip(steps, steps[1:]):
+        if prev[1] not in CHAIN or cur[1] not in CHAIN:
+            continue
+        k_prev = _move(prev[3]) if prev[1] == 'fallback_shifted' else 0
+        if cur[1] == 'fallback_shifted':
+            k = _move(cur[3])
+            ok = (prev[1] != 'fallback_safe' and k_prev is not None and k == k_prev + 1
+                  and k <= horizon - 1)
+        elif cur[1] == 'fallback_safe':
+            ok = prev[1] == 'fallback_safe' or (prev[1] == 'fallback_shifted'
+                                                and k_prev == horizon - 1)
+        else:
+            ok = True
+        if not ok:
+            bad.append((prev[1], prev[3][:60], cur[1], cur[3][:60]))
+    return bad
+
+
 def case_osqp_failures(env, phase_s=1.5):
     """max_iter / time_limit made impossible through the parameter service, in closed loop.
 
@@ -42,16 +82,20 @@ def case_osqp_failures(env, phase_s=1.5):
          'maximum iterations'),
         ('time limit (time_limit=1e-7 s)', {'time_limit': 1e-7}, ('fallback_safe',),
          'time limit'),
-        # Which step of the chain a cut-short ADMM solve reaches depends on the state (OSQP
-        # may meet 10x its tolerances in 60 iterations, or not), so any of the three may be
-        # seen; what must hold is that OSQP's own report says so: every such status names
-        # OSQP (below), a failed solve 'after 60 iterations'.
+        # Whether a cut-short ADMM solve meets 10x its tolerances in 60 iterations depends on
+        # the state, so solved, solved_inaccurate or a failure may come at any step: any of
+        # the three (with solved) is accepted. What does not depend on the state is the order
+        # in which a failure goes down the chain (chain_violations: a shifted move only after a
+        # solve or the move before it, the safe law only once the plan is used up) and that
+        # OSQP's own report says so: every such status names OSQP, a failed solve 'after 60
+        # iterations'.
         ('tight limit (OSQP, max_iter=60): inaccurate / shifted plan',
          {'max_iter': 60, 'solver': 'osqp'},
          ('solved_inaccurate', 'fallback_shifted', 'fallback_safe'), 'OSQP'),
     ]
     results = []
     restore = {'max_iter': 4000, 'time_limit': 0.0, 'solver': MpcParams().solver}
+    horizon = p.get_params('belt_mpc', 'horizon')['horizon']
     for label, change, want, reason in phases:
         r = Result(f'OSQP failure: {label}, set live via /belt_mpc/set_parameters',
                    'fallback chain (solved_inaccurate -> shifted plan -> safe law), reported '
@@ -77,6 +121,13 @@ def case_osqp_failures(env, phase_s=1.5):
             cut = f'after {change["max_iter"]} iterations'
             r.check(f'every failed solve reported {cut}',
                     all(cut in x[3] for x in chain if x[1] != 'solved_inaccurate'))
+        # The steps of the rebuilt controller (all before the restoring set below): from the
+        # first that reports the phase's reason.
+        steps = [x for x in p.status['mpc'] if x[4] > t_set]
+        k0 = next((i for i, x in enumerate(steps) if reason in (x[3] or '')), len(steps))
+        broken = chain_violations(steps[k0:], horizon)
+        r.check(f'the statuses follow the fallback chain (N = {horizon})', not broken)
+        r.details['chain_violations'] = broken[:5]
         cmds = [c for c in p.commands['mpc'] if c[2] > t_set]
         r.check('commands finite and within u_max',
                 cmds and all(math.isfinite(c[1]) and abs(c[1]) <= U_MAX + 1e-9 for c in cmds))
@@ -89,8 +140,10 @@ def case_osqp_failures(env, phase_s=1.5):
         alpha = [s[1] for s in p.states if s[4] > t_set + phase_s - 0.3 and s[4] < t_set +
                  phase_s]
         trips = int(p.diag_value(PLANT_LOOP, 'watchdog_trips_total', 0) or 0) - trips0
-        r.check('a command (fallback or not) nearly every period',
-                len(cmds) >= 0.7 * 100.0 * phase_s)
+        # A fallback is a command too: 10x below one per 10 ms period (a silent MPC sends none;
+        # measured: one every period, 150-160 steps in 1.5 s, docs/reliability.md).
+        r.check('a command (fallback or not) at least every 10th period',
+                len(cmds) >= 0.1 * 100.0 * phase_s)
         t_back = time.time()
         res = p.set_params('belt_mpc', atomically=True, **restore)
         p.spin_until(lambda: _first(p.status['mpc'], lambda s: s[4] > t_back and s[1] ==
@@ -101,6 +154,8 @@ def case_osqp_failures(env, phase_s=1.5):
                       f'{phase_s - 0.3:g} s after a reset; fallbacks_total +{fb}; '
                       f'{trips} plant watchdog trips'
                       if alpha else f'statuses {counts}')
+        if broken:
+            r.happened += f'; out of the chain: {broken[:2]}'
         r.lost = 'none (a command every period)'
         results.append(r)
     return results

@@ -44,6 +44,8 @@ def case_controller_killed(env, stall=1.0):
     diag_s = time.time() - t_kill
     r.check('watchdog rule held (no torque from a stale command)',
             not watchdog_violations(p, 'smc', t_kill, time.time()))
+    # Wall clock, 20x the measured 44-48 ms (command_timeout 50 ms; docs/reliability.md); the
+    # behaviour itself is the watchdog rule above.
     r.check('safe torque within 1 s (loose: shared machine)', r.detect_s < 1.0)
     r.check('/diagnostics ERROR names the watchdog',
             p.diag[PLANT_LOOP][0] == 2 and 'watchdog' in p.diag[PLANT_LOOP][1])
@@ -54,9 +56,13 @@ def case_controller_killed(env, stall=1.0):
                  'control after the restart')
     back = _controlled_after(p, 'smc', t_restart)
     r.recover_s = back[4] - t_restart
-    p.spin_until(lambda: p.diag_value(PLANT_LOOP, 'watchdog_tripped') == 'False', 5.0,
-                 'watchdog cleared')
-    r.check('watchdog cleared on /diagnostics after the restart', True)
+    try:  # judged below on what the plant reported, not on whether the wait ended
+        p.spin_until(lambda: p.diag_value(PLANT_LOOP, 'watchdog_tripped') == 'False', 5.0,
+                     'watchdog cleared')
+    except TimeoutError:
+        pass
+    r.check('watchdog cleared on /diagnostics after the restart',
+            p.diag_value(PLANT_LOOP, 'watchdog_tripped') == 'False')
     window = [s for s in p.states if t_kill <= s[4] <= back[4]]
     r.check('only safe torque while the controller was gone',
             all(s[3] == SAFE_TORQUE for s in window if s[0] > first[0]
@@ -100,8 +106,11 @@ def case_controller_hung(env, stall=1.0):
     trips = int(p.diag_value(PLANT_LOOP, 'watchdog_trips_total', 0)) - trips0
     r.check('watchdog rule held (no torque from a stale command)',
             not watchdog_violations(p, 'smc', t_stop, t_cont))
+    # Wall clock, 20x the measured 44-48 ms (command_timeout 50 ms; docs/reliability.md); the
+    # behaviour itself is the watchdog rule above.
     r.check('safe torque within 1 s (loose: shared machine)', r.detect_s < 1.0)
     r.check('the trip counted on /diagnostics (>= 1; load stalls may add)', trips >= 1)
+    # Wall clock, 80x the measured 24 ms (docs/reliability.md): resumed, not restarted.
     r.check('control resumed within 2 s of SIGCONT', r.recover_s < 2.0)
     r.check('controller alive', ctrl.alive())
     miss, n = missing_ticks([s[0] for s in p.states], first[0] - 10**8, back[0] + 10**8)

@@ -239,7 +239,9 @@ def case_recorder_two_types(env, run_s=2.0):
     r.check('warned about the two types', bool(warned))
     r.check('recorded as sensor_msgs/msg/JointState',
             types.get('/belt/joint_state') == 'sensor_msgs/msg/JointState')
-    r.check(f'states recorded (> {int(run_s * 300)})', len(stamps) > run_s * 300)
+    # 10x below the plant's 1 kHz over run_s (recorded: 1124 in 2 s beside other jobs,
+    # docs/reliability.md); none at all is the failure this row is about.
+    r.check(f'states recorded (> {int(run_s * 100)})', len(stamps) > run_s * 100)
     r.check('exit 0', rc == 0)
     r.happened = (f'{len(stamps)} states recorded as {types.get("/belt/joint_state")}; '
                   f'warning: {warned[0].split("]: ", 1)[-1][:110] if warned else "none"}')
