@@ -58,8 +58,9 @@ def test_osqp_failures_use_the_fallback_chain(env):
     assert_rows(parameters.case_osqp_failures(env, phase_s=1.0))
 
 
-def test_bad_parameter_sets_via_service_are_rejected(env):
-    assert_rows(parameters.case_bad_params_service(env))
+@pytest.mark.parametrize('control', [False, True], ids=['nodes', 'control'])
+def test_bad_parameter_sets_via_service_are_rejected(env, control):
+    assert_rows(parameters.case_bad_params_service(env, control=control))
 
 
 def test_bad_yaml_at_startup(file_env):

@@ -40,10 +40,10 @@ QUARANTINE_LOAD = pytest.mark.quarantine(
            'depth-1 writer missed by the probe); fix the probe, then lift')
 
 
-@pytest.mark.parametrize('composed', [False, pytest.param(True, marks=QUARANTINE_LOAD)],
-                         ids=['separate', 'composed'])
-def test_malformed_bytes_are_counted_and_kill_nothing(env, composed):
-    assert_rows(inputs.case_malformed_bytes(env, seconds=1.0, composed=composed))
+@pytest.mark.parametrize('arrangement', ['nodes', pytest.param('composed', marks=QUARANTINE_LOAD),
+                                         'control'], ids=['separate', 'composed', 'control'])
+def test_malformed_bytes_are_counted_and_kill_nothing(env, arrangement):
+    assert_rows(inputs.case_malformed_bytes(env, seconds=1.0, arrangement=arrangement))
 
 
 @QUARANTINE_LOAD
@@ -53,8 +53,20 @@ def test_lifecycle_invalid_transition_shutdown_and_swaps(env):
     assert_rows(rows)
 
 
+def test_out_of_range_transition_ids_are_rejected_in_every_arrangement(env):
+    rows = lifecycle.case_lifecycle_bad_ids(env)
+    assert len(rows) == 6  # belt_mpc and belt_smc: separate, belt_composed, belt_control
+    assert_rows(rows)
+
+
 def test_future_stamped_command_is_never_applied(env):
     assert_rows(inputs.case_future_command(env))
+
+
+def test_future_stamped_states_are_rejected_and_counted_by_each_controller(env):
+    rows = inputs.case_future_state(env)
+    assert len(rows) == 2  # SMC active, then MPC active
+    assert_rows(rows)
 
 
 @pytest.mark.quarantine(reason='2026-12-20, e2e tier beside other jobs: the recorder recorded '
@@ -73,7 +85,7 @@ def test_second_plant_is_an_error_on_diagnostics(env):
 
 def test_fuzz_kills_nothing_and_applies_nothing_stale(env):
     rows = inputs.case_fuzz(env, seconds=3.0, seed=3)
-    assert len(rows) == 7  # 4 separate processes + 3 nodes of belt_composed
+    assert len(rows) == 11  # 4 separate processes, 3 nodes of belt_composed, 4 of belt_control
     assert_rows(rows)
 
 

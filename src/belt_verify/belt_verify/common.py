@@ -176,7 +176,10 @@ def exit_times(procs, timeout):
 
 
 def _loop_name(node):
-    return PLANT_LOOP if node == 'belt_plant' else f'{node}: control loop'
+    """The /diagnostics status of ``node`` (belt_control's own: its loop)."""
+    if node == 'belt_plant':
+        return PLANT_LOOP
+    return 'belt_control: loop' if node == 'belt_control' else f'{node}: control loop'
 
 
 def _next_diag(p, node, timeout=5.0):

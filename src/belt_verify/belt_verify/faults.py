@@ -37,9 +37,11 @@ from belt_verify.common import Result
 from belt_verify.common import table
 from belt_verify.inputs import case_bad_state
 from belt_verify.inputs import case_future_command
+from belt_verify.inputs import case_future_state
 from belt_verify.inputs import case_fuzz
 from belt_verify.inputs import case_malformed_bytes
 from belt_verify.lifecycle import case_lifecycle
+from belt_verify.lifecycle import case_lifecycle_bad_ids
 from belt_verify.lifecycle import case_shutdown_signals
 from belt_verify.parameters import case_bad_params_service
 from belt_verify.parameters import case_bad_yaml
@@ -67,13 +69,20 @@ CASES = {
     'bad_state': (case_bad_state, True),
     'osqp_failures': (case_osqp_failures, True),
     'bad_params_service': (case_bad_params_service, True),
+    'bad_params_service_control': (lambda env: case_bad_params_service(env, control=True),
+                                   True),
     'bad_yaml': (case_bad_yaml, False),
     'recorder_faults': (case_recorder_faults, True),
     'bad_bags': (case_bad_bags, False),
     'malformed_bytes': (case_malformed_bytes, True),
-    'malformed_bytes_composed': (lambda env: case_malformed_bytes(env, composed=True), True),
+    'malformed_bytes_composed': (lambda env: case_malformed_bytes(env, arrangement='composed'),
+                                 True),
+    'malformed_bytes_control': (lambda env: case_malformed_bytes(env, arrangement='control'),
+                                True),
     'lifecycle': (case_lifecycle, True),
+    'lifecycle_bad_ids': (case_lifecycle_bad_ids, True),
     'future_command': (case_future_command, True),
+    'future_state': (case_future_state, True),
     'recorder_two_types': (case_recorder_two_types, True),
     'sim_time': (case_sim_time, True),
     'duplicate_plant': (case_duplicate_plant, True),

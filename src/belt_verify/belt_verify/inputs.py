@@ -26,6 +26,8 @@ from belt_verify.common import SAFE_TORQUE
 from belt_verify.common import start_loop
 from belt_verify.common import state_rate
 from belt_verify.common import U_MAX
+from belt_verify.common import watchdog_violations
+from belt_verify.lifecycle import _lifecycle_state
 
 
 # ---------------------------------------------------------------------------------------------
@@ -165,24 +167,47 @@ def case_bad_state(env, phase_s=0.6, good_s=0.4, rate_hz=200.0):
 # Cases: hostile input
 
 
-def case_malformed_bytes(env, seconds=1.5, composed=False):
+ARRANGEMENTS = {'nodes': 'separate processes', 'composed': 'belt_composed (one process)',
+                'control': 'belt_control (one process, one loop)'}
+
+
+def start_arrangement(env, arrangement):
+    """The plant (SMC active) and both controllers in ``arrangement``: node name -> process.
+
+    'nodes': three processes; 'composed': belt_composed; 'control': belt_control, whose nodes
+    are named as the separate ones and take the same parameter file (belt_plant, belt_mpc,
+    belt_smc; its own node belt_control is not in the map)."""
+    if arrangement == 'nodes':
+        plant, smc = start_loop(env.procs)
+        mpc = env.procs.start(['belt_mpc', '--ros-args', '-p', 'preset:=recommended'])
+        return {'belt_plant': plant, 'belt_smc': smc, 'belt_mpc': mpc}
+    exe = {'composed': 'belt_composed', 'control': 'belt_control'}[arrangement]
+    child = env.procs.start([exe, '--ros-args', '--params-file', _composed_yaml(env.tmp)])
+    return {n: child for n in ('belt_plant', 'belt_mpc', 'belt_smc')}
+
+
+def _readers(p, nodes, topic):
+    """Those of ``nodes`` that subscribe to ``topic``, from the graph."""
+    return {i.node_name for i in p.node.get_subscriptions_info_by_topic('/' + topic)} & set(nodes)
+
+
+# Who reads what in the arrangements of separate nodes and belt_composed (docs/nodes.md, Graph).
+# belt_control reads no topic: the joint and the controllers meet inside its loop, not on DDS.
+READS = {topics.PLANT_NODE: tuple(topics.torque_cmd(c) for c in topics.CONTROLLERS),
+         topics.MPC_NODE: (topics.JOINT_STATE,), topics.SMC_NODE: (topics.JOINT_STATE,)}
+
+
+def case_malformed_bytes(env, seconds=1.5, arrangement='nodes'):
     """Bytes that do not deserialize on the state and command topics (issue item 1)."""
     from geometry_msgs.msg import WrenchStamped
     from sensor_msgs.msg import JointState
     p = env.probe
-    where = 'belt_composed (one process)' if composed else 'separate processes'
     r = Result(f'malformed serialized bytes on belt/joint_state and both command topics '
-               f'({where})',
-               'every node alive; each controller counts rejected_malformed; the plant counts '
-               'the malformed commands; the loop keeps running')
-    if composed:
-        child = env.procs.start(['belt_composed', '--ros-args', '--params-file',
-                                 _composed_yaml(env.tmp)])
-        children = {n: child for n in ('belt_plant', 'belt_mpc', 'belt_smc')}
-    else:
-        plant, smc = start_loop(env.procs)
-        mpc = env.procs.start(['belt_mpc', '--ros-args', '-p', 'preset:=recommended'])
-        children = {'belt_plant': plant, 'belt_smc': smc, 'belt_mpc': mpc}
+               f'({ARRANGEMENTS[arrangement]})',
+               'every node alive; each node that reads one of the topics counts the bytes '
+               '(controllers: rejected_malformed, the plant: any rejection); the loop keeps '
+               'running; no non-finite torque applied')
+    children = start_arrangement(env, arrangement)
     p.wait_commands(['smc', 'mpc'])
     # The controllers count undecodable states as 'malformed'; the plant rejects a hostile
     # command as malformed or, when its bytes happen to decode, by what they say (bad_stamp,
@@ -193,9 +218,18 @@ def case_malformed_bytes(env, seconds=1.5, composed=False):
     rng = random.Random(11)
     bad = [b'\x00', b'\x00\x01\x00\x00', b'\x00\x01\x00\x00' + b'\xff' * 40,
            _cdr(JointState(name=['belt_torsion'], position=[0.1]))[:-3]]
+    attacked = [topics.JOINT_STATE] + [topics.torque_cmd(c) for c in ('mpc', 'smc')]
     p.raw_publisher(topics.JOINT_STATE, JointState)
     for c in ('mpc', 'smc'):
         p.raw_publisher(topics.torque_cmd(c), WrenchStamped)
+    if arrangement != 'control':  # discovery lists a node's endpoints seconds apart, loaded
+        try:
+            p.spin_until(lambda: all(_graph_shows(p, n, READS[n]) for n in children), 30.0,
+                         'the readers in the graph')
+        except TimeoutError:
+            pass  # judged below
+    reads = {n: sorted(tp for tp in attacked if n in _readers(p, children, tp))
+             for n in children}
     t0 = time.time()
     sent = 0
     end = time.monotonic() + seconds
@@ -212,14 +246,18 @@ def case_malformed_bytes(env, seconds=1.5, composed=False):
     grown = {n: after[n] - before[n] for n in children}
     for n, ch in children.items():
         r.check(f'{n} alive', ch.alive())
-        r.check(f'{n}: {key[n]} grew', grown[n] > 0)
+        if arrangement != 'control':  # the graph must show the readers it is known to have
+            r.check(f'{n} reads {", ".join(READS[n])}', reads[n] == sorted(READS[n]))
+        if reads[n]:
+            r.check(f'{n}: {key[n]} grew', grown[n] > 0)
     r.check('the loop kept running (plant publishing, SMC commands applied)',
             plant_kept_publishing(p, t0, t1) and _controlled_after(p, 'smc', t1) is not None)
     r.check('no non-finite torque applied',
             all(math.isfinite(s[3]) for s in p.states if s[4] >= t0))
     r.happened = (f'{sent} malformed messages in {seconds:g} s; rejected (plant: any '
                   'reason, controllers: malformed): '
-                  + ', '.join(f'{n} +{g}' for n, g in grown.items())
+                  + ', '.join(f'{n} +{g}' if reads[n] else f'{n} reads none of the topics'
+                              for n, g in grown.items())
                   + f'; plant {state_rate(p, t0, t1):.0f} Hz throughout, nodes alive')
     r.lost = 'n/a (input fault)'
     return [r]
@@ -264,6 +302,99 @@ def case_future_command(env, offset_s=1.0, hold_s=1.6):
                   f'{offset_s:g} s); rejected_future_command +{n1 - n0}')
     r.lost = 'n/a (input fault)'
     return [r]
+
+
+def _inject_future_states(p, ahead_s, seconds, rate_hz, alpha):
+    """Publish states stamped ``ahead_s`` beyond the plant's newest among the plant's own (raw
+    bytes: the probe does not record them as the plant's); the set of stamps sent."""
+    from sensor_msgs.msg import JointState
+    p.raw_publisher(topics.JOINT_STATE, JointState)
+    sent = set()
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        m = JointState(name=[topics.JOINT_NAME], position=[alpha], velocity=[0.0],
+                       effort=[0.0])
+        stamp = (p.states[-1][0] if p.states else p.now_ns()) + int(ahead_s * 1e9) + len(sent)
+        m.header.stamp.sec, m.header.stamp.nanosec = divmod(stamp, 10**9)
+        p.publish_raw(topics.JOINT_STATE, JointState, _cdr(m))
+        sent.add(stamp)
+        p.spin_for(1.0 / rate_hz)
+    p.drop_raw_publishers()
+    return sent
+
+
+def case_future_state(env, ahead_s=5.0, seconds=1.5, rate_hz=50.0, alpha=2.0):
+    """States stamped seconds ahead on the state topic, among the plant's, in closed loop.
+
+    Once with the SMC active, once with the MPC active (both controllers read every state):
+    each controller rejects them on arrival and counts them (rejected_future_stamp); no
+    command comes from one (a command carries its state's stamp: it would be stamped
+    ``ahead_s`` in the future, and the injected states say alpha = ``alpha`` rad, far from
+    the joint's); the plant never sees a future-stamped command and applies only fresh ones.
+    """
+    p = env.probe
+    start_arrangement(env, 'nodes')
+    p.wait_commands(['smc', 'mpc'])
+    p.wait_plant_heard(['smc', 'mpc'])
+    key = 'rejected_future_stamp_total'
+    rows = []
+    for active in ('smc', 'mpc'):
+        if active != 'smc':
+            p.swap(active)
+        p.reset_plant()
+        p.spin_for(0.5)
+        node = f'belt_{active}'
+        r = Result(f'states stamped {ahead_s:g} s in the future on belt/joint_state among the '
+                   f"plant's, {active.upper()} active: {node}",
+                   'rejected on arrival and counted (rejected_future_stamp); no command '
+                   'computed from one (none stamped in the future), the plant rejects no '
+                   'future command and applies only fresh commands; control goes on')
+        before = {c: _diag_int(p, f'belt_{c}: control loop', key, before=time.time())
+                  for c in topics.CONTROLLERS}
+        plant0 = int(_next_diag(p, 'belt_plant')[2].get('rejected_future_command_total', 0))
+        t0 = time.time()
+        sent = _inject_future_states(p, ahead_s, seconds, rate_hz, alpha)
+        t1 = time.time()
+        p.spin_for(0.3)
+        grew = {}
+        for c in topics.CONTROLLERS:  # the next /diagnostics of each (1 s period)
+            name = f'belt_{c}: control loop'
+            try:
+                p.spin_until(lambda: any(d[1] == name and d[0] > t1 + 0.3
+                                         for d in p.diag_log), 5.0, name)
+            except TimeoutError:
+                pass
+            grew[c] = _diag_int(p, name, key, after=t1 + 0.3) - before[c]
+        plant1 = int(_next_diag(p, 'belt_plant')[2].get('rejected_future_command_total', 0))
+        for c in topics.CONTROLLERS:
+            cmds = [x for x in p.commands[c] if t0 <= x[2] <= t1 + 0.3]
+            # A command computed from a real state carries a stamp the plant's clock had
+            # reached when it was sent (same machine, same clock); one from an injected state
+            # would be ahead_s beyond it.
+            ahead = [x for x in cmds if x[0] in sent or x[0] * 1e-9 > x[2] + 0.5 * ahead_s]
+            r.check(f'{c}: {key} grew (rejected on arrival, counted)', grew[c] > 0)
+            r.check(f'{c}: no command computed from a future state', not ahead)
+            r.check(f'{c}: kept commanding from the real states', len(cmds) > 0)
+        r.check('the plant rejected no future-stamped command', plant1 == plant0)
+        r.check(f'watchdog rule held (no torque from a stale {active} command)',
+                not watchdog_violations(p, active, t0, t1))
+        r.check('no non-finite or beyond-u_max torque applied',
+                all(math.isfinite(s[3]) and abs(s[3]) <= U_MAX
+                    for s in p.states if t0 <= s[4] <= t1))
+        r.check('plant kept publishing', plant_kept_publishing(p, t0, t1))
+        try:
+            p.spin_until(lambda: _controlled_after(p, active, t1), 10.0, 'control after')
+        except TimeoutError:
+            pass
+        r.check(f'{active} in control after the injection',
+                _controlled_after(p, active, t1) is not None)
+        r.happened = (f'{len(sent)} future states sent in {seconds:g} s; '
+                      + ', '.join(f'{c}: rejected_future_stamp +{grew[c]}'
+                                  for c in topics.CONTROLLERS)
+                      + f'; plant rejected_future_command +{plant1 - plant0}')
+        r.lost = 'n/a (input fault)'
+        rows.append(r)
+    return rows
 
 
 # -- fuzzing ---------------------------------------------------------------------------------
@@ -411,15 +542,32 @@ def _params_of(p, node):
     return p.get_params(node, *names)
 
 
-def fuzz_graph(p, targets, seconds, rng, rate_hz=200.0, request_share=0.5):
+def _graph_shows(p, node, topics_read=()):
+    """The graph lists ``node``'s parameter services and its subscriptions to ``topics_read``."""
+    try:
+        services = {s for s, _ in p.node.get_service_names_and_types_by_node(node, '/')}
+        subs = {s for s, _ in p.node.get_subscriber_names_and_types_by_node(node, '/')}
+    except Exception:  # noqa: B902 - rclpy's NodeNameNonExistentError: not discovered yet
+        return False
+    return (f'/{node}/get_parameters' in services
+            and all('/' + tp in subs for tp in topics_read))
+
+
+def fuzz_graph(p, targets, seconds, rng, rate_hz=200.0, request_share=0.5, reads=None):
     """Hostile bytes on every topic ``targets`` subscribe to, random requests to their services.
 
+    ``reads``: node -> the topics it is known to read; the fuzz waits (at most 30 s) until the
+    graph shows those and every target's services (a loaded machine discovers a node's
+    endpoints seconds apart: fuzzing a half-discovered node would send it nothing).
     Returns per node: messages sent on its topics, requests sent and answered; and the
     injected commands that decode (so the torque check can tell them from stale ones).
     """
     from belt_bag.record_node import message_class
     from geometry_msgs.msg import WrenchStamped
     from rclpy.serialization import deserialize_message
+    reads = reads or {}
+    p.spin_until(lambda: all(_graph_shows(p, n, reads.get(n, ())) for n in targets), 30.0,
+                 'the fuzzed nodes in the graph')
     subs, services = {}, []
     for node in targets:
         for topic, types in p.node.get_subscriber_names_and_types_by_node(node, '/'):
@@ -477,14 +625,16 @@ def fuzz_graph(p, targets, seconds, rng, rate_hz=200.0, request_share=0.5):
     return out, kinds, injected
 
 
-def _fuzz_rows(p, children, seconds, rng, arrangement, recorder):
-    """Fuzz ``children`` (node name -> process); ``recorder``: (process, bag) watching it."""
+def _fuzz_rows(p, children, seconds, rng, arrangement, recorder, reads=READS):
+    """Fuzz ``children`` (node name -> process); ``recorder``: (process, bag) watching it;
+    ``reads``: node -> the topics it is known to read (none for belt_control's nodes)."""
     nodes = list(children)
     loop_nodes = [n for n in nodes if n != 'belt_record']
+    reads = {n: tps for n, tps in reads.items() if n in children}
     before_params = {n: _params_of(p, n) for n in nodes}
     before = {n: _next_diag(p, n)[2] for n in loop_nodes}
     t0 = time.time()
-    per_node, kinds, injected = fuzz_graph(p, nodes, seconds, rng)
+    per_node, kinds, injected = fuzz_graph(p, nodes, seconds, rng, reads=reads)
     t1 = time.time()
     # A random request may legitimately have raised command_timeout: judge by the largest the
     # plant reported over the window.
@@ -520,6 +670,11 @@ def _fuzz_rows(p, children, seconds, rng, arrangement, recorder):
         settled = False
     settle_s = time.time() - t_back
     after = {n: _next_diag(p, n)[2] for n in loop_nodes}
+    # No random request may move a lifecycle node out of active: those that would (deactivate,
+    # cleanup, shutdown) are not sent, every other one is not available from active.
+    states = {n: _lifecycle_state(p, n) for n in nodes
+              if f'/{n}/change_state' in {s for s, _ in
+                                          p.node.get_service_names_and_types_by_node(n, '/')}}
     # Every command the recorder (a separate, lightly loaded process) got: the probe, busy
     # fuzzing, can miss samples of the controllers' depth-1 writers.
     rec_alive = recorder[0].alive()
@@ -534,13 +689,20 @@ def _fuzz_rows(p, children, seconds, rng, arrangement, recorder):
                    'torque applied; control resumes')
         alive = rec_alive and rec_rc == 0 if n == 'belt_record' else children[n].alive()
         r.check('alive (node deaths: 0)', alive)
+        if n in states:
+            r.check('lifecycle state still active', states[n] == 'active')
         if n in after:
             rej = int(after[n].get('rejected_total', 0)) - int(before[n].get('rejected_total', 0))
             errs = (int(after[n].get('callback_errors_total', 0))
                     - int(before[n].get('callback_errors_total', 0)))
             r.details.update(rejected=rej, errors=errs)
-            r.check('rejections counted on /diagnostics', rej > 0)
-            rejected = f'rejected +{rej}, caught callback errors +{errs}'
+            if n in reads:  # bytes it reads: each one that did not decode is counted
+                r.check('rejections counted on /diagnostics', rej > 0)
+                rejected = f'rejected +{rej}, caught callback errors +{errs}'
+            else:  # belt_control's nodes read no topic: only the requests reach them
+                rejected = (f'reads no topic; rejected +{rej}'
+                            + ('' if 'rejected_total' in after[n] else
+                               ' (no rejected_* values on its /diagnostics)'))
         else:
             rejected = 'rejected n/a (records the bytes as received)'
         if n == 'belt_plant':
@@ -595,4 +757,16 @@ def case_fuzz(env, seconds=10.0, seed=None):
     p.spin_until(lambda: _lines(rec, 'recording /belt/joint_state'), 30.0, 'the recorder')
     children = {n: comp for n in ('belt_plant', 'belt_smc', 'belt_mpc')}
     rows += _fuzz_rows(p, children, seconds, rng, 'belt_composed, one process', (rec, out))
+    env.procs.stop_all()
+    p.clear()
+    p.diag.clear()
+    ctl = env.procs.start(['belt_control', '--ros-args', '--params-file',
+                           _composed_yaml(env.tmp)])
+    out = os.path.join(env.tmp, 'fuzz_bag_control')
+    rec = env.procs.start(['belt_record', '--ros-args', '-p', f'output:={out}'])
+    p.wait_commands(['smc', 'mpc'])
+    p.spin_until(lambda: _lines(rec, 'recording /belt/joint_state'), 30.0, 'the recorder')
+    children = {n: ctl for n in ('belt_plant', 'belt_smc', 'belt_mpc', 'belt_control')}
+    rows += _fuzz_rows(p, children, seconds, rng, 'belt_control, one process', (rec, out),
+                       reads={})
     return rows

@@ -8,8 +8,10 @@ import subprocess
 import time
 
 from belt_bringup.probe import PLANT_LOOP
+from belt_core import topics
 from belt_verify.common import _controlled_after
 from belt_verify.common import _lines
+from belt_verify.common import _loop_name
 from belt_verify.common import _next_diag
 from belt_verify.common import _safe_after
 from belt_verify.common import Result
@@ -99,6 +101,77 @@ def case_lifecycle(env):
                            f'"{(_lines(smc, "shutting down from active") or [""])[0][-70:]}"')
     r_shutdown.lost = 'n/a'
     rows.append(r_shutdown)
+    return rows
+
+
+# Transition ids no ChangeState may take: beyond the largest lifecycle_msgs/Transition id (99),
+# an id no transition has, and an internal one (on_activate's success: never requested).
+BAD_TRANSITION_IDS = (255, 9, 30)
+LIFECYCLE_NODES = (topics.MPC_NODE, topics.SMC_NODE)  # in every arrangement (belt_plant is not)
+
+
+def _bad_ids_rows(p, children, arrangement, ids=BAD_TRANSITION_IDS):
+    """Each of ``ids`` to every lifecycle node of ``children`` (node name -> process)."""
+    key = 'rejected_invalid_transition_total'
+    rows = []
+    for node, child in children.items():
+        if node not in LIFECYCLE_NODES:
+            continue
+        kind = node.split('_', 1)[1]
+        r = Result(f'ChangeState with transition ids {", ".join(map(str, ids))} '
+                   f'({arrangement}): {node}',
+                   'each rejected (success false) and counted as rejected_invalid_transition '
+                   'where the node reports its rejections; state unchanged, process alive, '
+                   'the controller still commanding')
+        d0 = _next_diag(p, node)[2]
+        n0 = int(d0.get(key, 0))
+        state0 = _lifecycle_state(p, node)
+        answers = [_lifecycle(p, node, i) for i in ids]
+        state1 = _lifecycle_state(p, node)
+
+        def counted():
+            return int(p.diag.get(_loop_name(node), (None, '', {}))[2].get(key, 0))
+        try:  # the count, as soon as a /diagnostics has it (1 s period); judged below
+            p.spin_until(lambda: counted() >= n0 + len(ids), 5.0, f'{node} {key}')
+        except TimeoutError:
+            pass
+        d1 = _next_diag(p, node)[2]
+        n1 = int(d1.get(key, 0))
+        n = len(p.commands[kind])
+        try:
+            p.spin_until(lambda: len(p.commands[kind]) > n + 5, 10.0, f'{kind} commands')
+        except TimeoutError:
+            pass
+        r.check('every request answered success=false', all(a is False for a in answers))
+        r.check('state unchanged (active)', state0 == state1 == 'active')
+        r.check('process alive', child.alive())
+        r.check('still commanding', len(p.commands[kind]) > n + 5)
+        reports = 'rejected_total' in d1  # the node reports its rejections on /diagnostics
+        if reports:
+            r.check(f'{key} grew by {len(ids)}', n1 - n0 == len(ids))
+        r.happened = (f'success {answers}; {state0} -> {state1}; '
+                      + (f'rejected_invalid_transition +{n1 - n0}' if reports else
+                         'not counted: no rejected_* values on its /diagnostics')
+                      + f'; {"alive" if child.alive() else "DEAD"}')
+        r.lost = 'n/a'
+        rows.append(r)
+    return rows
+
+
+def case_lifecycle_bad_ids(env, arrangements=('nodes', 'composed', 'control')):
+    """Out-of-range and non-existent transition ids to every lifecycle node, per arrangement."""
+    from belt_verify.inputs import ARRANGEMENTS
+    from belt_verify.inputs import start_arrangement
+    p = env.probe
+    rows = []
+    for k, arrangement in enumerate(arrangements):
+        if k:
+            env.procs.stop_all()
+            p.clear()
+            p.diag.clear()
+        children = start_arrangement(env, arrangement)
+        p.wait_commands(['smc', 'mpc'])
+        rows += _bad_ids_rows(p, children, ARRANGEMENTS[arrangement])
     return rows
 
 

@@ -185,15 +185,22 @@ WATCHED = {'belt_mpc': ('horizon', 'max_iter', 'q_alpha', 'time_limit', 'termina
            'belt_smc': ('lambda_', 'phi', 'eta', 'state_timeout')}
 
 
-def case_bad_params_service(env):
-    """Invalid values alone and together through the real parameter services."""
+def case_bad_params_service(env, control=False):
+    """Invalid values alone and together through the real parameter services.
+
+    ``control``: to the controllers belt_control hosts (same names, same validation), with
+    belt_control's own joint running beside them."""
     p = env.probe
-    for c in ('mpc', 'smc'):
-        env.procs.start([f'belt_{c}', '--ros-args'])
-    p.wait_commands(['mpc', 'smc'])  # no plant: no_state commands, but the loop runs
+    if control:
+        proc = env.procs.start(['belt_control', '--ros-args'])
+        procs = [proc]
+    else:
+        procs = [env.procs.start([f'belt_{c}', '--ros-args']) for c in ('mpc', 'smc')]
+    p.wait_commands(['mpc', 'smc'])  # (separate: no plant, no_state commands; the loop runs)
     before = {n: p.get_params(n, *names) for n, names in WATCHED.items()}
     r = Result(f'{len(SERVICE_BAD)} invalid parameter sets via set_parameters / '
-               'set_parameters_atomically (MPC and SMC; alone and only-invalid-together)',
+               'set_parameters_atomically (MPC and SMC; alone and only-invalid-together'
+               + ('; hosted by belt_control)' if control else ')'),
                'rejected with the field and valid range, old values kept, node keeps running')
     reasons = []
     t0 = time.time()
@@ -214,6 +221,7 @@ def case_bad_params_service(env):
     p.spin_for(0.5)
     r.check('both nodes still running', all(len(p.commands[c]) > n[c] + 10
                                             for c in ('mpc', 'smc')))
+    r.check('no process exited', all(pr.alive() for pr in procs))
     r.details['reasons'] = reasons
     r.happened = (f'{sum(1 for *_, why in reasons if why)} of {len(reasons)} rejected with a '
                   f'reason, e.g. "{reasons[3][2]}"; values unchanged; commands kept flowing')
