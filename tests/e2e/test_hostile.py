@@ -90,8 +90,10 @@ def test_fuzz_kills_nothing_and_applies_nothing_stale(env):
 
 
 @pytest.mark.quarantine(reason='2026-12-20: belt_smc exited -11 (SIGSEGV) on one SIGTERM of '
-                        '2 under load; not reproduced in 80 SIGTERMs alone (a crash in '
-                        "rclpy's shutdown path?); find it, then lift")
+                        '2 under load; 2026-12-21, plant + belt_mpc + belt_smc alone, 15 '
+                        'SIGINT and 15 SIGTERM each, twice: belt_mpc -6 twice on SIGTERM '
+                        "(glibc: 'malloc_consolidate(): unaligned fastbin chunk detected', "
+                        'heap corruption), belt_smc -11 once on SIGINT; find it, then lift')
 def test_sigint_and_sigterm_are_quiet(env):
     rows = lifecycle.case_shutdown_signals(env, rounds=2)
     assert len(rows) == 2 * len(lifecycle.SHUTDOWN_EXES)

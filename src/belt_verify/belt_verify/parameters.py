@@ -76,6 +76,10 @@ def case_osqp_failures(env, phase_s=1.5):
     p = env.probe
     start_loop(env.procs, 'mpc')
     p.wait_commands(['mpc'])
+    # Commands flow before the MPC hears the plant (no_state: the safe torque); the phases
+    # start once it solves from the plant's states (a loaded machine discovers the pair late).
+    p.spin_until(lambda: any(s[1] == 'solved' for s in p.status['mpc'][-20:]), 30.0,
+                 'the MPC solving from the states of the plant')
     name = 'belt_mpc: control loop'
     phases = [
         ('iteration limit (max_iter=1)', {'max_iter': 1}, ('fallback_safe',),

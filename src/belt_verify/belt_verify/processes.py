@@ -7,6 +7,7 @@ import time
 from belt_bringup.probe import PLANT_LOOP
 from belt_core import topics
 from belt_verify.common import _controlled_after
+from belt_verify.common import _first
 from belt_verify.common import _lines
 from belt_verify.common import _loop_name
 from belt_verify.common import _ms
@@ -136,7 +137,7 @@ def case_controller_slowed(env, bursts=5, stop_s=0.15, run_s=0.35):
     p.spin_until(lambda: PLANT_LOOP in p.diag, 10.0, 'plant diagnostics')
     trips0 = int(p.diag_value(PLANT_LOOP, 'watchdog_trips_total', 0))
     t_begin = time.time()
-    detects, recovers = [], []
+    windows = []
     for _ in range(bursts):
         t_stop = time.time()
         ctrl.signal(signal.SIGSTOP)
@@ -144,13 +145,23 @@ def case_controller_slowed(env, bursts=5, stop_s=0.15, run_s=0.35):
         t_cont = time.time()
         ctrl.signal(signal.SIGCONT)
         p.spin_for(run_s)
-        safe = _safe_after(p, t_stop)
-        if safe is not None and safe[4] <= t_cont + 0.1:
+        windows.append((t_stop, t_cont))
+    p.spin_for(1.5)  # the next /diagnostics, and every sample of the last burst
+    # Judged on the stamps once every sample is in (the plant's clock is this machine's): the
+    # tick that applied the safe torque, the first tick applying a command computed from a
+    # state after SIGCONT; not when this probe, loaded, heard of them (it judged each burst
+    # right after it, from arrival times, and missed recoveries it had not received yet).
+    detects, recovers = [], []
+    for k, (t_stop, t_cont) in enumerate(windows):
+        t_next = windows[k + 1][0] if k + 1 < len(windows) else math.inf
+        safe = _first(p.states, lambda s: s[0] * 1e-9 > t_stop and s[3] == SAFE_TORQUE)
+        if safe is not None and safe[0] * 1e-9 <= t_cont + 0.1:
             detects.append(safe[0] * 1e-9 - t_stop)
-        back = _controlled_after(p, 'smc', t_cont)
-        if back is not None:
+        sent = {x[1] for x in p.commands['smc'] if x[0] * 1e-9 > t_cont}
+        back = _first(p.states, lambda s: s[0] * 1e-9 > t_cont and s[3] != SAFE_TORQUE
+                      and s[3] in sent)
+        if back is not None and back[0] * 1e-9 < t_next:
             recovers.append(back[0] * 1e-9 - t_cont)
-    p.spin_for(1.5)  # the next /diagnostics
     trips = int(p.diag_value(PLANT_LOOP, 'watchdog_trips_total', 0)) - trips0
     r.detect_s = max(detects) if detects else math.nan
     r.recover_s = max(recovers) if recovers else math.nan
