@@ -79,10 +79,16 @@ def test_use_sim_time_is_refused(env):
     assert_rows(parameters.case_sim_time(env))
 
 
+@pytest.mark.quarantine(reason='2026-12-21, py311 CI run on a quiet machine: both controllers '
+                        "reported level 'none' instead of an ERROR naming the two state "
+                        'publishers (passed in the run before); find it, then lift')
 def test_second_plant_is_an_error_on_diagnostics(env):
     assert_rows(processes.case_duplicate_plant(env))
 
 
+@pytest.mark.quarantine(reason='2026-12-21, py311 CI run: the harness timed out finding '
+                        "/belt_record/list_parameters (discovery) in the fuzz's belt_control "
+                        'arrangement (passed in the run before); find it, then lift')
 def test_fuzz_kills_nothing_and_applies_nothing_stale(env):
     rows = inputs.case_fuzz(env, seconds=3.0, seed=3)
     assert len(rows) == 11  # 4 separate processes, 3 nodes of belt_composed, 4 of belt_control

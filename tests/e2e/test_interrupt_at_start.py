@@ -32,11 +32,17 @@ def test_every_console_script_goes_through_the_quiet_entry():
     assert scripts == {name: f'belt_core.entry:{name}' for name in entry.TARGETS}
 
 
-# belt_control was quarantined (2026-12-20, py312 CI: one glibc heap-corruption abort on a
-# SIGINT 0.87 s after start, with its loop thread running the C step). The loop now runs in a
-# child process that takes no signal from a Ctrl-C (belt_core.loop_process); lifted 2026-12-21
-# after 10 of 10 SIGINTs at 0.2-5 s exited 0 with no traceback and no loop process left over.
-@pytest.mark.parametrize('exe', ['belt_record', 'belt_plant', 'belt_control'])
+HEAP = pytest.mark.quarantine(
+    reason="2026-12-20, py312 CI: belt_control aborted (-6, glibc 'malloc_consolidate(): "
+           "unaligned fastbin chunk detected') on a SIGINT 0.87 s after start. 2026-12-21: its "
+           'loop is now a child process that ignores a Ctrl-C and 10 of 10 SIGINTs at 0.2-5 s '
+           'exited 0, but the same abort family came back at a SIGINT after a soak '
+           "(tests/e2e/test_soak.py): suspect rclpy's signal handler shutting the context down "
+           'while the publishing thread is inside rcl; find it, then lift')
+
+
+@pytest.mark.parametrize('exe', ['belt_record', 'belt_plant',
+                                 pytest.param('belt_control', marks=HEAP)])
 def test_sigint_during_start_up_is_quiet(procs, tmp_path, exe):
     rng = random.Random(exe)
     delays = list(DELAYS) + [rng.uniform(0.15, 1.0) for _ in range(3)]

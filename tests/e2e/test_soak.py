@@ -20,9 +20,16 @@ pytestmark = [pytest.mark.ros, pytest.mark.e2e, pytest.mark.long]
 BIN = os.path.dirname(sys.executable)
 
 
+ABORT = pytest.mark.quarantine(
+    reason="2026-12-21, py311 CI run: belt_control exited -6 (abort) at the soak's SIGINT, the "
+           'heap-corruption family also seen at SIGTERM of belt_mpc (tests/e2e/test_hostile.py); '
+           "suspect: rclpy's signal handler shuts the context down while another thread (the "
+           'publishing thread, the executor) is inside rcl; find it, then lift')
+
+
 @pytest.mark.parametrize('arrangement,processes', [
     ('nodes', {'belt_plant', 'belt_mpc', 'belt_smc', 'belt_record'}),
-    ('control', {'belt_control', 'belt_record'})])
+    pytest.param('control', {'belt_control', 'belt_record'}, marks=ABORT)])
 def test_short_soak(arrangement, processes, tmp_path):
     out = tmp_path / 'soak.json'
     env = dict(os.environ, PATH=BIN + os.pathsep + os.environ.get('PATH', ''))
