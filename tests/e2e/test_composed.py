@@ -47,7 +47,7 @@ def stop_with_sigint(proc, grace=10.0):
 
 
 @pytest.mark.quarantine(reason='2026-12-21, py311 CI run: the newest 5 MPC commands carried '
-                        "stamps of states the probe had not received yet (fixed: only commands "
+                        'stamps of states the probe had not received yet (fixed: only commands '
                         'no newer than the newest state received are judged); then 1 failure in '
                         '9 local runs, not yet read; find it, then lift')
 @pytest.mark.parametrize('executor', ['single_threaded', 'events'])
