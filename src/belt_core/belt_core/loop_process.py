@@ -449,11 +449,7 @@ class Runner:
     def send_snapshots_once(self):
         snap, self.outbox = self.outbox, None
         if snap is not None:
-            with self._send_lock:
-                try:
-                    self.conn.send(('snapshot', snap))
-                except (OSError, EOFError, ValueError):
-                    pass
+            self._send(('snapshot', snap))
 
     def _run_realtime(self):
         spec = self.spec
