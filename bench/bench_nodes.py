@@ -221,6 +221,29 @@ def control_numbers(windows, t0, t1):
     }
 
 
+def plant_latency(windows, t0, t1):
+    """{controller: latency at the plant} over [t0, t1] from its /diagnostics windows: the
+    arrival of each accepted command at belt_plant minus its stamp (belt_core.stats
+    LatencyWindow), p50 and p99 as the median (and max) over the windows, the largest single
+    value, and the commands counted. None where the plant reported none (belt_control's
+    hosted loop, lockstep)."""
+    inside, _ = window_values(windows, t0, t1)
+    out = {}
+    for c in CONTROLLERS:
+        ws = [w for w in inside if f'command_latency_{c}_p99_ms' in w]
+        if not ws:
+            out[c] = None
+            continue
+
+        def col(name, ws=ws, c=c):
+            return np.array([float(w[f'command_latency_{c}_{name}']) for w in ws])
+
+        out[c] = {'p50': float(np.median(col('p50_ms'))), 'p99': float(np.median(col('p99_ms'))),
+                  'p99_max': float(np.max(col('p99_ms'))), 'max': float(np.max(col('max_ms'))),
+                  'n': int(np.sum(col('n')))}
+    return out
+
+
 def recorder_numbers(log_paths):
     """(recorded, dropped) of belt_record's shutdown summary in its logs; None if absent."""
     text = ''
@@ -454,6 +477,8 @@ def run_one(arrangement, executor, rate, seconds, warmup, mpc_preset, log_root,
         out['sections'] = {n: sections_of(node_windows(probe, n), t0, t1) for n in nodes}
         if arrangement == 'control':
             out['control'] = control_numbers(node_windows(probe, CONTROL), t0, t1)
+        else:
+            out['plant_latency'] = plant_latency(node_windows(probe, 'belt_plant'), t0, t1)
         out['cmd'] = {c: command_numbers(
             [(stamp, int(wall_s * 1e9)) for stamp, _u, wall_s in probe.commands[c][i0[c]:i1[c]]],
             rate) for c in CONTROLLERS}
@@ -541,6 +566,24 @@ def print_tables(results, baseline=('separate', 'single_threaded')):
               f"{ratio(m['lat99'], bm)} | {m['lost']} ({fmt(m['lost_pct'])}) | "
               f"{vs_floor(m['lost_pct'], r)} | {fmt(s['lat50'])} / {fmt(s['lat99'])} | "
               f"{ratio(s['lat99'], bs)} | {s['lost']} ({fmt(s['lost_pct'])}) |")
+
+    at_plant = [r for r in results if r['ok'] and r.get('plant_latency')]
+    if at_plant:
+        print('\n### Commands at the plant: state-to-command latency where it is applied\n')
+        print('belt_plant (SCHED_FIFO like the controllers) times every command it accepts: '
+              'arrival minus the stamp of the state it was computed from. p50 / p99: median '
+              '(max) over the 0.5 s /diagnostics windows; max: the largest single value.\n')
+        print(HEAD + ' mpc p50 / p99 (max p99) ms | mpc max ms | mpc commands | '
+              'smc p50 / p99 (max p99) ms | smc max ms | smc commands |')
+        print(RULE + '---|---|---|---|---|---|')
+        for r in at_plant:
+            cells = []
+            for c in CONTROLLERS:
+                x = r['plant_latency'].get(c)
+                cells += (['n/a'] * 3 if x is None else [
+                    f"{fmt(x['p50'], 3)} / {fmt(x['p99'], 3)} ({fmt(x['p99_max'], 3)})",
+                    fmt(x['max']), str(x['n'])])
+            print('| ' + label(r) + ' | ' + ' | '.join(cells) + ' |')
 
     print('\n### CPU over the window (% of one core; utime+stime from /proc/<pid>/stat)\n')
     print(HEAD + ' plant | mpc | smc | one process (all 3) | '

@@ -105,3 +105,40 @@ class LoopStats:
             'deadline_misses_total': w['misses_total'],
             'ticks_total': w['ticks_total'],
         }
+
+
+class LatencyWindow:
+    """Per-window latency of each named source (ns samples in, ms figures out).
+
+    The plant node adds, for every command it accepts, its arrival instant minus the command's
+    stamp (the sample instant of the state it was computed from): the state-to-command latency
+    where it matters, at the actuator, at the plant's own scheduling priority. ``report()``
+    gives ``command_latency_<name>_p50_ms``, ``_p99_ms``, ``_max_ms`` and ``_n`` of the sources
+    heard from in the window, then starts a new one. At most ``cap`` samples per source and
+    window are kept (the count keeps counting), so a flood cannot grow memory.
+    """
+
+    def __init__(self, names, cap=20000):
+        self.cap = int(cap)
+        self._samples = {n: [] for n in names}
+        self._counts = dict.fromkeys(names, 0)
+
+    def add(self, name, latency_ns):
+        self._counts[name] += 1
+        samples = self._samples[name]
+        if len(samples) < self.cap:
+            samples.append(latency_ns)
+
+    def report(self):
+        out = {}
+        for name, samples in self._samples.items():
+            if not samples:
+                continue
+            p50, p99, top = summary(np.asarray(samples, dtype=float) * 1e-6)
+            out[f'command_latency_{name}_p50_ms'] = p50
+            out[f'command_latency_{name}_p99_ms'] = p99
+            out[f'command_latency_{name}_max_ms'] = top
+            out[f'command_latency_{name}_n'] = self._counts[name]
+            self._samples[name] = []
+            self._counts[name] = 0
+        return out

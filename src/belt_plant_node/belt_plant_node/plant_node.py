@@ -45,6 +45,7 @@ import sys
 import time
 
 from belt_core import topics
+from belt_core.stats import LatencyWindow
 from belt_core.stats import LoopStats
 from belt_core.control_loop import Sections
 from belt_core.control_loop import Watchdog
@@ -257,6 +258,10 @@ class PlantNode(GuardedNode, Node):
         self.origin_ns = 0 if cfg.publish_clock else self.get_clock().now().nanoseconds
         self.commands = {c: None for c in topics.COMMAND_SOURCES}
         self.received = {c: 0 for c in topics.COMMAND_SOURCES}
+        # State-to-command latency at arrival (wall clock minus the command's stamp), where
+        # stamps are wall-clock sample instants (not in lockstep or on sim time).
+        self.latency = None if cfg.lockstep or cfg.publish_clock \
+            else LatencyWindow(topics.COMMAND_SOURCES)
         self.active = cfg.active_controller
         self.source = 'safe'  # what the last tick applied: a controller name or 'safe'
         # The one watchdog (belt_core.control_loop): its trip log keeps (stamp_ns, why) since
@@ -330,6 +335,8 @@ class PlantNode(GuardedNode, Node):
                            f'{(held.stamp_ns - stamp_ns) * 1e-9:.3f} s before the one held')
         self.commands[controller] = _Command(stamp_ns, u, time.monotonic())
         self.received[controller] += 1
+        if self.latency is not None:
+            self.latency.add(controller, time.time_ns() - stamp_ns)
         if self.cfg.lockstep and controller == self.active:
             self._lockstep_advance()
 
@@ -532,6 +539,8 @@ class PlantNode(GuardedNode, Node):
             'state_publishers': publishers,
         })
         values.update({f'commands_{c}': n for c, n in self.received.items()})
+        if self.latency is not None:
+            values.update(self.latency.report())
         values.update({f'command_publishers_{c}': n for c, n in cmd_publishers.items()})
         values.update(self.guard.values())
         values['executor_scheduling'] = getattr(self, 'executor_policy', 'SCHED_OTHER')
