@@ -24,7 +24,9 @@ def test_physical_summary_names_each_transient_and_reads_the_loop():
     loop = {'cycles_total': 2000, 'overruns_total': 3, 'skipped_ticks_total': 4,
             'late_p99_ms': 0.2, 'late_worst_ms': 1.5, 'scheduling': 'SCHED_OTHER'}
     floors = [{'probe': 'bare loop', 'policy': 'SCHED_FIFO 50', 'share': 0.0015,
-               'deadlines': 2000}]
+               'deadlines': 2000},
+              {'probe': 'cyclictest', 'when': 'beside the run', 'policy': 'SCHED_FIFO 50',
+               'share': 0.0005, 'deadlines': 2150}]
     lines = physical_summary(data, events, loop, floors)
     assert len(lines) == 4
     assert lines[0].startswith('mpc: peak torsion 3.00 mrad after the reset')
@@ -36,5 +38,6 @@ def test_physical_summary_names_each_transient_and_reads_the_loop():
     assert '1000 states recorded' in lines[0] and '900 states recorded' in lines[1]
     assert 'peak torque 1.00 N*m' in lines[0] and 'peak torque 2.00 N*m' in lines[1]
     assert '2000 cycles, 3 overruns, 4 skipped ticks (0.35 % missed)' in lines[2]
-    assert lines[3] == ("the machine's floor just before (1 kHz, same policy): bare loop "
-                        'SCHED_FIFO 50: 0.15 % of 2000 deadlines missed')
+    assert lines[3] == ("the machine's floor (1 kHz, same policy): bare loop just before, "
+                        'SCHED_FIFO 50: 0.15 % of 2000 deadlines missed; cyclictest beside the '
+                        'run, SCHED_FIFO 50: 0.05 % of 2150 deadlines missed')

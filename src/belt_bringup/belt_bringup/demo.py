@@ -34,6 +34,7 @@ import json
 import math
 import os
 import random
+import subprocess
 import sys
 import time
 
@@ -214,6 +215,38 @@ class PhysicalRun:
         self.client = Probe(domain_id=self.domain_id, name='belt_demo', watch_states=False)
         return self
 
+    def _start_cyclictest(self):
+        """cyclictest beside the run (where rt-tests is installed), for as long as it lasts:
+        a stall of the machine during the run shows in it too, while the floor measured before
+        can only say what the machine allowed a minute earlier."""
+        from belt_core import floor
+        from belt_core import realtime
+        seconds = sum(run for _, run in PHYSICAL_STEPS) + 1.1
+        cmd = floor.cyclictest_command(1000.0, seconds, realtime.DEFAULT_PRIORITY)
+        if cmd is None:
+            return None
+        try:
+            return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                    text=True), seconds
+        except OSError:
+            return None
+
+    def _finish_cyclictest(self, beside):
+        from belt_core import floor
+        from belt_core import realtime
+        if beside is None:
+            return
+        proc, seconds = beside
+        try:
+            out, _ = proc.communicate(timeout=seconds + 30.0)
+        except subprocess.TimeoutExpired:
+            proc.kill()  # by its PID (Popen)
+            proc.communicate()
+            return
+        f = floor.parse_cyclictest(out, 1000.0, seconds, realtime.DEFAULT_PRIORITY).as_dict()
+        f['when'] = 'beside the run'
+        self.floors.append(f)
+
     def stop(self):
         if self.client is not None:
             self.client.close()
@@ -230,6 +263,7 @@ class PhysicalRun:
             except TimeoutError:
                 pass  # then the counters below include the start-up
             before = dict(client.diag.get(LOOP_STATUS, (None, '', {}))[2])
+            beside = self._start_cyclictest()
             t0 = time.monotonic()
             for what, run in PHYSICAL_STEPS:
                 if what == 'reset':
@@ -240,6 +274,7 @@ class PhysicalRun:
                       flush=True)
                 client.spin_for(run)
             client.spin_for(1.1)  # a loop status (1 s period) from after the run
+            self._finish_cyclictest(beside)
             loop = dict(client.diag.get(LOOP_STATUS, (None, '', {}))[2])
             for key in ('cycles_total', 'overruns_total', 'skipped_ticks_total'):
                 if key in loop and key in before:  # counted over the run, not the start-up
@@ -251,7 +286,8 @@ class PhysicalRun:
 
 def physical_summary(data, events, loop, floors=()):
     """Lines about each transient of the physical run (from the bag), the loop, and the
-    machine's floor measured just before (``belt_core.floor`` dicts).
+    machine's floor measured just before and beside the run (``belt_core.floor`` dicts; a
+    ``when`` key says which, default just before).
 
     The segments are cut where each reset shows in the recorded states (a jump the dynamics
     cannot make, ``baglog.detect_resets``), on the state stamps: cutting at the wall time of
@@ -297,9 +333,9 @@ def physical_summary(data, events, loop, floors=()):
             f"{float(loop.get('late_p99_ms', 'nan')):.3f} ms (last window), worst "
             f"{float(loop.get('late_worst_ms', 'nan')):.2f} ms; {loop.get('scheduling')}")
     if floors:
-        lines.append("the machine's floor just before (1 kHz, same policy): " + '; '.join(
-            f"{f['probe']} {f['policy']}: {100.0 * f['share']:.2f} % of {f['deadlines']} "
-            'deadlines missed' for f in floors))
+        lines.append("the machine's floor (1 kHz, same policy): " + '; '.join(
+            f"{f['probe']} {f.get('when', 'just before')}, {f['policy']}: "
+            f"{100.0 * f['share']:.2f} % of {f['deadlines']} deadlines missed" for f in floors))
     return lines
 
 
