@@ -136,6 +136,25 @@ def test_trips_outside_are_judged_by_the_floor_probe_beside_the_graph():
     assert not analyse(run, LIMITS).ok
 
 
+def test_a_stall_shorter_than_the_timeout_by_up_to_a_control_period_can_trip():
+    # Controllers at 100 Hz: the command held when a stall begins is up to 10 ms old, so a
+    # 42 ms stall of the machine can take it past the 50 ms timeout; a 38 ms one cannot.
+    trips = [(T0 + 100 * NS, 'command 0.051 s old')]
+    run = make_run(minutes=3, trips=trips)
+    unexplained = ['1 watchdog trips outside the fault windows with no stall of the floor '
+                   'probe in the same second (0 more had one)']
+    run.floor_stalls = [(T0 + 100 * NS - 45 * MS, 0.042)]
+    # No control period given: the full 50 ms is needed.
+    assert analyse(run, LIMITS).failures == unexplained
+    run.control_period_s = 0.01
+    assert run.tripping_stall_s() == pytest.approx(0.040)
+    rep = analyse(run, LIMITS)
+    assert rep.ok, rep.failures
+    assert 'floor probe woke 42 ms late' in rep.trips_outside[0][2]
+    run.floor_stalls = [(T0 + 100 * NS - 45 * MS, 0.038)]
+    assert analyse(run, LIMITS).failures == unexplained
+
+
 def test_an_injected_fault_that_trips_nothing_fails():
     faults = [(T0 + 30 * NS, T0 + 30 * NS + 200 * MS)]
     rep = analyse(make_run(minutes=2, faults=faults), LIMITS)

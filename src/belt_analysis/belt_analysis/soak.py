@@ -60,6 +60,13 @@ class Run:
     # when no probe ran (then a trip outside a fault is a failure whatever its cause).
     floor_stalls: Optional[list] = None
     command_timeout_s: float = 0.05
+    # s, the longest control period of the controllers: a command is up to one period old when
+    # a stall begins, so a stall of (command_timeout_s - control_period_s) can trip the watchdog.
+    control_period_s: float = 0.0
+
+    def tripping_stall_s(self):
+        """The shortest stall of the machine that can trip the watchdog."""
+        return max(0.0, self.command_timeout_s - self.control_period_s)
 
 
 @dataclass
@@ -253,10 +260,10 @@ def analyse(run, limits=Limits()):
         ev = [f'{what} {abs(stamp - t) / 1e6:.0f} ms {"before" if t > stamp else "after"}'
               for t, what in run.events if abs(stamp - t) < 2 * NS]
         soak = [d for s, d in run.soak_stalls if abs(s - stamp) < NS]
-        # The floor probe saw the machine stall longer than the command timeout within the
+        # A floor probe saw the machine stall long enough to trip the watchdog within the
         # same second: the trip is the machine's, not the graph's.
         floor = [late for t, late in (run.floor_stalls or ())
-                 if abs(t - stamp) < NS and late > run.command_timeout_s]
+                 if abs(t - stamp) < NS and late >= run.tripping_stall_s()]
         if floor:
             trips_floor += 1
         cause = '; '.join(
@@ -361,10 +368,12 @@ def analyse(run, limits=Limits()):
               f'({faults_tripped} faults tripped it), {len(trips_outside)} outside; the node '
               f'counted {run.trips_total}.']
     if run.floor_stalls is not None:
-        lines.append("The floor probe (a bare loop at the loops' rate and priority beside the "
-                     f'graph) woke later than the command timeout ({run.command_timeout_s:g} s) '
-                     f'{sum(1 for _, d in run.floor_stalls if d > run.command_timeout_s)} '
-                     f'times; it explains {trips_floor} of the trips outside.')
+        lines.append("The floor probes (a bare loop at the loops' rate and priority on each "
+                     'CPU, beside the graph) woke late enough to trip the watchdog (the command '
+                     f'timeout {run.command_timeout_s:g} s less the control period '
+                     f'{run.control_period_s:g} s: {run.tripping_stall_s() * 1e3:.0f} ms) '
+                     f'{sum(1 for _, d in run.floor_stalls if d >= run.tripping_stall_s())} '
+                     f'times; they explain {trips_floor} of the trips outside.')
     for stamp, why, cause in trips_outside:
         lines.append(f'- trip outside at {(stamp - run.t0_ns) / NS:.1f} s: {why}; {cause}')
     lines += ['', f'Stalls of the state stream over {limits.stall_ms:g} ms outside the fault '

@@ -24,6 +24,7 @@ from dataclasses import dataclass
 from dataclasses import field
 import json
 import math
+import os
 import shutil
 import subprocess
 import sys
@@ -110,13 +111,19 @@ def bare_loop(rate_hz, seconds, priority=0, spin=2e-4, budget=DEFAULT_BUDGET):
     return out
 
 
-def watch(rate_hz, over_s, priority=0, out=sys.stdout, stop=None):
+def watch(rate_hz, over_s, priority=0, out=sys.stdout, stop=None, cpu=None):
     """The bare loop (sleep only) until ``stop`` (a threading.Event) is set; one line per
     wake-up later than ``over_s``: 'stall <wall ns of the deadline> <late s>'. Returns the
-    number of stalls."""
+    number of stalls. ``cpu``: run on that CPU only. On a VM each virtual CPU is stolen by the
+    host on its own, so one probe pinned to each CPU sees every stall a loop can suffer,
+    wherever the loop runs; an unpinned probe sees the stalls of whichever CPU it is on."""
     stop = stop or threading.Event()
+    where = ''
+    if cpu is not None:
+        os.sched_setaffinity(0, {int(cpu)})  # this thread
+        where = f' on CPU {int(cpu)}'
     rt = realtime.apply(priority, memory=False)
-    out.write(f'watch {rate_hz:g} Hz {rt.policy} over {over_s:g} s\n')
+    out.write(f'watch {rate_hz:g} Hz {rt.policy}{where} over {over_s:g} s\n')
     out.flush()
     pacer = Pacer(1.0 / float(rate_hz), spin=0.0)
     pacer.begin()
@@ -243,17 +250,22 @@ def main(argv=None):
     ap.add_argument('--no-cyclictest', action='store_true')
     ap.add_argument('--watch-over', type=float, default=None, metavar='MS',
                     help='run until SIGINT/SIGTERM, printing each wake-up later than MS')
+    ap.add_argument('--cpu', type=int, default=None,
+                    help='with --watch-over: run the probe on this CPU only')
     ap.add_argument('--json', action='store_true', help='print JSON instead of a table')
     a = ap.parse_args(argv)
     if not (a.rate > 0 and a.seconds > 0 and 0.0 <= a.budget < 1.0):
         ap.error('--rate and --seconds must be positive, --budget in [0, 1)')
+    if a.cpu is not None and a.cpu not in os.sched_getaffinity(0):
+        ap.error(f'--cpu {a.cpu}: not one of the CPUs this process may use '
+                 f'({sorted(os.sched_getaffinity(0))})')
     if a.watch_over is not None:
         stop = threading.Event()
         import signal
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, lambda *_: stop.set())
         t = threading.Thread(target=watch, args=(a.rate, a.watch_over * 1e-3, a.priority),
-                             kwargs={'stop': stop}, daemon=True)
+                             kwargs={'stop': stop, 'cpu': a.cpu}, daemon=True)
         t.start()
         while t.is_alive():
             t.join(0.2)

@@ -25,10 +25,13 @@ per process and steal; drift tests of misses, latency p99 and missing ticks (slo
 against last third); RSS slopes after the warm-up; every trip outside a fault window with its
 cause, and every stall of the state stream over ``--stall-ms`` with the process it came from.
 
-Beside the graph runs the machine's floor probe (``belt_core.floor --watch-over 50``: a bare loop
-at 1 kHz and the loops' SCHED_FIFO priority): every watchdog trip outside a fault window is
-attributed to a wake-up of that probe later than the command timeout in the same second (the
-machine stalled everything) or to nothing.
+Beside the graph runs the machine's floor probe, one per CPU (``belt_core.floor --watch-over
+10 --cpu N``: a bare loop at 1 kHz and the loops' SCHED_FIFO priority pinned to CPU N, telling
+every wake-up later than 10 ms; on a VM each virtual CPU is stolen on its own, and a probe on
+another CPU than the loop's cannot see the loop's stall). Every watchdog trip outside a fault
+window is attributed to a wake-up of a probe within the same second late enough to trip it
+(the command timeout less one control period: the command held when the stall began may be up
+to a period old), the machine's stall, or to nothing.
 
 Exit status 0 (pass) when every process lived and exited cleanly, the bag is complete, nothing
 drifts, every watchdog trip outside a fault window has a stall of the floor probe in the same
@@ -64,6 +67,7 @@ SOAK_STALL_S = 0.05  # a stall of the soak process over this is recorded
 BEHIND = re.compile(r'\[(\d+\.\d+)\] \[[^\]]*\]: plant fell (\d+) ticks behind')
 ARRANGEMENTS = ('nodes', 'control')
 COMMAND_TIMEOUT_S = 0.05  # s, the plant's default command_timeout (the floor's stall bound)
+FLOOR_WATCH_MS = 10.0  # the floor probes print every wake-up later than this
 
 
 def proc_sample(pid):
@@ -229,9 +233,11 @@ def soak(args, files):
             extra_pids = {'belt_control loop': loop} if loop != plant.pid else {}
         # The machine's floor beside the graph: a bare loop at the plant's rate and the loops'
         # priority, telling every wake-up later than the watchdog's timeout (belt_core.floor).
-        floor_proc = procs.start([sys.executable, '-m', 'belt_core.floor', '--rate', '1000',
-                                  '--priority', str(args.floor_priority), '--watch-over',
-                                  f'{COMMAND_TIMEOUT_S * 1e3:g}'], name='floor')
+        floor_procs = [procs.start([sys.executable, '-m', 'belt_core.floor', '--rate', '1000',
+                                    '--priority', str(args.floor_priority), '--watch-over',
+                                    f'{FLOOR_WATCH_MS:g}', '--cpu', str(cpu)],
+                                   name=f'floor_cpu{cpu}')
+                       for cpu in sorted(os.sched_getaffinity(0))]
         rec = procs.start(['belt_record', '--ros-args', '-p', f'output:={bag}', '-p',
                            f'split_duration:={float(args.split_duration)}'])
         watched['belt_record'] = rec
@@ -283,8 +289,11 @@ def soak(args, files):
         watch.stop()
         plant_log = plant.output()[1]
         alive = {n: p.alive() for n, p in watched.items()}
-        floor_proc.stop(grace=5.0)
-        floor_stalls = floor.parse_watch(floor_proc.output()[0])
+        floor_stalls = []
+        for fp in floor_procs:
+            fp.stop(grace=5.0)
+            floor_stalls += floor.parse_watch(fp.output()[0])
+        floor_stalls.sort()
         rc = {'belt_record': rec.stop(grace=30.0)}
     finally:
         procs.stop_all()
@@ -309,6 +318,7 @@ def read_run(args, bag, t0_ns, t1_ns, fault_windows, events, samples, steal, soa
     from belt_core import gcpause
     from belt_ros.diagnostics import parse_trip_log
     states, commands, misses, trips = [], {c: [] for c in topics.CONTROLLERS}, {}, []
+    rates = set()  # Hz, the controllers' nominal rates (their /diagnostics)
     totals = []  # (log_ns, the plant's watchdog_trips_total, trips logged with it)
     collector = {}  # diagnostics status -> its newest garbage-collector values (gcpause)
     cmd_topics = {'/' + topics.torque_cmd(c): c for c in topics.CONTROLLERS}
@@ -326,6 +336,8 @@ def read_run(args, bag, t0_ns, t1_ns, fault_windows, events, samples, steal, soa
                 v = {kv.key: kv.value for kv in st.values}
                 if 'gc_full_collections_total' in v:
                     collector[st.name] = {k: float(v[k]) for k in gcpause.KEYS if k in v}
+                if st.name.endswith(': control loop') and 'rate_nominal_hz' in v:
+                    rates.add(float(v['rate_nominal_hz']))
                 if st.name == PLANT_LOOP:
                     logged = parse_trip_log(v.get('watchdog_recent_trips', ''))
                     trips += logged
@@ -350,7 +362,8 @@ def read_run(args, bag, t0_ns, t1_ns, fault_windows, events, samples, steal, soa
                plant_dt_ns=PLANT_DT_NS, faults=fault_windows, events=events,
                states=states, commands=commands, misses=misses, trips=trips,
                trips_total=trips_total, procs=samples, steal=steal,
-               soak_stalls=soak_stalls, behind=behind, cpus=os.cpu_count() or 1), collector
+               soak_stalls=soak_stalls, behind=behind, cpus=os.cpu_count() or 1,
+               control_period_s=1.0 / min(rates) if rates else 0.0), collector
 
 
 def report(args, run, collector, alive, rc):
