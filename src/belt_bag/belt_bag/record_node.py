@@ -38,6 +38,7 @@ from belt_ros.guard import GuardedNode
 from belt_ros.runtime import DEFAULT_EXECUTOR
 from belt_ros.runtime import EXECUTORS
 from belt_ros.runtime import EXIT_BAD_CONFIG
+from belt_ros.runtime import finish_rclpy
 from belt_ros.runtime import init_rclpy
 from belt_ros.runtime import make_executor
 from belt_ros.runtime import one_line
@@ -375,11 +376,11 @@ def main(args=None):
         node = Recorder(parameter_overrides=cli.as_parameters(flags))
     except bagio.BagError as exc:
         sys.stderr.write(f'belt_record: error: {exc}\n')
-        rclpy.try_shutdown()
+        finish_rclpy()
         return EXIT_BAD_CONFIG
     except STARTUP_ERRORS as exc:
         sys.stderr.write(f'belt_record: error: invalid parameters: {one_line(exc)}\n')
-        rclpy.try_shutdown()
+        finish_rclpy()
         return EXIT_BAD_CONFIG
     except (RCLError, ExternalShutdownException):
         if rclpy.ok():
@@ -408,7 +409,7 @@ def main(args=None):
             code = 1
         executor.shutdown(timeout_sec=1.0)
         node.destroy_node()
-        rclpy.try_shutdown()
+        finish_rclpy()
     return code
 
 

@@ -21,6 +21,7 @@ from belt_mcap import bagio
 from belt_core import topics as names
 from rcl_interfaces.msg import ParameterDescriptor
 from belt_ros.runtime import EXIT_BAD_CONFIG
+from belt_ros.runtime import finish_rclpy
 from belt_ros.runtime import init_rclpy
 from belt_ros.runtime import one_line
 from belt_ros.runtime import STARTUP_ERRORS
@@ -237,7 +238,7 @@ def main(args=None):
             if getattr(node, 'reader', None) is not None:
                 node.reader.close()
             node.destroy_node()
-        rclpy.try_shutdown()
+        finish_rclpy()
     return code
 
 

@@ -408,5 +408,6 @@ class Probe:
         self.executor.remove_node(self.node)
         self.node.destroy_node()
         if self._own_context:
+            from belt_ros.runtime import finish_rclpy
             self.executor.shutdown()
-            self._rclpy.try_shutdown(context=self.context)
+            finish_rclpy(self.context)  # finalized now, not by the exit handlers

@@ -254,15 +254,16 @@ class ControlNode(GuardedNode, Node):
         self.loop.send('plant', cfg.disturbance, cfg.noise, cfg.command_timeout)
         self.pcfg = cfg
 
-    def stop(self):
-        """Stop the loop, then the thread that publishes its records."""
+    def stop_threads(self):
+        """Stop the loop, then the thread that publishes its records (belt_ros.runtime's
+        tear_down calls it before the executor and the nodes go; again harmless)."""
         self._stop.set()
         self.loop.stop()
         if self.thread.is_alive():
             self.thread.join(timeout=2.0)
 
     def destroy_node(self):
-        self.stop()
+        self.stop_threads()
         return super().destroy_node()
 
     # -- the thread that publishes the loop's records -------------------------------------

@@ -393,9 +393,13 @@ class LiveNode(GuardedNode, Node):
         except Exception:  # noqa: B902 - already stopped
             pass
 
-    def destroy_node(self):
+    def stop_threads(self):
+        """The server thread stops before the executor and the nodes go (belt_ros.runtime)."""
         if hasattr(self, '_running'):
             self.close()
+
+    def destroy_node(self):
+        self.stop_threads()
         return super().destroy_node()
 
 

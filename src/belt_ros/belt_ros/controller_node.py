@@ -604,6 +604,20 @@ class ControllerNode(GuardedNode, LifecycleNode):
             self._take_raw_state()
         self._tick()
 
+    def destroy_node(self):
+        """Destroy the node and its lifecycle state machine.
+
+        rclpy's LifecycleNode leaves its state machine (a native handle holding the node's
+        handle, which holds the context's) alive after ``destroy_node()``: the context could
+        then not be finalized before exit and the DDS participant was deleted by the C++ exit
+        handlers under its running listener thread (SIGSEGV / heap-corruption aborts at
+        SIGINT and SIGTERM; ``belt_ros.runtime.finish_rclpy``)."""
+        result = super().destroy_node()
+        machine = getattr(self, '_state_machine', None)  # rclpy's attribute (Jazzy 7.1)
+        if machine is not None:
+            machine.destroy_when_not_in_use()
+        return result
+
     def executor_priority(self):
         """SCHED_FIFO priority wanted for the executor thread (belt_ros.runtime); none in
         lockstep, which runs as fast as it can and is not real time (at FIFO it starved every

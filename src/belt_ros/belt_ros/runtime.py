@@ -29,6 +29,7 @@ EXECUTORS = ('single_threaded', 'events')
 # SingleThreadedExecutor at 100 and 250 Hz, and lost 5x fewer control instants at 1 kHz.
 DEFAULT_EXECUTOR = 'events'
 SPIN_SLICE = 0.1  # s, longest wait of one EventsExecutor.spin_once in spin_executor()
+SHUTDOWN_WAIT = 2.0  # s, longest wait for a running callback in tear_down (none runs: we spun)
 EXIT_BAD_CONFIG = 2
 # What a node's construction raises for bad parameters: rclpy's type/range checks, the core's
 # validation (ParameterError is a ValueError), and conversions.
@@ -136,6 +137,7 @@ def run_nodes(prog, build, args=None, usage=None):
     if not init_rclpy(prog, args):
         return EXIT_BAD_CONFIG
     nodes = []
+    executor = None
     try:
         try:
             nodes, kind = build()
@@ -153,7 +155,50 @@ def run_nodes(prog, build, args=None, usage=None):
         if rclpy.ok():  # a publish racing the SIGINT shutdown is not an error
             raise
     finally:
-        for node in reversed(nodes):
-            node.destroy_node()
-        rclpy.try_shutdown()
+        tear_down(executor, nodes)
     return 0
+
+
+def tear_down(executor, nodes):
+    """Take a graph down in the one order that leaves no thread inside a destroyed entity.
+
+    1. Each node's own threads stop (``stop_threads()``, where a node has threads that publish:
+       belt_control's loop and its publishing thread).
+    2. The executor shuts down: no callback runs any more and the EventsExecutor removes the
+       listener callbacks it gave the middleware and the timers of its timer thread (left to
+       its destructor, that removal would come after the nodes are destroyed, on their freed
+       subscriptions and timers).
+    3. The nodes are destroyed, newest first.
+    4. The context shuts down (rclpy's signal handler may have done that already) and is
+       finalized (``finish_rclpy``).
+    """
+    for node in nodes:
+        stop = getattr(node, 'stop_threads', None)
+        if stop is not None:
+            stop()
+    if executor is not None:
+        executor.shutdown(timeout_sec=SHUTDOWN_WAIT)
+    for node in reversed(nodes):
+        node.destroy_node()
+    finish_rclpy()
+
+
+def finish_rclpy(context=None):
+    """Shut ``context`` (default: rclpy's default one) down and finalize it while the process
+    still runs.
+
+    rclpy shuts a context down (``rcl_shutdown``) but finalizes it (``rcl_context_fini``: the
+    DDS participant deleted, the middleware's graph-listener thread joined) only when its
+    handle is garbage-collected, which the default context's is not before the interpreter
+    exits. Then the C++ exit handlers delete the Fast DDS participant factory, and with it the
+    still-living participant, while that listener thread still waits on the participant's
+    readers: a core dump of belt_smc after SIGINT (2026-12-21) shows exactly that, the main
+    thread in ``exit()`` -> ``~DomainParticipantFactory`` -> ``RTPSParticipantImpl::disable``
+    and the listener in ``__rmw_wait`` -> ``DataReaderHistory::get_first_untaken_info``, where
+    it crashed (SIGSEGV; glibc's 'malloc_consolidate()' abort is the same use after free seen
+    from the allocator). Finalizing here joins the listener first. Every node and entity must
+    be destroyed before (their handles keep the context in use)."""
+    context = context if context is not None else rclpy.get_default_context()
+    rclpy.try_shutdown(context=context)
+    if context.handle is not None:
+        context.destroy()
