@@ -62,8 +62,6 @@ from belt_ros.usage import node_usage
 from belt_smc_node.smc_node import SmcNode
 from builtin_interfaces.msg import Time
 import rclpy
-from rclpy.lifecycle import LifecycleNode
-from rclpy.lifecycle import TransitionCallbackReturn
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from std_srvs.srv import Trigger
@@ -72,45 +70,10 @@ CONTROL_NODE = 'belt_control'
 REBUILD_PERIOD = 0.05  # s, how often the executor picks up accepted controller parameters
 
 
-def _hosted(cls):
-    """A controller node class whose loop is belt_control's: parameters, publishers, no timer."""
-
-    class Hosted(cls):
-        # No transport between the loop's sample and its write: no input delay to compensate.
-        default_delay_compensation = 0.0
-
-        def __init__(self, **kwargs):
-            super().__init__(**kwargs)
-            self.destroy_timer(self.diag_timer)  # belt_control publishes its diagnostics
-            self.compute_stats = None
-
-        def _subscribe_state(self, cfg):
-            """None: the loop thread hands each sample to the controller."""
-
-        def _configured_where(self, cfg):
-            return f' inside {CONTROL_NODE}'
-
-        def executor_priority(self):
-            return 0  # belt_control's loop thread has its own realtime_priority
-
-        def refresh_subscribers(self, force=False):
-            """Nothing: inside belt_control every step is published (see ControlNode)."""
-
-        def on_activate(self, state):
-            LifecycleNode.on_activate(self, state)
-            self._active = True
-            return TransitionCallbackReturn.SUCCESS
-
-        def on_deactivate(self, state):
-            self._active = False
-            return LifecycleNode.on_deactivate(self, state)
-
-    Hosted.__name__ = 'Hosted' + cls.__name__
-    return Hosted
-
-
-HostedMpc = _hosted(MpcNode)
-HostedSmc = _hosted(SmcNode)
+# The controller node classes as parameter nodes of this loop (their own ``hosted``): their
+# parameters and publishers, no state subscription, no timer; driven by public methods only.
+HostedMpc = MpcNode.hosted(CONTROL_NODE)
+HostedSmc = SmcNode.hosted(CONTROL_NODE)
 
 
 def control_specs():
@@ -357,7 +320,7 @@ class ControlNode(GuardedNode, Node):
         values.update({'hosted_by': CONTROL_NODE, 'rate_nominal_hz': host.cfg.rate_hz})
         level = diagnostics.ERROR if host.bridge.problem else diagnostics.OK
         message = host.bridge.problem or ('active' if host.active else 'inactive')
-        return diagnostics.status(f'{host.node_name}: control loop', level, message, values,
+        return diagnostics.status(host.diagnostics_name, level, message, values,
                                   hardware_id=topics.JOINT_NAME)
 
     def _loop_status(self, snap):

@@ -40,6 +40,12 @@ is rejected on arrival, counted on /diagnostics and logged (throttled); the prev
 stays, so a stream of rejected states goes stale and gives the safe torque. A lifecycle
 transition that is not available from the present state is rejected the same way. More than
 one publisher on the state topic (a second plant) is an ERROR on /diagnostics.
+
+Hosted (``NodeClass.hosted(host)``, belt_control): the same node as a parameter node of a host
+that runs the loop itself. The host hands each step's result to ``finish_step`` and publishes
+the diagnostics (``step_values``, ``guard``); the node has no state subscription, no timer, no
+/diagnostics of its own and compensates no input delay by default (no transport between the
+loop's sample and its write). The host uses only the public methods of this class.
 """
 
 from dataclasses import dataclass
@@ -198,6 +204,20 @@ class ControllerNode(GuardedNode, LifecycleNode):
     # field -> (description with unit, low, high[, none_value]); fields not listed (but ts)
     # are declared with a generic description.
     tuning_table = {}
+    # The name of the node whose loop drives this one (``hosted``); empty: its own loop.
+    hosted_by = ''
+
+    @property
+    def diagnostics_name(self):
+        """Name of this node's status on /diagnostics (a host publishes it under it too)."""
+        return f'{self.node_name}: control loop'
+
+    @classmethod
+    def hosted(cls, host):
+        """This node class as a parameter node inside ``host`` (see the module text)."""
+        return type('Hosted' + cls.__name__, (cls,), {
+            'hosted_by': host, 'default_delay_compensation': 0.0,
+            '__doc__': f'{cls.node_name} inside {host}: parameters, publishers, no loop.'})
 
     def __init__(self, **kwargs):
         super().__init__(self.node_name, **kwargs)
@@ -232,8 +252,9 @@ class ControllerNode(GuardedNode, LifecycleNode):
         self.stats = LoopStats(1.0 / self.get_parameter('rate_hz').value)
         self.diag_pub = self.create_publisher(diagnostics.DiagnosticArray, topics.DIAGNOSTICS,
                                               qos.DIAGNOSTICS_QOS)
-        self.diag_timer = self.create_timer(self.get_parameter('diagnostics_period').value,
-                                            self._publish_diagnostics)
+        # Hosted: the host publishes this node's diagnostics.
+        self.diag_timer = None if self.hosted_by else self.create_timer(
+            self.get_parameter('diagnostics_period').value, self._publish_diagnostics)
         if self.bridge.problem:
             self.get_logger().error(f'invalid parameters: {self.bridge.problem} '
                                     '(configure will fail until fixed)')
@@ -428,7 +449,9 @@ class ControllerNode(GuardedNode, LifecycleNode):
         return TransitionCallbackReturn.SUCCESS
 
     def _subscribe_state(self, cfg):
-        """The state subscription (a host that hands the node its samples overrides this)."""
+        """The state subscription (none when hosted: the host hands each step over)."""
+        if self.hosted_by:
+            return
         if cfg.lockstep:  # every state may be a control instant: decode each one
             self.state_sub = self.create_subscription(JointState, topics.JOINT_STATE,
                                                       self._on_state, qos.STATE_QOS)
@@ -441,6 +464,8 @@ class ControllerNode(GuardedNode, LifecycleNode):
 
     def _configured_where(self, cfg):
         """The tail of the 'configured' log line: how this node gets its samples."""
+        if self.hosted_by:
+            return f' inside {self.hosted_by}'
         return f', lockstep={cfg.lockstep}, delay_compensation={cfg.delay_compensation:g} s'
 
     def recipe(self, cfg=None):
@@ -460,6 +485,8 @@ class ControllerNode(GuardedNode, LifecycleNode):
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
         super().on_activate(state)
         self._active = True
+        if self.hosted_by:  # the host's loop computes; nothing to start
+            return TransitionCallbackReturn.SUCCESS
         if not self.cfg.lockstep:
             self.timer = self.create_timer(self.cfg.ts, self._on_timer)
         self.get_logger().info(f'{self.kind} active')
@@ -468,6 +495,8 @@ class ControllerNode(GuardedNode, LifecycleNode):
     def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
         self._stop_timer()
         self._active = False
+        if self.hosted_by:  # the host's loop decides the torque (its watchdog, its swaps)
+            return super().on_deactivate(state)
         self._take_raw_state()
         stamp = self.state.stamp_ns if self.state is not None else \
             self.get_clock().now().nanoseconds
@@ -622,8 +651,8 @@ class ControllerNode(GuardedNode, LifecycleNode):
         """SCHED_FIFO priority wanted for the executor thread (belt_ros.runtime); none in
         lockstep, which runs as fast as it can and is not real time (at FIFO it starved every
         normal process of the machine, the probe waiting for it among them)."""
-        if self.get_parameter('lockstep').value:
-            return 0
+        if self.hosted_by or self.get_parameter('lockstep').value:
+            return 0  # hosted: the host's loop thread has its own realtime_priority
         return self.get_parameter('realtime_priority').value
 
     @property
@@ -713,7 +742,11 @@ class ControllerNode(GuardedNode, LifecycleNode):
         return u
 
     def refresh_subscribers(self, force=False):
-        """Whether the command and status topics have subscribers (every 0.1 s at most)."""
+        """Whether the command and status topics have subscribers (every 0.1 s at most).
+        Hosted: nothing (every step is published; the host's thread must not query the
+        graph)."""
+        if self.hosted_by:
+            return
         now = time.monotonic()
         if not force and now - self._subs_checked < SUBSCRIBERS_REFRESH:
             return
@@ -814,7 +847,7 @@ class ControllerNode(GuardedNode, LifecycleNode):
         values.update(self.guard.values())
         values.update(self.sections.report())
         values.update(gcpause.PAUSES.report())  # the collector's pauses in this process
-        st = diagnostics.status(f'{self.node_name}: control loop', level, message, values,
+        st = diagnostics.status(self.diagnostics_name, level, message, values,
                                 hardware_id=topics.JOINT_NAME)
         diagnostics.publish(self.diag_pub, self.get_clock().now().nanoseconds, [st])
 
