@@ -62,6 +62,7 @@ import time
 
 from belt_bringup.launcher import Supervisor
 from belt_bringup.probe import Probe
+from belt_core import kinds
 from belt_core import floor as floor_probe
 from belt_core import realtime
 import numpy as np
@@ -75,8 +76,8 @@ CONFIG = os.path.join(REPO, 'config')
 WRIST_BELT_FILES = ('wrist_belt.yaml', 'wrist_belt_1khz.yaml')  # loaded before the bench's
 EXECUTORS = ('single_threaded', 'events')
 RATES = (100.0, 250.0, 1000.0)
-CONTROLLERS = ('mpc', 'smc')
-NODES = ('belt_plant', 'belt_mpc', 'belt_smc')
+CONTROLLERS = kinds.FEEDBACK
+NODES = ('belt_plant',) + tuple(kinds.node_of(c) for c in CONTROLLERS)
 CONTROL = 'belt_control'
 LOADAVG = 'load average {:.2f} / {:.2f} / {:.2f} (1/5/15 min)'
 CLK_TCK = os.sysconf('SC_CLK_TCK')

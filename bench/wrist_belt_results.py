@@ -10,6 +10,7 @@ load-torque step at 0.1 s, 0.3 s. Deterministic (no noise).
 """
 
 from belt_analysis.metrics import metrics_of
+from belt_core.controllers import CONTROLLER_KINDS
 from belt_core.controllers import make_controller
 from belt_core.delay import compensated
 from belt_core.delay import compensated_for
@@ -40,7 +41,7 @@ def main():
           'abs(alpha(T)) [mrad] | TV(u) [N*m] | step p50 [ms] |')
     print('|---|---|---|---|---|---|')
     row('open loop', simulate(SCENARIO))
-    for kind in ('mpc', 'smc'):
+    for kind in CONTROLLER_KINDS:
         for d in (0, 1, 2):
             sc = SCENARIO.replace(input_delay_ticks=d)
             row(f'{kind} wrist_belt ({d} ms)',
@@ -53,7 +54,7 @@ def main():
     print('\n| controller (delay) | IAE [rad*s] | abs(alpha(T)) [rad] | TV(u) [N*m] |')
     print('|---|---|---|---|')
     paper = PAPER_SCENARIO.plant
-    for kind in ('mpc', 'smc'):
+    for kind in CONTROLLER_KINDS:
         for d in (0, 1, 2):
             sc = PAPER_SCENARIO.replace(input_delay_ticks=d)
             runs = [('', make_controller(kind, 'paper', paper))]

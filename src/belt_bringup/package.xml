@@ -15,6 +15,7 @@
   <exec_depend>belt_plant_node</exec_depend>
   <exec_depend>belt_mpc_node</exec_depend>
   <exec_depend>belt_smc_node</exec_depend>
+  <exec_depend>belt_excitation_node</exec_depend>
   <exec_depend>belt_bag</exec_depend>
   <exec_depend>belt_control</exec_depend>
   <exec_depend>launch</exec_depend>

@@ -27,7 +27,6 @@ setup(
             'belt_demo = belt_core.entry:belt_demo',
             'belt_composed = belt_core.entry:belt_composed',
             'belt_excite = belt_core.entry:belt_excite',
-            'belt_excitation = belt_core.entry:belt_excitation',
         ],
     },
 )

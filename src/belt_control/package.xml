@@ -13,6 +13,7 @@
   <exec_depend>belt_plant_node</exec_depend>
   <exec_depend>belt_mpc_node</exec_depend>
   <exec_depend>belt_smc_node</exec_depend>
+  <exec_depend>belt_excitation_node</exec_depend>
   <exec_depend>builtin_interfaces</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>

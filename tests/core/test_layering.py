@@ -33,8 +33,8 @@ LAYERS = {
     'belt_core': 1,  # the loop's maths, ROS-free
     'belt_mcap': 2, 'belt_ros': 2,  # bag I/O (ROS-free); the rclpy helpers of the nodes
     'belt_analysis': 3, 'belt_bag': 3, 'belt_live': 3,
-    'belt_plant_node': 3, 'belt_mpc_node': 3, 'belt_smc_node': 3,
-    'belt_control': 4,  # hosts the three node packages' nodes in one loop
+    'belt_plant_node': 3, 'belt_mpc_node': 3, 'belt_smc_node': 3, 'belt_excitation_node': 3,
+    'belt_control': 4,  # hosts the node packages' nodes in one loop
     'belt_bringup': 5,  # launch, config, the demo, the supervisor and the probe
     'belt_verify': 6,  # the verification harness: fault cases, soak
 }

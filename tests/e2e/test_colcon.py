@@ -19,7 +19,7 @@ pytestmark = [pytest.mark.ros, pytest.mark.e2e]
 WORKSPACE = os.path.join(harness.REPO, 'ros2_ws')
 PACKAGES = ('belt_core', 'belt_mcap', 'belt_analysis', 'belt_ros', 'belt_plant_node',
             'belt_mpc_node', 'belt_smc_node', 'belt_bag', 'belt_bringup', 'belt_control',
-            'belt_native', 'belt_live', 'belt_verify')
+            'belt_native', 'belt_live', 'belt_verify', 'belt_excitation_node')
 # (package, executable, node name): started with --ros-args, must appear in the graph.
 NODE_EXECUTABLES = (
     ('belt_plant_node', 'belt_plant', 'belt_plant'),
@@ -27,7 +27,7 @@ NODE_EXECUTABLES = (
     ('belt_smc_node', 'belt_smc', 'belt_smc'),
     ('belt_bag', 'belt_record', 'belt_record'),
     ('belt_control', 'belt_control', 'belt_control'),
-    ('belt_bringup', 'belt_excitation', 'belt_excitation'),
+    ('belt_excitation_node', 'belt_excitation', 'belt_excitation'),
 )
 # Every executable (tools and nodes): --help prints usage and exits 0, starting nothing.
 CLI_EXECUTABLES = (
@@ -47,7 +47,7 @@ CLI_EXECUTABLES = (
     ('belt_bag', 'belt_record'),
     ('belt_bag', 'belt_replay'),
     ('belt_bringup', 'belt_excite'),
-    ('belt_bringup', 'belt_excitation'),
+    ('belt_excitation_node', 'belt_excitation'),
     ('belt_live', 'belt_live'),
 )
 

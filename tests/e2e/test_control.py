@@ -10,6 +10,8 @@ import time
 from belt_bringup.probe import Probe
 from belt_core import topics
 from belt_core.controllers import make_controller
+from belt_core.excitation import ExcitationController
+from belt_core.excitation import ExcitationParams
 from belt_core.scenario import PAPER_SCENARIO
 from belt_core.simulate import simulate
 import numpy as np
@@ -50,6 +52,48 @@ def test_lockstep_reproduces_simulate_bit_for_bit(procs, probe):
     np.testing.assert_array_equal(x_node, ref.x[ks])
     effort = np.array([got[k * 1_000_000][3] for k in ks if k > 0])
     np.testing.assert_array_equal(effort, ref.u[[k - 1 for k in ks if k > 0]])
+
+
+# The excitation source's schedule over a short run (belt_excitation's parameters).
+EXCITE = {'decay_time': 0.2, 'excite_time': 3.6, 'ts': 0.01, 'f_max': 20.0, 'tones': 10}
+
+
+def excite_args(node='belt_excitation'):
+    return [a for k, v in EXCITE.items() for a in ('-p', f'{node}:{k}:={v}')]
+
+
+@pytest.mark.parametrize('exe', ['belt_control', 'belt_composed'])
+def test_hosted_excitation_reproduces_simulate(procs, probe, exe):
+    """--sources mpc,smc,excite: the excitation source hosted by belt_control (its schedule
+    computed in the loop process from the node's recipe) and by belt_composed (the node class
+    of belt_excitation beside the plant): a lockstep run applying it is simulate()'s."""
+    duration = 4.0
+    # pace 1: the node holds each command to real time, so the separate lockstep plant (which,
+    # unlike belt_control, does not wait for a listener) runs at real time and the probe hears
+    # most states once it has discovered the plant; belt_control's loop ignores pace (it starts
+    # once the probe listens, and its ring waits for the publisher: every state is published).
+    procs.start([exe, '--sources', 'mpc,smc,excite', '--ros-args', '-p', 'lockstep:=true',
+                 '-p', f'active_controller:={topics.EXCITATION}',
+                 '-p', f'lockstep_duration:={duration}', *excite_args(),
+                 '-p', 'belt_excitation:pace:=1.0'])
+    end_ns = int(duration * 1e9)
+    probe.spin_until(lambda: probe.states and probe.states[-1][0] >= end_ns, 60.0,
+                     f'lockstep run to {duration} s')
+    sc = PAPER_SCENARIO.replace(duration=duration)
+    ref = simulate(sc, ExcitationController(sc.plant, ExcitationParams(**EXCITE)))
+    got = {s[0]: s for s in probe.states}
+    ks = sorted(k // 1_000_000 for k in got)
+    assert len(ks) > 100, f'only {len(ks)} states received'
+    effort = np.array([got[k * 1_000_000][3] for k in ks if k > 0])
+    x_node = np.array([[got[k * 1_000_000][1], got[k * 1_000_000][2]] for k in ks])
+    assert np.max(np.abs(effort)) > 1.0  # the schedule ran, not the safe torque
+    if exe == 'belt_control':  # the loop's time is the simulator's: identical floats
+        np.testing.assert_array_equal(effort, ref.u[[k - 1 for k in ks if k > 0]])
+        np.testing.assert_array_equal(x_node, ref.x[ks])
+    else:  # the node's time is the stamp's, k * 1e6 ns * 1e-9: equal to within an ulp of t
+        np.testing.assert_allclose(effort, ref.u[[k - 1 for k in ks if k > 0]], rtol=0,
+                                   atol=1e-9)
+        np.testing.assert_allclose(x_node, ref.x[ks], rtol=0, atol=1e-9)
 
 
 def test_live_swap_is_bumpless_and_both_controllers_publish(procs, probe, tmp_path):

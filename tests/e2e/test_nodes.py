@@ -74,7 +74,7 @@ def test_state_rate_commands_and_convergence_for_each_controller(procs, probe):
     assert stamps.size > 10 and np.all(np.diff(stamps) > 0), 'state stamps must increase'
     assert np.median(np.diff(stamps)) == 1_000_000, 'most states one tick apart'
 
-    for controller in ('mpc', 'smc'):
+    for controller in topics.CONTROLLERS:
         assert all(r.successful for r in probe.set_params(topics.PLANT_NODE,
                                                           active_controller=controller))
         t_reset = probe.reset_plant()

@@ -35,6 +35,7 @@ import numpy as np
 from belt_mcap import baglog
 from belt_core.controller import OK_STATUSES
 from belt_analysis import plots
+from belt_core import kinds
 from belt_core import topics
 from belt_core.stats import percentile
 from belt_analysis.metrics import compute_metrics
@@ -149,7 +150,7 @@ def controller_timing(data):
         statuses = {}
         for s in st['status']:
             statuses[s] = statuses.get(s, 0) + 1
-        node = {'mpc': topics.MPC_NODE, 'smc': topics.SMC_NODE}[c]
+        node = kinds.node_of(c)
         out[c] = {
             'messages': int(cmd['stamp'].size),
             'solve_p50': _pct(st['solve_time'], 50), 'solve_p99': _pct(st['solve_time'], 99),
@@ -262,7 +263,7 @@ def _headless(an):
         c = seg.controller
         if c not in topics.CONTROLLERS:
             continue
-        node = {'mpc': topics.MPC_NODE, 'smc': topics.SMC_NODE}[c]
+        node = kinds.node_of(c)
         preset = an.info.get(node, {}).get('preset', 'paper')
         ts = _ctrl_ts(an.data, c)
         t, x, _u = an.arrays[seg.name]
@@ -287,7 +288,7 @@ def _headless(an):
     alt = {}
     base = Scenario(plant=plant, x0=PAPER_X0, duration=10.0, name='paper_like')
     for c in topics.CONTROLLERS:
-        node = {'mpc': topics.MPC_NODE, 'smc': topics.SMC_NODE}[c]
+        node = kinds.node_of(c)
         if node not in an.info and not an.data.cmds[c]['stamp'].size:
             continue
         preset = an.info.get(node, {}).get('preset', 'paper')
@@ -413,7 +414,7 @@ def _bag_section(an, index, out_dir, prefix):
     plant = an.info.get(topics.PLANT_NODE, {})
     if plant.get('model'):
         lines.append(f'- plant (from /diagnostics): `{plant["model"]}`')
-    for c, node in (('mpc', topics.MPC_NODE), ('smc', topics.SMC_NODE)):
+    for c, node in ((c, kinds.node_of(c)) for c in topics.CONTROLLERS):
         if an.info.get(node, {}).get('preset'):
             lines.append(f'- {c}: preset `{an.info[node]["preset"]}`')
     for p in data.problems:

@@ -1,15 +1,9 @@
 """belt_excite: excite the joint with a designed input, record it, identify the model.
 
-Two executables (docs/identify.md):
+The experiment of docs/identify.md; its command source is the node ``belt_excitation``
+(package belt_excitation_node: the registry's kind ``excite``, a guarded command source that
+every arrangement can host), started here as its own executable.
 
-- ``belt_excitation``: the node of that name, a thin shell around
-  ``belt_core.excitation.ExcitationController``. On every ``belt/joint_state`` sample whose stamp
-  is a control instant (a multiple of ``ts`` after the first stamp it saw) it publishes the
-  scheduled torque on ``belt/excite/torque_cmd``, stamped with that state's stamp, the way a
-  controller does; the plant applies it when ``active_controller`` is ``excite`` (in real time
-  or in lockstep). The torque depends on the stamp only; a stamp before the first one is
-  rejected (counted, logged with a throttle), so no message can make it send anything but the
-  schedule, and |u| <= min(amplitude, u_max).
 - ``belt_excite``: the experiment. It starts ``belt_record``, ``belt_plant`` (lockstep, so the
   run is deterministic and the bag has every tick) and ``belt_excitation`` through the project's
   launcher (belt_bringup.launcher), waits for the lockstep run to reach ``--duration``, stops
@@ -21,15 +15,12 @@ Two executables (docs/identify.md):
 """
 
 import argparse
-from dataclasses import dataclass
-from dataclasses import fields
 import os
 import random
 import sys
 import time
 
 from belt_core import topics
-from belt_core.excitation import ExcitationController
 from belt_core.excitation import ExcitationParams
 
 EXIT_FAILED = 1
@@ -47,154 +38,6 @@ SETS = {
         'b_load': 10.0, 'excite': {'amplitude': 4.0, 'f_min': 5.0, 'f_max': 150.0,
                                    'tones': 30}},
 }
-
-
-# --------------------------------------------------------------------------- the node
-
-@dataclass(frozen=True)
-class ExciteConfig:
-    """What belt_excite runs with."""
-
-    plant: object  # PlantParams (u_max bounds the torque)
-    excitation: ExcitationParams
-    pace: float  # stamp seconds per wall second at most (0: as fast as the plant goes)
-
-
-def excite_specs():
-    """Parameters of the node: the model (for u_max) and every ExcitationParams field."""
-    from belt_ros.params import model_specs
-    from belt_ros.params import spec_from_field
-    q = ExcitationParams()
-    text = {
-        'signal': ('Excitation signal: multisine (Schroeder phases) or chirp (linear).', None,
-                   None),
-        'amplitude': ('Peak torque of the excitation, N*m.', 0.0, None),
-        'f_min': ('Lowest tone / chirp start, Hz.', 0.0, None),
-        'f_max': ('Highest tone / chirp end, Hz (<= 1/(2 ts)).', 0.0, None),
-        'tones': ('Multisine: number of tones over [f_min, f_max].', 1, 1000),
-        'decay_time': ('Zero input at the start (free decay), s.', 0.0, None),
-        'excite_time': ('Length of the excitation phase, s.', 0.0, None),
-        'ts': ('Command period (control instants), s.', 0.0, None),
-    }
-    from belt_ros.params import ParamSpec
-    specs = model_specs()
-    for f in fields(ExcitationParams):
-        desc, low, high = text[f.name]
-        specs.append(spec_from_field(q, f.name, desc, low, high, read_only=True))
-    specs.append(ParamSpec('pace', 0.0, 'Hold each command until the wall clock since the '
-                           'first state reaches stamp/pace (a lockstep plant then runs at pace '
-                           'x real time, which a recorder can follow); 0.0: no pacing.', 0.0,
-                           1000.0, read_only=True))
-    return specs
-
-
-def build_excite_config(values):
-    """ExciteConfig from a parameter dict (raises ParameterError naming the field)."""
-    from belt_ros.params import build_plant_params
-    plant = build_plant_params(values)
-    exc = ExcitationParams(**{f.name: values[f.name] for f in fields(ExcitationParams)})
-    from belt_core.params import check_nonnegative
-    return ExciteConfig(plant=plant, excitation=exc,
-                        pace=check_nonnegative('pace', values['pace']))
-
-
-def make_node_class():
-    """The rclpy node class (built lazily: this module's driver part needs no rclpy)."""
-    from belt_ros import qos
-    from belt_ros.params import ParameterBridge
-    from geometry_msgs.msg import WrenchStamped
-    from rclpy.node import Node
-    from sensor_msgs.msg import JointState
-
-    class ExcitationNode(Node):
-        """belt_excitation: the schedule published as the 'excite' command source."""
-
-        def __init__(self, **kwargs):
-            super().__init__(topics.EXCITE_NODE, **kwargs)
-            self.bridge = ParameterBridge(self, excite_specs(), build_excite_config)
-            cfg = self.bridge.config
-            self.ctrl = ExcitationController(cfg.plant, cfg.excitation)
-            self.period_ns = int(round(cfg.excitation.ts * 1e9))
-            self.t0_ns = None
-            self.t0_wall = None
-            self.pace = cfg.pace
-            self.pending = None  # (due monotonic s, message) held back by pacing
-            self.sent = 0
-            self.rejected = 0
-            self.last_u = 0.0
-            self.pub = self.create_publisher(
-                WrenchStamped, topics.torque_cmd(topics.EXCITATION),
-                qos.copy_of(qos.COMMAND_QOS), qos_overriding_options=qos.publisher_options())
-            self.sub = self.create_subscription(JointState, topics.JOINT_STATE, self._on_state,
-                                                qos.STATE_QOS)
-            if self.pace > 0.0:
-                self.timer = self.create_timer(0.001, self._flush)
-            q = cfg.excitation
-            self.get_logger().info(
-                f'{q.signal} |u| <= {q.amplitude:g} N*m over {q.f_min:g}-'
-                f'{q.f_max:g} Hz, free decay {q.decay_time:g} s, excitation {q.excite_time:g} s,'
-                f' ts {q.ts * 1e3:g} ms, u_max {cfg.plant.u_max:g} N*m')
-
-        def _on_state(self, msg):
-            ns = int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
-            if self.t0_ns is None:
-                self.t0_ns = ns
-                self.t0_wall = time.monotonic()
-            rel = ns - self.t0_ns
-            if rel < 0:
-                self.rejected += 1
-                self.get_logger().warn(
-                    f'state stamped {rel * 1e-9:.3f} s before the first one ignored '
-                    f'({self.rejected} so far)', throttle_duration_sec=1.0)
-                return
-            if rel % self.period_ns:
-                return  # not a control instant
-            res = self.ctrl.compute(rel * 1e-9, None, self.last_u)
-            self.last_u = res.u
-            out = WrenchStamped()
-            out.header.stamp = msg.header.stamp
-            out.header.frame_id = topics.JOINT_NAME
-            out.wrench.torque.z = float(res.u)
-            if self.pace > 0.0:
-                self.pending = (self.t0_wall + rel * 1e-9 / self.pace, out)
-                self._flush()
-                return
-            self.pub.publish(out)
-            self.sent += 1
-
-        def _flush(self):
-            if self.pending is not None and time.monotonic() >= self.pending[0]:
-                self.pub.publish(self.pending[1])
-                self.pending = None
-                self.sent += 1
-
-    return ExcitationNode
-
-
-def node_usage():
-    """``--help`` text of belt_excitation (belt_ros.usage)."""
-    from belt_ros.params import model_specs
-    from belt_ros.usage import node_usage as usage_text
-    specs = excite_specs()
-    n_model = len(model_specs())
-    return usage_text(
-        'belt_excitation', f'belt_excitation (node {topics.EXCITE_NODE}): the designed '
-        "identification input, published as the plant's command source "
-        f'{topics.EXCITATION!r} (docs/identify.md).',
-        [('Model (read-only; u_max bounds the torque):', specs[:n_model]),
-         ('Schedule (read-only):', specs[n_model:])],
-        [f'subscribes {topics.JOINT_STATE} (sensor_msgs/msg/JointState: the stamps)',
-         f'publishes  {topics.torque_cmd(topics.EXCITATION)} (geometry_msgs/msg/WrenchStamped, '
-         'torque.z in N*m, stamped with the state it answers)'])
-
-
-def node_main(args=None):
-    """Entry point of belt_excitation (the node)."""
-    from belt_ros.runtime import run_nodes
-
-    def build():
-        return [make_node_class()()], 'single_threaded'
-    return run_nodes(topics.EXCITE_NODE, build, args, usage=node_usage)
 
 
 # --------------------------------------------------------------------------- the experiment

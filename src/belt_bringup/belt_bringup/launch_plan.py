@@ -16,6 +16,9 @@ name still matches under a namespace (a file's ``belt_mpc:`` section does not ma
 ``/ns/belt_mpc``; that is why config/*.yaml keep their values under ``/**``, docs/nodes.md).
 
 An argument left empty keeps the value of ``params_file`` (or the node's default).
+
+The command sources (their nodes, executables and ``<kind>_preset`` arguments) come from the
+registry ``belt_core.kinds``: a new kind there is a new argument and a new node here.
 """
 
 from dataclasses import dataclass
@@ -23,11 +26,21 @@ import os
 import tempfile
 
 from belt_core import controllers
+from belt_core import kinds
 from belt_core import topics
 
 ARRANGEMENTS = ('nodes', 'composed', 'control')
 BOOLS = {'true': True, 'false': False}
-ACTIVE = tuple(topics.CONTROLLERS) + (topics.OPEN_LOOP,)
+ACTIVE = kinds.ALL + (topics.OPEN_LOOP,)
+
+
+def _preset_arguments():
+    """``<kind>_preset`` of every kind with presets (registry order)."""
+    return tuple(
+        (f'{k.name}_preset', '', f'{k.node} preset: ' + ', '.join(controllers.presets(k.name))
+         + '; empty: from params_file.')
+        for k in kinds.KINDS.values() if k.launch_preset)
+
 
 # (name, default, description); params_file's default is the launch file's (a package path).
 ARGUMENTS = (
@@ -40,11 +53,11 @@ ARGUMENTS = (
     ('namespace', '', 'Namespace of every node and topic (e.g. joint1: /joint1/belt/joint_state, '
      '/joint1/belt_plant); empty: the root namespace.'),
     ('active_controller', '', 'Controller the plant applies: ' + ', '.join(ACTIVE)
-     + '; empty: from params_file.'),
-    ('mpc_preset', '', 'belt_mpc preset: ' + ', '.join(controllers.presets('mpc'))
-     + '; empty: from params_file.'),
-    ('smc_preset', '', 'belt_smc preset: ' + ', '.join(controllers.presets('smc'))
-     + '; empty: from params_file.'),
+     + ' (one of sources); empty: from params_file.'),
+) + _preset_arguments() + (
+    ('sources', '', 'Command sources to run, comma-separated, of ' + ', '.join(kinds.ALL)
+     + ' (e.g. ' + ','.join(kinds.ALL) + ' adds the excitation source belt_excitation); '
+     'empty: ' + ','.join(kinds.DEFAULT_HOSTED) + '.'),
     ('lockstep', '', 'true: the whole graph in deterministic lockstep (the plant and both '
      'controllers; controllers on the /clock of the plant); empty: from params_file.'),
     ('use_sim_time', '', 'true/false: the controllers follow /clock; empty: true in lockstep, '
@@ -100,11 +113,25 @@ def full_name(namespace, node):
     return f'/{ns}/{node}' if ns else f'/{node}'
 
 
+def sources(values):
+    """The command sources to run (registry order), validated; empty: the default ones."""
+    try:
+        return kinds.parse_sources(values.get('sources', ''))
+    except ValueError as exc:
+        raise LaunchArgumentError(f'launch argument sources:={values.get("sources")!r}: '
+                                  f'{exc}') from None
+
+
 def overrides(values):
     """{node name: {parameter: value}} for the arguments that are given (validated)."""
     active = _choice(values, 'active_controller', ACTIVE)
-    mpc = _choice(values, 'mpc_preset', tuple(controllers.presets('mpc')))
-    smc = _choice(values, 'smc_preset', tuple(controllers.presets('smc')))
+    running = sources(values)
+    if active and active != topics.OPEN_LOOP and active not in running:
+        raise LaunchArgumentError(f'launch argument active_controller:={active!r}: not among '
+                                  f'the sources {",".join(running)} (add it to sources:=)')
+    presets = {k: _choice(values, f'{k}_preset', tuple(controllers.presets(k)))
+               for k, spec in kinds.KINDS.items() if spec.launch_preset}
+    feedback = [kinds.node_of(k) for k in kinds.FEEDBACK]
     lockstep = _bool(values, 'lockstep')
     sim_time = _bool(values, 'use_sim_time')
     if sim_time is None and lockstep:
@@ -112,18 +139,18 @@ def overrides(values):
     if lockstep and sim_time is False:
         raise LaunchArgumentError('launch arguments lockstep:=true use_sim_time:=false: a '
                                   'lockstep graph runs on the sim time of the plant')
-    out = {topics.PLANT_NODE: {}, topics.MPC_NODE: {}, topics.SMC_NODE: {}}
+    out = {topics.PLANT_NODE: {}}
+    out.update({node: {} for node in feedback})
     if active:
         out[topics.PLANT_NODE]['active_controller'] = active
-    if mpc:
-        out[topics.MPC_NODE]['preset'] = mpc
-    if smc:
-        out[topics.SMC_NODE]['preset'] = smc
+    for kind, preset in presets.items():
+        if preset:
+            out[kinds.node_of(kind)]['preset'] = preset
     if lockstep is not None:
         for node in out:
             out[node]['lockstep'] = lockstep
     if sim_time is not None:
-        for node in (topics.MPC_NODE, topics.SMC_NODE):
+        for node in feedback:
             out[node]['use_sim_time'] = sim_time
     port = values.get('live_port', '').strip()
     if port:
@@ -158,6 +185,9 @@ def processes(values, override_file=None):
     record = _bool(values, 'record', allow_empty=False) if values.get('record') else False
     live = _bool(values, 'live', allow_empty=False) if values.get('live') else False
     overrides(values)  # validate before anything starts
+    running = sources(values)
+    # belt_composed and belt_control host the default sources unless told otherwise.
+    hosted = ('--sources', ','.join(running)) if running != kinds.DEFAULT_HOSTED else ()
     files = tuple(f for f in (values.get('params_file'), values.get('extra_params_file'),
                               override_file) if f)
     out = []
@@ -165,13 +195,13 @@ def processes(values, override_file=None):
         out.append(Process('belt_bag', 'belt_record', topics.RECORD_NODE,
                            ('-o', values['bag_output']) if values.get('bag_output') else ()))
     if arrangement == 'composed':
-        out.append(Process('belt_bringup', 'belt_composed', None, (), files))
+        out.append(Process('belt_bringup', 'belt_composed', None, hosted, files))
     elif arrangement == 'control':
-        out.append(Process('belt_control', 'belt_control', None, (), files))
+        out.append(Process('belt_control', 'belt_control', None, hosted, files))
     else:
-        out += [Process('belt_plant_node', 'belt_plant', topics.PLANT_NODE, (), files),
-                Process('belt_mpc_node', 'belt_mpc', topics.MPC_NODE, (), files),
-                Process('belt_smc_node', 'belt_smc', topics.SMC_NODE, (), files)]
+        out.append(Process('belt_plant_node', 'belt_plant', topics.PLANT_NODE, (), files))
+        out += [Process(k.package, k.executable, k.node, (), files)
+                for k in (kinds.get(name) for name in running)]
     if live:  # last: it serves what the others publish (only the override file is its own)
         out.append(Process('belt_live', 'belt_live', LIVE_NODE, (),
                            (override_file,) if override_file else ()))

@@ -14,8 +14,13 @@ mailbox, which it takes at the start of a cycle without waiting.
 The graph is the one of the separate nodes: the process hosts parameter nodes named
 ``belt_plant``, ``belt_mpc`` and ``belt_smc`` with the very parameters, descriptors and
 validation of ``belt_plant``, ``belt_mpc`` and ``belt_smc`` (their classes' own tables and
-bridges), so ``ros2 param set /belt_plant active_controller smc`` swaps and ``ros2 param set
-/belt_mpc horizon 30`` retunes exactly as before, and ``belt_plant/reset`` resets. Every cycle
+bridges; a command source's node class is the registry's, ``belt_core.kinds``, made a
+parameter node by its ``hosted(belt_control)`` and driven through its public methods only), so
+``ros2 param set /belt_plant active_controller smc`` swaps and ``ros2 param set
+/belt_mpc horizon 30`` retunes exactly as before, and ``belt_plant/reset`` resets.
+``--sources mpc,smc,excite`` chooses the command sources hosted (default: mpc, smc); ``excite``
+adds the excitation source ``belt_excitation``, whose schedule the loop computes from its recipe
+like a controller's (time origin: the loop's first cycle). Every cycle
 publishes ``belt/joint_state``; every control step of a controller publishes its
 ``torque_cmd`` and its row of the status window (the controller node's own ``finish_step``);
 /diagnostics carries the same statuses as the separate nodes plus ``belt_control: loop``
@@ -41,13 +46,13 @@ import sys
 import threading
 import time
 
+from belt_core import kinds
 from belt_core import loop_process
 from belt_core import realtime
 from belt_core import topics
 from belt_core.control_loop import Sections
 from belt_core.params import ParameterError
 from belt_core.scenario import ticks_per
-from belt_mpc_node.mpc_node import MpcNode
 from belt_plant_node.plant_node import build_config as build_plant_config
 from belt_plant_node.plant_node import plant_specs
 from belt_plant_node.plant_node import create_plant_publishers
@@ -59,7 +64,8 @@ from belt_ros.params import ParamSpec
 from belt_ros.runtime import autostart
 from belt_ros.runtime import run_nodes
 from belt_ros.usage import node_usage
-from belt_smc_node.smc_node import SmcNode
+from belt_ros.usage import sources_arg
+from belt_ros.usage import wants_help
 from builtin_interfaces.msg import Time
 import rclpy
 from rclpy.node import Node
@@ -70,10 +76,10 @@ CONTROL_NODE = 'belt_control'
 REBUILD_PERIOD = 0.05  # s, how often the executor picks up accepted controller parameters
 
 
-# The controller node classes as parameter nodes of this loop (their own ``hosted``): their
-# parameters and publishers, no state subscription, no timer; driven by public methods only.
-HostedMpc = MpcNode.hosted(CONTROL_NODE)
-HostedSmc = SmcNode.hosted(CONTROL_NODE)
+def hosted_class(kind):
+    """The node class of command source ``kind`` (the registry's) as a parameter node of this
+    loop: its parameters and publishers, no state subscription, no timer (its ``hosted``)."""
+    return kinds.node_class(kind).hosted(CONTROL_NODE)
 
 
 def control_specs():
@@ -125,7 +131,8 @@ class ControlNode(GuardedNode, Node):
             if host.controller is None:
                 raise ParameterError(host.get_name(), 'unconfigured',
                                      'a controller that configures (see its log)')
-            ticks[kind] = ticks_per(host.cfg.ts, cfg.dt, f'{host.get_name()}.rate_hz',
+            rate = 'rate_hz' if kinds.get(kind).feedback else 'ts'
+            ticks[kind] = ticks_per(host.cfg.ts, cfg.dt, f'{host.get_name()}.{rate}',
                                     'the plant period 1/rate_hz')
         self._controllers = {kind: host.controller for kind, host in hosts.items()}
         prio = 0 if cfg.lockstep else self.opts['realtime_priority']
@@ -151,7 +158,7 @@ class ControlNode(GuardedNode, Node):
             host.stagger_status(k, len(hosts))
         self.sections = Sections(('publish_state', 'publish_commands'))
         self._state_cdr = joint_state_patcher(topics.JOINT_NAME)  # patched per record
-        self.received = {c: 0 for c in topics.CONTROLLERS}
+        self.received = {c: 0 for c in hosts}
         self.published = 0  # records published (cycles and lockstep's final states)
         self.drain_policy = 'SCHED_OTHER'
         self.state_pub, self.clock_pub, self.diag_pub = create_plant_publishers(self, cfg)
@@ -357,42 +364,48 @@ def _msg_time(ns):
     return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
 
 
-def build_hosted_plant_config(values):
-    """The plant node's config, less the sources this loop does not host (the excitation of
-    belt_excite runs against belt_plant only): rejected like any bad value."""
+def build_hosted_plant_config(values, sources=kinds.DEFAULT_HOSTED):
+    """The plant node's config, less the command sources this loop does not host (by default
+    the excitation of belt_excite: ``--sources`` adds it): rejected like any bad value."""
     cfg = build_plant_config(values)
-    hosted = tuple(topics.CONTROLLERS) + (topics.OPEN_LOOP,)
+    hosted = tuple(sources) + (topics.OPEN_LOOP,)
     if cfg.active_controller not in hosted:
+        missing = kinds.get(cfg.active_controller).title
         raise ParameterError('active_controller', cfg.active_controller,
-                             'one of ' + ', '.join(hosted) + ' (belt_control hosts no '
-                             'excitation source; run belt_excite against belt_plant)')
+                             'one of ' + ', '.join(hosted) + f' (this belt_control hosts no '
+                             f'{missing}: start it with --sources '
+                             + ','.join(k for k in kinds.ALL
+                                        if k in hosted or k == cfg.active_controller) + ')')
     return cfg
 
 
 class PlantHost(GuardedNode, Node):
     """``belt_plant``'s parameters (the plant node's own table and validation), no loop."""
 
-    def __init__(self, **kwargs):
+    def __init__(self, sources=kinds.DEFAULT_HOSTED, **kwargs):
         super().__init__(topics.PLANT_NODE, **kwargs)
-        self.bridge = ParameterBridge(self, plant_specs(), build_hosted_plant_config)
+        self.bridge = ParameterBridge(self, plant_specs(),
+                                      lambda values: build_hosted_plant_config(values, sources))
         self.reject_live_sim_time('use_sim_time cannot change while belt_control runs: its '
                                   'loop owns the time (set it at start-up)')
         self.guard_existing()
 
 
-def build_nodes(**kwargs):
-    """The hosted parameter nodes and the loop node, configured; (nodes, executor kind).
+def build_nodes(sources=kinds.DEFAULT_HOSTED, **kwargs):
+    """The hosted parameter nodes of belt_plant and of the command sources ``sources`` (kinds
+    of belt_core.kinds), and the loop node, configured; (nodes, executor kind).
 
     ``kwargs`` go to every node (e.g. ``context``, ``parameter_overrides``)."""
-    plant = PlantHost(**kwargs)
+    plant = PlantHost(sources, **kwargs)
     hosts = {}
     nodes = [plant]
-    for cls in (HostedMpc, HostedSmc):
-        host = cls(**kwargs)
+    for kind in sources:
+        host = hosted_class(kind)(**kwargs)
         nodes.append(host)
         if host.bridge.problem:
             raise ParameterError(host.get_name(), host.bridge.problem, 'valid parameters')
-        autostart(host)
+        if kinds.get(kind).lifecycle:
+            autostart(host)
         hosts[host.kind] = host
     control = ControlNode(plant, hosts, **kwargs)
     nodes.append(control)
@@ -406,13 +419,18 @@ def usage():
                      'process, one loop thread at absolute deadlines; hosts belt_plant, belt_mpc '
                      'and belt_smc (their parameters below; -p NODE:NAME:=VALUE for one of '
                      'them).', [('Loop:', control_specs())],
-                     ['the topics and services of belt_plant, belt_mpc and belt_smc'])
-    parts = [plant_node.usage(), MpcNode.usage(), SmcNode.usage()]
+                     ['the topics and services of belt_plant, belt_mpc and belt_smc'],
+                     notes=['--sources KIND,...: the command sources hosted, of '
+                            + ', '.join(kinds.ALL) + ' (default: '
+                            + ','.join(kinds.DEFAULT_HOSTED) + '; ' + ','.join(kinds.ALL)
+                            + ' adds the excitation source belt_excitation).'])
+    parts = [plant_node.usage()] + [kinds.node_class(k).usage() for k in kinds.DEFAULT_HOSTED]
     return own + ''.join('\n==== ' + p.split('\n', 1)[1].lstrip('\n') for p in parts)
 
 
 def main(args=None):
-    return run_nodes(CONTROL_NODE, build_nodes, args, usage=usage)
+    sources = kinds.DEFAULT_HOSTED if wants_help(args) else sources_arg(CONTROL_NODE, args)
+    return run_nodes(CONTROL_NODE, lambda: build_nodes(sources), args, usage=usage)
 
 
 if __name__ == '__main__':

@@ -1,30 +1,26 @@
 """The one controller factory: ``make_controller(kind, preset, plant)``.
 
-Kinds are ``mpc`` (belt_core.mpc) and ``smc`` (belt_core.smc); each has named presets, which
-are functions fn(plant: PlantParams) -> params. ``belt_core.mpc`` is imported lazily, so the SMC
-and everything else keep working where the MPC (or OSQP) is unavailable.
+The kinds, their core modules, controller classes and presets tables are those of the registry
+(``belt_core.kinds``): ``mpc`` (belt_core.mpc), ``smc`` (belt_core.smc) and the excitation
+source ``excite`` (belt_core.excitation); a preset is a function fn(plant: PlantParams) ->
+params. A kind's module is imported on first use, so the SMC and everything else keep working
+where the MPC (or OSQP) is unavailable. ``CONTROLLER_KINDS`` are the feedback controllers (the
+headless comparison's and the sweeps' kinds).
 """
 
 from dataclasses import dataclass
-import importlib
 
+from belt_core import kinds
 from belt_core.delay import compensated_for
 
-CONTROLLER_KINDS = ('mpc', 'smc')
-
-_MODULES = {
-    'mpc': ('belt_core.mpc', 'MPC_PRESETS', 'MpcController'),
-    'smc': ('belt_core.smc', 'SMC_PRESETS', 'SmcController'),
-}
+CONTROLLER_KINDS = kinds.FEEDBACK
 
 
 def _load(kind):
     """(presets dict, controller class) of ``kind``; ValueError for an unknown kind."""
-    if kind not in _MODULES:
-        raise ValueError(f'kind={kind!r} is invalid: must be one of {CONTROLLER_KINDS}')
-    mod_name, presets_name, cls_name = _MODULES[kind]
-    mod = importlib.import_module(mod_name)
-    return getattr(mod, presets_name), getattr(mod, cls_name)
+    if kind not in kinds.KINDS:
+        raise ValueError(f'kind={kind!r} is invalid: must be one of {kinds.ALL}')
+    return kinds.KINDS[kind].load()
 
 
 def presets(kind):

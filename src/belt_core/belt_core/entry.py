@@ -31,7 +31,7 @@ TARGETS = {
     'belt_faults': 'belt_verify.faults:main',
     'belt_soak': 'belt_verify.soak:main',
     'belt_excite': 'belt_bringup.excite:main',
-    'belt_excitation': 'belt_bringup.excite:node_main',
+    'belt_excitation': 'belt_excitation_node.excitation_node:main',
     'belt_control': 'belt_control.control_node:main',
     'belt_live': 'belt_live.live_node:main',
     'belt_mpc': 'belt_mpc_node.mpc_node:main',

@@ -7,9 +7,11 @@ The schedule has three phases on the time axis of the run (t = 0 at its first sa
     afterwards                               u = 0: free decay from wherever the input left it
 
 ``ExcitationController`` wraps the schedule in the project's one controller interface
-(``reset`` / ``compute(t, x, u_prev, ref) -> ControlResult``), so the headless simulator and the
-excitation node drive it like any controller. The torque depends on time only: a hostile or
-non-finite state cannot change it, and ``|u| <= min(amplitude, u_max)`` always holds.
+(``reset`` / ``compute(t, x, u_prev, ref) -> ControlResult``), so the headless simulator, the
+excitation node and belt_control's loop drive it like any controller (it is the registry's kind
+``excite``, belt_core.kinds, built like the others by ``belt_core.controllers``). The torque
+depends on time only: a hostile or non-finite state cannot change it, and
+``|u| <= min(amplitude, u_max)`` always holds.
 """
 
 from dataclasses import dataclass
@@ -71,6 +73,11 @@ class ExcitationParams:
     def as_dict(self):
         """Field values as a plain dict."""
         return {f.name: getattr(self, f.name) for f in fields(self)}
+
+
+# The registry's presets table (belt_core.kinds): the schedule's defaults. belt_excitation's
+# parameters give every field, so a node's schedule is the preset with its values replaced.
+EXCITATION_PRESETS = {'default': lambda plant: ExcitationParams()}
 
 
 class Schedule:

@@ -5,17 +5,20 @@ default (root) namespace they resolve to /belt/joint_state etc. Message types ar
 (so rosbag2, Foxglove and mcap read them unchanged).
 """
 
+from belt_core import kinds
+
 PLANT_NODE = 'belt_plant'
-MPC_NODE = 'belt_mpc'
-SMC_NODE = 'belt_smc'
 RECORD_NODE = 'belt_record'
 REPLAY_NODE = 'belt_replay'
 
-CONTROLLERS = ('mpc', 'smc')  # the feedback controllers (nodes belt_mpc, belt_smc)
+# The command sources and their node names come from the one registry (belt_core.kinds).
+CONTROLLERS = kinds.FEEDBACK  # the feedback controllers (nodes belt_mpc, belt_smc)
+COMMAND_SOURCES = kinds.ALL  # names usable as the plant's active_controller
 EXCITATION = 'excite'  # the designed identification input (node belt_excitation, docs/identify.md)
-COMMAND_SOURCES = CONTROLLERS + (EXCITATION,)  # names usable as the plant's active_controller
 OPEN_LOOP = 'none'
-EXCITE_NODE = 'belt_excitation'  # node name = its executable's (belt_excite is the experiment)
+MPC_NODE = kinds.node_of('mpc')
+SMC_NODE = kinds.node_of('smc')
+EXCITE_NODE = kinds.node_of(EXCITATION)  # = its executable's (belt_excite is the experiment)
 
 JOINT_STATE = 'belt/joint_state'  # sensor_msgs/msg/JointState: alpha, alpha_dot, applied torque
 JOINT_NAME = 'belt_torsion'  # JointState.name[0]

@@ -56,6 +56,21 @@ def wants_help(args=None):
     return any(a in HELP_FLAGS for a in user_args(args))
 
 
+def sources_arg(prog, args=None):
+    """The ``--sources KIND,...`` of the program's own arguments (belt_composed, belt_control):
+    the command-source kinds to host, of the registry (``belt_core.kinds``), in its order;
+    absent or empty: its default ones. A bad kind: argparse's error, exit status 2."""
+    import argparse
+    from belt_core import kinds
+    ap = argparse.ArgumentParser(prog=prog, add_help=False)
+    ap.add_argument('--sources', default='')
+    own, _ = ap.parse_known_args(user_args(args))
+    try:
+        return kinds.parse_sources(own.sources)
+    except ValueError as exc:
+        ap.error(f'--sources: {exc}')
+
+
 def _value(v):
     if isinstance(v, bool):
         return 'true' if v else 'false'

@@ -12,6 +12,7 @@ import struct
 import time
 
 from belt_bringup.probe import PLANT_LOOP
+from belt_core import kinds
 from belt_core import topics
 from belt_verify.common import _cdr
 from belt_verify.common import _composed_yaml
@@ -67,7 +68,7 @@ def case_bad_state(env, phase_s=0.6, good_s=0.4, rate_hz=200.0):
     """A test publisher replaces the plant: good states, then each bad kind, then good."""
     p = env.probe
     for c in ('smc', 'mpc'):
-        env.procs.start([f'belt_{c}', '--ros-args'])
+        env.procs.start([kinds.get(c).executable, '--ros-args'])
     good = (0.1, 0.0, 0.0)
     marks = []  # (phase, kind, wall0, wall1, stamps)
     period = 1.0 / rate_hz
@@ -135,7 +136,7 @@ def case_bad_state(env, phase_s=0.6, good_s=0.4, rate_hz=200.0):
             n_bad_cmds = sum(1 for x in all_cmds[c] if x[0] in stamps) if not goes_stale \
                 else len(bad)
             if key:
-                name = f'belt_{c}: control loop'
+                name = f'{kinds.node_of(c)}: control loop'
                 grew = (_diag_int(p, name, f'rejected_{key}_total', after=wall1)
                         - _diag_int(p, name, f'rejected_{key}_total', before=wall0))
                 r.check(f'{c}: rejected_{key}_total grew on /diagnostics', grew > 0)
@@ -183,7 +184,8 @@ def start_arrangement(env, arrangement):
         return {'belt_plant': plant, 'belt_smc': smc, 'belt_mpc': mpc}
     exe = {'composed': 'belt_composed', 'control': 'belt_control'}[arrangement]
     child = env.procs.start([exe, '--ros-args', '--params-file', _composed_yaml(env.tmp)])
-    return {n: child for n in ('belt_plant', 'belt_mpc', 'belt_smc')}
+    nodes = (topics.PLANT_NODE,) + tuple(kinds.node_of(c) for c in topics.CONTROLLERS)
+    return {n: child for n in nodes}
 
 
 def _readers(p, nodes, topic):
@@ -194,7 +196,7 @@ def _readers(p, nodes, topic):
 # Who reads what in the arrangements of separate nodes and belt_composed (docs/nodes.md, Graph).
 # belt_control reads no topic: the joint and the controllers meet inside its loop, not on DDS.
 READS = {topics.PLANT_NODE: tuple(topics.torque_cmd(c) for c in topics.CONTROLLERS),
-         topics.MPC_NODE: (topics.JOINT_STATE,), topics.SMC_NODE: (topics.JOINT_STATE,)}
+         **{kinds.node_of(c): (topics.JOINT_STATE,) for c in topics.CONTROLLERS}}
 
 
 def case_malformed_bytes(env, seconds=1.5, arrangement='nodes'):
@@ -208,7 +210,7 @@ def case_malformed_bytes(env, seconds=1.5, arrangement='nodes'):
                '(controllers: rejected_malformed, the plant: any rejection); the loop keeps '
                'running; no non-finite torque applied')
     children = start_arrangement(env, arrangement)
-    p.wait_commands(['smc', 'mpc'])
+    p.wait_commands(topics.CONTROLLERS)
     # The controllers count undecodable states as 'malformed'; the plant rejects a hostile
     # command as malformed or, when its bytes happen to decode, by what they say (bad_stamp,
     # non_finite_command, ...): for it every rejection counts.
@@ -218,9 +220,9 @@ def case_malformed_bytes(env, seconds=1.5, arrangement='nodes'):
     rng = random.Random(11)
     bad = [b'\x00', b'\x00\x01\x00\x00', b'\x00\x01\x00\x00' + b'\xff' * 40,
            _cdr(JointState(name=['belt_torsion'], position=[0.1]))[:-3]]
-    attacked = [topics.JOINT_STATE] + [topics.torque_cmd(c) for c in ('mpc', 'smc')]
+    attacked = [topics.JOINT_STATE] + [topics.torque_cmd(c) for c in topics.CONTROLLERS]
     p.raw_publisher(topics.JOINT_STATE, JointState)
-    for c in ('mpc', 'smc'):
+    for c in topics.CONTROLLERS:
         p.raw_publisher(topics.torque_cmd(c), WrenchStamped)
     if arrangement != 'control':  # discovery lists a node's endpoints seconds apart, loaded
         try:
@@ -236,7 +238,7 @@ def case_malformed_bytes(env, seconds=1.5, arrangement='nodes'):
     while time.monotonic() < end:
         data = rng.choice(bad)
         p.publish_raw(topics.JOINT_STATE, JointState, data)
-        for c in ('mpc', 'smc'):
+        for c in topics.CONTROLLERS:
             p.publish_raw(topics.torque_cmd(c), WrenchStamped, rng.choice(bad))
         sent += 3
         p.spin_for(0.005)
@@ -334,8 +336,8 @@ def case_future_state(env, ahead_s=5.0, seconds=1.5, rate_hz=50.0, alpha=2.0):
     """
     p = env.probe
     start_arrangement(env, 'nodes')
-    p.wait_commands(['smc', 'mpc'])
-    p.wait_plant_heard(['smc', 'mpc'])
+    p.wait_commands(topics.CONTROLLERS)
+    p.wait_plant_heard(topics.CONTROLLERS)
     key = 'rejected_future_stamp_total'
     rows = []
     for active in ('smc', 'mpc'):
@@ -349,7 +351,7 @@ def case_future_state(env, ahead_s=5.0, seconds=1.5, rate_hz=50.0, alpha=2.0):
                    'rejected on arrival and counted (rejected_future_stamp); no command '
                    'computed from one (none stamped in the future), the plant rejects no '
                    'future command and applies only fresh commands; control goes on')
-        before = {c: _diag_int(p, f'belt_{c}: control loop', key, before=time.time())
+        before = {c: _diag_int(p, f'{kinds.node_of(c)}: control loop', key, before=time.time())
                   for c in topics.CONTROLLERS}
         plant0 = int(_next_diag(p, 'belt_plant')[2].get('rejected_future_command_total', 0))
         t0 = time.time()
@@ -358,7 +360,7 @@ def case_future_state(env, ahead_s=5.0, seconds=1.5, rate_hz=50.0, alpha=2.0):
         p.spin_for(0.3)
         grew = {}
         for c in topics.CONTROLLERS:  # the next /diagnostics of each (1 s period)
-            name = f'belt_{c}: control loop'
+            name = f'{kinds.node_of(c)}: control loop'
             try:
                 p.spin_until(lambda: any(d[1] == name and d[0] > t1 + 0.3
                                          for d in p.diag_log), 5.0, name)
@@ -498,7 +500,7 @@ def applied_violations(p, wall0, wall1, injected=(), timeout_s=0.05):
     source: the probe may miss a sample of a depth-1 writer, which only makes this stricter).
     """
     import bisect
-    stamps = sorted([x[0] for c in ('mpc', 'smc') for x in p.commands[c]]
+    stamps = sorted([x[0] for c in topics.CONTROLLERS for x in p.commands[c]]
                     + [i[0] for i in injected])
     limit = timeout_s * 1e9 + 2 * PLANT_DT_NS
     nonfinite = stale = 0
@@ -523,7 +525,7 @@ def bag_command_stamps(path, wall0, wall1):
     from rclpy.serialization import deserialize_message
     out = []
     with bagio.BagReader(path) as reader:
-        for m in reader.messages(topics=['/' + topics.torque_cmd(c) for c in ('mpc', 'smc')]):
+        for m in reader.messages(topics=['/' + topics.torque_cmd(c) for c in topics.CONTROLLERS]):
             if not wall0 - 1.0 <= m.log_time * 1e-9 <= wall1 + 1.0:
                 continue
             try:
@@ -715,8 +717,8 @@ def _fuzz_rows(p, children, seconds, rng, arrangement, recorder, reads=READS):
                      f'restored{"; NOT restored: " + "; ".join(unrestored) if unrestored else ""}'
                      f'; control resumed {"yes" if resumed else "NO"}, |alpha| < 0.05 rad '
                      + (f'{settle_s:.1f} s after a reset' if settled else 'NOT reached in 8 s'))
-        elif n in ('belt_mpc', 'belt_smc'):
-            c = n.split('_')[1]
+        elif n in {kinds.node_of(c) for c in topics.CONTROLLERS}:
+            c = next(c for c in topics.CONTROLLERS if kinds.node_of(c) == n)
             bad = [x for x in p.commands[c] if not math.isfinite(x[1]) or abs(x[1]) > U_MAX]
             r.check('no non-finite or unsaturated command published', not bad)
             extra = f'; commands non-finite/unsaturated {len(bad)}'
@@ -742,7 +744,7 @@ def case_fuzz(env, seconds=10.0, seed=None):
     plant, smc = start_loop(env.procs)
     mpc = env.procs.start(['belt_mpc', '--ros-args', '-p', 'preset:=recommended'])
     rec = env.procs.start(['belt_record', '--ros-args', '-p', f'output:={out}'])
-    p.wait_commands(['smc', 'mpc'])
+    p.wait_commands(topics.CONTROLLERS)
     p.spin_until(lambda: _lines(rec, 'recording /belt/joint_state'), 30.0, 'the recorder')
     children = {'belt_plant': plant, 'belt_smc': smc, 'belt_mpc': mpc, 'belt_record': rec}
     rows = _fuzz_rows(p, children, seconds, rng, 'separate processes', (rec, out))
@@ -753,7 +755,7 @@ def case_fuzz(env, seconds=10.0, seed=None):
                             _composed_yaml(env.tmp)])
     out = os.path.join(env.tmp, 'fuzz_bag_composed')
     rec = env.procs.start(['belt_record', '--ros-args', '-p', f'output:={out}'])
-    p.wait_commands(['smc', 'mpc'])
+    p.wait_commands(topics.CONTROLLERS)
     p.spin_until(lambda: _lines(rec, 'recording /belt/joint_state'), 30.0, 'the recorder')
     children = {n: comp for n in ('belt_plant', 'belt_smc', 'belt_mpc')}
     rows += _fuzz_rows(p, children, seconds, rng, 'belt_composed, one process', (rec, out))
@@ -764,7 +766,7 @@ def case_fuzz(env, seconds=10.0, seed=None):
                            _composed_yaml(env.tmp)])
     out = os.path.join(env.tmp, 'fuzz_bag_control')
     rec = env.procs.start(['belt_record', '--ros-args', '-p', f'output:={out}'])
-    p.wait_commands(['smc', 'mpc'])
+    p.wait_commands(topics.CONTROLLERS)
     p.spin_until(lambda: _lines(rec, 'recording /belt/joint_state'), 30.0, 'the recorder')
     children = {n: ctl for n in ('belt_plant', 'belt_smc', 'belt_mpc', 'belt_control')}
     rows += _fuzz_rows(p, children, seconds, rng, 'belt_control, one process', (rec, out),

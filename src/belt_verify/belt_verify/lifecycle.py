@@ -8,6 +8,7 @@ import subprocess
 import time
 
 from belt_bringup.probe import PLANT_LOOP
+from belt_core import kinds
 from belt_core import topics
 from belt_verify.common import _controlled_after
 from belt_verify.common import _lines
@@ -43,7 +44,7 @@ def case_lifecycle(env):
     rows = []
     plant, smc = start_loop(env.procs)
     env.procs.start(['belt_mpc', '--ros-args', '-p', 'preset:=recommended'])
-    p.wait_commands(['smc', 'mpc'])
+    p.wait_commands(topics.CONTROLLERS)
 
     r = Result('ChangeState by id: TRANSITION_ACTIVATE to an active controller (issue item 2)',
                'rejected (success false), counted as rejected_invalid_transition, node alive '
@@ -107,7 +108,8 @@ def case_lifecycle(env):
 # Transition ids no ChangeState may take: beyond the largest lifecycle_msgs/Transition id (99),
 # an id no transition has, and an internal one (on_activate's success: never requested).
 BAD_TRANSITION_IDS = (255, 9, 30)
-LIFECYCLE_NODES = (topics.MPC_NODE, topics.SMC_NODE)  # in every arrangement (belt_plant is not)
+# In every arrangement (belt_plant and the excitation source are no lifecycle nodes).
+LIFECYCLE_NODES = tuple(k.node for k in kinds.KINDS.values() if k.lifecycle)
 
 
 def _bad_ids_rows(p, children, arrangement, ids=BAD_TRANSITION_IDS):
@@ -117,7 +119,7 @@ def _bad_ids_rows(p, children, arrangement, ids=BAD_TRANSITION_IDS):
     for node, child in children.items():
         if node not in LIFECYCLE_NODES:
             continue
-        kind = node.split('_', 1)[1]
+        kind = next(k.name for k in kinds.KINDS.values() if k.node == node)
         r = Result(f'ChangeState with transition ids {", ".join(map(str, ids))} '
                    f'({arrangement}): {node}',
                    'each rejected (success false) and counted as rejected_invalid_transition '
@@ -170,7 +172,7 @@ def case_lifecycle_bad_ids(env, arrangements=('nodes', 'composed', 'control')):
             p.clear()
             p.diag.clear()
         children = start_arrangement(env, arrangement)
-        p.wait_commands(['smc', 'mpc'])
+        p.wait_commands(topics.CONTROLLERS)
         rows += _bad_ids_rows(p, children, ARRANGEMENTS[arrangement])
     return rows
 

@@ -6,6 +6,7 @@ import re
 import time
 
 from belt_bringup.probe import PLANT_LOOP
+from belt_core import kinds
 from belt_core.mpc_params import MpcParams
 from belt_verify.common import _first
 from belt_verify.common import exit_times
@@ -199,8 +200,9 @@ def case_bad_params_service(env, control=False):
         proc = env.procs.start(['belt_control', '--ros-args'])
         procs = [proc]
     else:
-        procs = [env.procs.start([f'belt_{c}', '--ros-args']) for c in ('mpc', 'smc')]
-    p.wait_commands(['mpc', 'smc'])  # (separate: no plant, no_state commands; the loop runs)
+        procs = [env.procs.start([kinds.get(c).executable, '--ros-args'])
+                 for c in kinds.FEEDBACK]
+    p.wait_commands(kinds.FEEDBACK)  # (separate: no plant, no_state commands; the loop runs)
     before = {n: p.get_params(n, *names) for n, names in WATCHED.items()}
     r = Result(f'{len(SERVICE_BAD)} invalid parameter sets via set_parameters / '
                'set_parameters_atomically (MPC and SMC; alone and only-invalid-together'
@@ -221,10 +223,10 @@ def case_bad_params_service(env, control=False):
     r.detect_s = (time.time() - t0) / len(SERVICE_BAD)
     after = {n: p.get_params(n, *names) for n, names in WATCHED.items()}
     r.check('old values kept', after == before)
-    n = {c: len(p.commands[c]) for c in ('mpc', 'smc')}
+    n = {c: len(p.commands[c]) for c in kinds.FEEDBACK}
     p.spin_for(0.5)
     r.check('both nodes still running', all(len(p.commands[c]) > n[c] + 10
-                                            for c in ('mpc', 'smc')))
+                                            for c in kinds.FEEDBACK))
     r.check('no process exited', all(pr.alive() for pr in procs))
     r.details['reasons'] = reasons
     r.happened = (f'{sum(1 for *_, why in reasons if why)} of {len(reasons)} rejected with a '

@@ -238,7 +238,7 @@ def case_duplicate_plant(env, overlap_s=2.5, detect_timeout_s=15.0):
                'normal when it leaves')
     start_loop(env.procs)
     mpc = env.procs.start(['belt_mpc', '--ros-args', '-p', 'preset:=recommended'])
-    p.wait_commands(['smc', 'mpc'])
+    p.wait_commands(topics.CONTROLLERS)
     second = env.procs.start(['belt_plant', '--ros-args', '-p', 'active_controller:=none'],
                              name='belt_plant_second')
     p.spin_until(lambda: p.node.count_publishers(topics.JOINT_STATE) >= 2, 30.0,

@@ -56,6 +56,7 @@ from belt_bringup.launcher import ros_environ
 from belt_bringup.launcher import Supervisor
 from belt_bringup.probe import PLANT_LOOP
 from belt_bringup.probe import Probe
+from belt_core import kinds
 from belt_core import floor
 from belt_core import realtime
 from belt_verify.common import PLANT_DT_NS
@@ -217,19 +218,19 @@ def soak(args, files):
     try:
         if args.arrangement == 'nodes':
             plant = procs.start(['belt_plant', *ros_args, '-p', 'active_controller:=mpc'])
-            ctrls = {c: procs.start([f'belt_{c}', *ros_args]) for c in ('mpc', 'smc')}
-            watched = {'belt_plant': plant, 'belt_mpc': ctrls['mpc'], 'belt_smc': ctrls['smc']}
+            ctrls = {c: procs.start([kinds.get(c).executable, *ros_args]) for c in kinds.FEEDBACK}
+            watched = {'belt_plant': plant, **{kinds.node_of(c): ctrls[c] for c in ctrls}}
         else:
             plant = procs.start(['belt_control', *ros_args])
             watched = {'belt_control': plant}
-        probe.wait_commands(['mpc', 'smc'], timeout=60.0)
+        probe.wait_commands(kinds.FEEDBACK, timeout=60.0)
         # The fault stalls the loop: a controller's process, or belt_control's loop process
         # (stopping belt_control itself leaves its loop running, which is the point of it).
         if args.arrangement == 'nodes':
             fault_pids = {c: ctrls[c].pid for c in ctrls}
         else:
             loop = loop_pid(plant.pid)
-            fault_pids = {c: loop for c in ('mpc', 'smc')}
+            fault_pids = {c: loop for c in kinds.FEEDBACK}
             extra_pids = {'belt_control loop': loop} if loop != plant.pid else {}
         # The machine's floor beside the graph: a bare loop at the plant's rate and the loops'
         # priority, telling every wake-up later than the watchdog's timeout (belt_core.floor).

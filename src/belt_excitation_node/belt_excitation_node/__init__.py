@@ -1,0 +1,1 @@
+"""The designed identification input (belt_excitation) as a guarded command source."""
