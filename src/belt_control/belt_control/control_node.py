@@ -324,6 +324,7 @@ class ControlNode(GuardedNode, Node):
     def _controller_status(self, host):
         values = {'lifecycle_state': 'active' if host.active else 'inactive'}
         values.update(host.step_values()[0])  # the controller node's own builder
+        values.update(host.guard.values())  # its rejections, as the separate node reports them
         values.update({'hosted_by': CONTROL_NODE, 'rate_nominal_hz': host.cfg.rate_hz})
         level = diagnostics.ERROR if host.bridge.problem else diagnostics.OK
         message = host.bridge.problem or ('active' if host.active else 'inactive')
