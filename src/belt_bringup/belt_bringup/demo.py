@@ -365,8 +365,18 @@ def report_physical(phys, report_path, out_dir):
 
 
 def main(argv=None):
-    """Entry point of belt_demo."""
+    """Entry point of belt_demo: one line and exit 1 when the graph does not come up in time
+    (a loaded machine) or a step of the run fails, never a traceback; every process it started
+    is stopped by then (``run_ros``, ``PhysicalRun``: by PID in their ``finally``)."""
     args = parse_args(sys.argv[1:] if argv is None else argv)
+    try:
+        return _run(args)
+    except (TimeoutError, RuntimeError, FileNotFoundError) as exc:
+        print(f'belt_demo: error: {exc}', file=sys.stderr)
+        return 1
+
+
+def _run(args):
     out_dir = os.path.abspath(args.out)
     os.makedirs(out_dir, exist_ok=True)
     status = 0

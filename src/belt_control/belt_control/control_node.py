@@ -74,6 +74,7 @@ from std_srvs.srv import Trigger
 
 CONTROL_NODE = 'belt_control'
 REBUILD_PERIOD = 0.05  # s, how often the executor picks up accepted controller parameters
+THREAD_STOP_WAIT = 10.0  # s, longest wait for the publishing thread at shutdown (~0.1 s typical)
 
 
 def hosted_class(kind):
@@ -230,7 +231,13 @@ class ControlNode(GuardedNode, Node):
         self._stop.set()
         self.loop.stop()
         if self.thread.is_alive():
-            self.thread.join(timeout=2.0)
+            # It sees the stop within one 0.1 s read. Bounded generously: a thread still
+            # publishing here would keep the context in use past finish_rclpy, and the exit
+            # handlers would then delete its DDS participant under it (docs/reliability.md).
+            self.thread.join(timeout=THREAD_STOP_WAIT)
+            if self.thread.is_alive():
+                self.get_logger().error(f'the publishing thread did not stop within '
+                                        f'{THREAD_STOP_WAIT:g} s')
 
     def destroy_node(self):
         self.stop_threads()

@@ -650,7 +650,9 @@ class LoopHost:
                 self.child.wait(timeout)
         elif self.thread is not None:
             self.thread.join(timeout)
-        self._reader.join(timeout=1.0)
+        # The reader ends at the pipe's end-of-file once the loop has gone (and the last
+        # snapshot is published, which may take a while on a loaded machine).
+        self._reader.join(timeout=5.0)
         try:
             self.conn.close()
         except OSError:
