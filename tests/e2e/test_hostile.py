@@ -95,11 +95,13 @@ def test_fuzz_kills_nothing_and_applies_nothing_stale(env):
     assert_rows(rows)
 
 
-@pytest.mark.quarantine(reason='2026-12-20: belt_smc exited -11 (SIGSEGV) on one SIGTERM of '
-                        '2 under load; 2026-12-21, plant + belt_mpc + belt_smc alone, 15 '
-                        'SIGINT and 15 SIGTERM each, twice: belt_mpc -6 twice on SIGTERM '
-                        "(glibc: 'malloc_consolidate(): unaligned fastbin chunk detected', "
-                        'heap corruption), belt_smc -11 once on SIGINT; find it, then lift')
+@pytest.mark.quarantine(reason='Cause found 2026-12-21 (core dumps): the DDS participant of a '
+                        "lifecycle node's context was deleted by the exit handlers under its "
+                        'listener thread (docs/reliability.md, bug 5); fixed, then 240 of 240 '
+                        'shutdowns of plant+MPC+SMC and 110 of 110 of belt_control exited 0, but '
+                        'in 7 runs of this test beside a loaded suite belt_control still aborted '
+                        '(-6) once at SIGINT and belt_record once did not exit within 20 s of a '
+                        'SIGTERM; find those two, then lift')
 def test_sigint_and_sigterm_are_quiet(env):
     rows = lifecycle.case_shutdown_signals(env, rounds=2)
     assert len(rows) == 2 * len(lifecycle.SHUTDOWN_EXES)

@@ -34,11 +34,10 @@ def test_every_console_script_goes_through_the_quiet_entry():
 
 HEAP = pytest.mark.quarantine(
     reason="2026-12-20, py312 CI: belt_control aborted (-6, glibc 'malloc_consolidate(): "
-           "unaligned fastbin chunk detected') on a SIGINT 0.87 s after start. 2026-12-21: its "
-           'loop is now a child process that ignores a Ctrl-C and 10 of 10 SIGINTs at 0.2-5 s '
-           'exited 0, but the same abort family came back at a SIGINT after a soak '
-           "(tests/e2e/test_soak.py): suspect rclpy's signal handler shutting the context down "
-           'while the publishing thread is inside rcl; find it, then lift')
+           "unaligned fastbin chunk detected') on a SIGINT 0.87 s after start. The cause for "
+           'lifecycle nodes is fixed (docs/reliability.md, bug 5; 3 of 3 passes after); kept '
+           'while belt_control still aborted once at SIGINT in 7 runs of '
+           'tests/e2e/test_hostile.py::test_sigint_and_sigterm_are_quiet beside a loaded suite')
 
 
 @pytest.mark.parametrize('exe', ['belt_record', 'belt_plant',

@@ -21,10 +21,10 @@ BIN = os.path.dirname(sys.executable)
 
 
 ABORT = pytest.mark.quarantine(
-    reason="2026-12-21, py311 CI run: belt_control exited -6 (abort) at the soak's SIGINT, the "
-           'heap-corruption family also seen at SIGTERM of belt_mpc (tests/e2e/test_hostile.py); '
-           "suspect: rclpy's signal handler shuts the context down while another thread (the "
-           'publishing thread, the executor) is inside rcl; find it, then lift')
+    reason="2026-12-21, py311 CI run: belt_control exited -6 (abort) at the soak's SIGINT. The "
+           'cause for lifecycle nodes is fixed (docs/reliability.md, bug 5); kept while '
+           'belt_control still aborted once at SIGINT in 7 runs of '
+           'tests/e2e/test_hostile.py::test_sigint_and_sigterm_are_quiet beside a loaded suite')
 
 
 @pytest.mark.parametrize('arrangement,processes', [
