@@ -14,8 +14,15 @@ os.environ.pop('ROS_LOCALHOST_ONLY', None)
 
 @pytest.fixture
 def domain_id():
-    """A ROS_DOMAIN_ID of this test's own."""
+    """A ROS_DOMAIN_ID of this test's own (locked against every other run: tests/harness.py)."""
     return harness.next_domain_id()
+
+
+@pytest.fixture(autouse=True)
+def _release_domains():
+    """The domain locks a test took are let go after all its other fixtures (its processes)."""
+    yield
+    harness.release_domains()
 
 
 @pytest.fixture

@@ -5,11 +5,13 @@ localhost, ROS logs go to the test's tmp dir, every wait is bounded, and every p
 here is stopped by its PID (SIGINT, then SIGKILL of its process group after a grace period).
 """
 
+import fcntl
 import itertools
 import os
 import re
 import subprocess
 import sys
+import tempfile
 import time
 
 # The project's own supervisor (src/belt_bringup/belt_bringup/launcher.py): the same code starts
@@ -21,9 +23,13 @@ from belt_bringup.launcher import Supervisor as ProcGroup  # noqa: F401
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 VENV_BIN = os.path.dirname(sys.executable)
 
-# Domain ids: a per-session random base so parallel sessions rarely collide, then one per test.
-# Valid ROS_DOMAIN_ID for Fast DDS on Linux: 0..101; we use 1..100. BELT_TEST_DOMAINS=LO-HI
-# confines a session to its own range (for test runs side by side on one machine).
+# Domain ids: a per-session random base, then one per test. Valid ROS_DOMAIN_ID for Fast DDS on
+# Linux: 0..101; we use 1..100. BELT_TEST_DOMAINS=LO-HI confines a session to a range. A domain
+# is taken with an exclusive lock on a file of this machine's temporary directory, held until
+# the test ends (``release_domains``, tests/conftest.py) or, for a graph kept across tests,
+# until ``release_domain``: test runs side by side (two platforms, pytest-xdist workers, other
+# checkouts) never share a domain, however their ranges overlap. Before the locks, a graph of
+# another run on the same domain could appear in a test's graph (a foreign /belt/joint_state).
 
 
 def _domain_range():
@@ -39,11 +45,54 @@ def _domain_range():
 
 _DOMAIN_LO, _DOMAIN_HI = _domain_range()
 _domain_counter = itertools.count(int.from_bytes(os.urandom(2), 'little'))
+DOMAIN_LOCK_DIR = os.path.join(tempfile.gettempdir(), 'beltdrive-ros-domains')
+_held = {}  # domain id -> (file descriptor of its lock, 'test' or 'kept')
 
 
-def next_domain_id():
-    """A domain id not used by any earlier test of this session (cycles through the range)."""
-    return _DOMAIN_LO + next(_domain_counter) % (_DOMAIN_HI - _DOMAIN_LO + 1)
+def _try_lock(domain):
+    os.makedirs(DOMAIN_LOCK_DIR, exist_ok=True)
+    fd = os.open(os.path.join(DOMAIN_LOCK_DIR, f'{domain}.lock'), os.O_RDWR | os.O_CREAT, 0o666)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        os.close(fd)
+        return None
+    return fd
+
+
+def next_domain_id(keep=False, timeout=120.0):
+    """A domain id that no other test (of this run or of any run beside it) holds now.
+
+    Locked until the end of the test, or with ``keep`` until ``release_domain``. Waits (at
+    most ``timeout`` s) while every id of the range is taken."""
+    size = _DOMAIN_HI - _DOMAIN_LO + 1
+    deadline = time.monotonic() + timeout
+    while True:
+        for _ in range(size):
+            domain = _DOMAIN_LO + next(_domain_counter) % size
+            if domain in _held:
+                continue
+            fd = _try_lock(domain)
+            if fd is not None:
+                _held[domain] = (fd, 'kept' if keep else 'test')
+                return domain
+        if time.monotonic() > deadline:
+            raise RuntimeError(f'every ROS domain id of {_DOMAIN_LO}-{_DOMAIN_HI} is in use')
+        time.sleep(0.2)
+
+
+def release_domain(domain):
+    """Let other tests have ``domain`` again."""
+    fd, _ = _held.pop(domain, (None, None))
+    if fd is not None:
+        os.close(fd)
+
+
+def release_domains():
+    """Release the domains taken for the test that just ended (not the kept ones)."""
+    for domain, (_, scope) in list(_held.items()):
+        if scope == 'test':
+            release_domain(domain)
 
 
 def wait_for(predicate, timeout, interval=0.05, what='condition'):

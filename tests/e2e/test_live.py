@@ -44,7 +44,7 @@ class Graph:
     """belt_plant, belt_mpc, belt_smc and belt_live on a domain of their own, and a probe."""
 
     def __init__(self, tmp):
-        self.domain = harness.next_domain_id()
+        self.domain = harness.next_domain_id(keep=True)  # the module's tests share it
         env = harness.ros_environ(self.domain, tmp / 'roslog')
         self.procs = harness.ProcGroup(env, tmp / 'proc')
         self.children = [self.procs.start([exe, '--ros-args', '--params-file', CONFIG])
@@ -76,7 +76,10 @@ class Graph:
 
     def close(self):
         self.probe.close()
-        return self.procs.stop_all()
+        try:
+            return self.procs.stop_all()
+        finally:
+            harness.release_domain(self.domain)
 
 
 @pytest.fixture(scope='module')
