@@ -47,6 +47,14 @@ PARAMS = {
     'wait_timeout': (10.0, 's: longest wait for subscribers (then play anyway, with a warning)'),
 }
 
+# KEEP_LAST depth of a replay publisher at the least: a reliable writer overwrites its oldest
+# sample once this many are not yet acknowledged, so a reader stalled longer than this many
+# messages' spacing loses them (100 was 50 ms at 2 kHz: a loaded reader lost replayed states).
+MIN_DEPTH = 1000
+# s: at the end, the longest wait for every reader to acknowledge the last messages before the
+# publishers go (a writer destroyed first takes its unacknowledged samples with it).
+ACK_TIMEOUT = 5.0
+
 
 def publisher_qos(offered):
     """Publisher QoS from the recorded offered profiles (rosbag2 play's choice, simplified)."""
@@ -56,7 +64,7 @@ def publisher_qos(offered):
     depth = max(depths + [0])
     return QoSProfile(
         history=HistoryPolicy.KEEP_LAST,
-        depth=(depth or 10) if latched else max(depth, 100),
+        depth=(depth or 10) if latched else max(depth, MIN_DEPTH),
         reliability=ReliabilityPolicy.BEST_EFFORT if best_effort else ReliabilityPolicy.RELIABLE,
         durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
 
@@ -142,6 +150,20 @@ class Replayer(Node):
             time.sleep(0.05)
         return False
 
+    def wait_for_acks(self, timeout=ACK_TIMEOUT):
+        """Until every reliable reader acknowledged every message (at most ``timeout`` s in
+        all); False if one did not (its messages may be lost when the publishers go)."""
+        from rclpy.duration import Duration
+        deadline = time.monotonic() + timeout
+        ok = True
+        for pub in self.publishers_.values():
+            left = max(0.0, deadline - time.monotonic())
+            try:
+                ok = pub.wait_for_all_acked(Duration(seconds=left)) and ok
+            except Exception:  # noqa: B902 - the context went down (a signal)
+                return False
+        return ok
+
     def _publish_clock(self, bag_ns):
         from rosgraph_msgs.msg import Clock
         msg = Clock()
@@ -216,6 +238,9 @@ def main(args=None):
         while node.context.ok():
             if not node.play_once() or not node.cfg['loop']:
                 break
+        if node.context.ok() and not node.wait_for_acks():
+            node.get_logger().warn(f'a reader did not acknowledge the last messages within '
+                                   f'{ACK_TIMEOUT:g} s: it may miss them')
         if node.reader.problems:
             for problem in node.reader.problems:
                 sys.stderr.write(f'belt_replay: error: {problem}\n')
