@@ -2,6 +2,7 @@
 
 from belt_mcap import bagio
 from harness import spin_until
+from harness import wait_for
 import numpy as np
 import pytest
 from rclpy.executors import SingleThreadedExecutor
@@ -60,9 +61,21 @@ def rosbags_bag(path):
     return sent
 
 
-@pytest.mark.quarantine(reason='2026-12-20, py312 CI run: the re-recorded bag differed from the '
-                        'original (messages lost between belt_replay and belt_record under '
-                        'load; the blanket retry used to hide it); find it, then lift')
+def readable_messages(path):
+    """Messages a reader finds in the bag at ``path`` as it is on disk now (0 if none yet)."""
+    try:
+        with bagio.BagReader(path) as r:
+            return sum(1 for _ in r.messages())
+    except (bagio.BagError, OSError):
+        return 0
+
+
+# Found 2026-12-21 (both tests failed under load, quarantined until then): belt_replay exited
+# right after its last publish, and a reliable writer destroyed first takes its unacknowledged
+# samples with it; its history of 100 was 50 ms at 2 kHz for a stalled reader. belt_replay now
+# waits for the acknowledgements and keeps 1000. The re-record test stopped the recorder as soon
+# as the replay ended, before it had taken the last messages: it now waits until the bag on disk
+# holds them all (bounded; a recorder that lost some still fails the comparison below).
 def test_rosbags_bag_replays_and_rerecords_equal(procs, tmp_path):
     sent = rosbags_bag(tmp_path / 'orig')
     rerec = tmp_path / 'rerec'
@@ -74,6 +87,12 @@ def test_rosbags_bag_replays_and_rerecords_equal(procs, tmp_path):
     assert rep.popen.wait(timeout=90.0) == 0, output(rep)
     stdout, stderr = output(rep)
     assert f'published {N + 3} messages' in stdout, stdout
+    # The open chunk reaches the file within chunk_duration (1 s) of the last message: 30 s is
+    # over 10x that (a recorder that lost messages never gets there: judged below).
+    try:
+        wait_for(lambda: readable_messages(rerec) >= N + 3, 30.0, what='every message on disk')
+    except AssertionError:
+        pass
     assert rec.stop(grace=15.0) == 0, output(rec)
     with bagio.BagReader(rerec) as r:
         got = {}
@@ -81,14 +100,14 @@ def test_rosbags_bag_replays_and_rerecords_equal(procs, tmp_path):
             got.setdefault(m.topic, []).append(m)
     assert {k: [m.data for m in v] for k, v in got.items()} == {
         k: [padded(d) for d in v] for k, v in sent.items()}
-    # Original spacing kept (1 ms bag time): the re-recorded span is at least the original's.
+    # Original spacing kept (1 ms bag time): the re-recorded span (the recorder's receive
+    # times) is near the original's 299 ms. A loaded recorder takes its first messages late and
+    # in a burst, which shortens it (265 ms seen beside other jobs, 2026-12-21), so half of it
+    # is the bound; a replay that ignored the spacing sends all 300 within tens of ms.
     js = got['/belt/joint_state']
-    assert js[-1].log_time - js[0].log_time >= 0.9 * (N - 1) * 10**6
+    assert js[-1].log_time - js[0].log_time >= 0.5 * (N - 1) * 10**6
 
 
-@pytest.mark.quarantine(reason='2026-12-20, py312 CI run: 10 s after the replay ended the '
-                        'listener still had fewer than N - 100 of the replayed states (a '
-                        'keep-last writer at 2 kHz outrunning a loaded reader?); find it, lift')
 def test_filter_remap_offset_rate_clock(procs, rclpy_context, tmp_path):
     sent = rosbags_bag(tmp_path / 'orig')
     node = Node('replay_listener', context=rclpy_context)
