@@ -55,11 +55,12 @@ def states_since(probe, wall):
     return [s for s in probe.states if s[4] >= wall]
 
 
-@pytest.mark.quarantine(reason='2026-12-20, py312 CI run: the plant applied 0.0 N*m (a watchdog '
-                        'trip under load) that the asserted set of SMC commands lacks; the '
-                        'check must leave out ticks the watchdog explains; then lift')
 def test_state_rate_commands_and_convergence_for_each_controller(procs, probe):
-    start_loop(procs)
+    # Diagnostics every 0.2 s: the watchdog's trip log explains a safe-torque tick (a command a
+    # loaded machine delivered late: seen in a py312 CI run of 2026-12-20, quarantined until
+    # 2026-12-21), which is the watchdog's behaviour; every other applied torque must be one
+    # the controller sent.
+    start_loop(procs, plant_args=['-p', 'diagnostics_period:=0.2'])
     probe.spin_until(lambda: len(probe.states) > 100, 30.0, 'joint states')
     wait_commands(probe, topics.CONTROLLERS)
 
@@ -84,9 +85,13 @@ def test_state_rate_commands_and_convergence_for_each_controller(procs, probe):
         alpha = np.array([s[1] for s in window])
         assert np.max(np.abs(alpha)) < 0.03, (
             f'{controller}: |alpha| = {np.max(np.abs(alpha)):.4f} rad 2.5 s after the reset')
-        efforts = {s[3] for s in window}
+        probe.spin_for(0.6)  # the trip log of the window (diagnostics every 0.2 s)
+        trips = _watchdog_trip_stamps(probe)
+        efforts = {s[3] for s in window if not (
+            s[3] == SAFE_TORQUE and any(0 <= s[0] - t <= 0.1e9 for t in trips))}
         cmds = {c[1] for c in probe.commands[controller][-400:]}
-        assert efforts <= cmds, f'{controller}: applied torques that {controller} never sent'
+        assert efforts <= cmds, (f'{controller}: applied torques that {controller} never '
+                                 f'sent: {sorted(efforts - cmds)[:5]}; trips {len(trips)}')
 
 
 def _newest_age(probe, controller):
