@@ -6,6 +6,7 @@ flows, both controllers answer with commands stamped with a state's stamp, the l
 (alpha converges after a reset) and SIGINT ends the process with exit code 0.
 """
 
+import bisect
 import signal
 import subprocess
 import sys
@@ -33,6 +34,26 @@ def ns(stamp):
     return stamp.sec * 1_000_000_000 + stamp.nanosec
 
 
+PLANT_DT_NS = 1_000_000  # the 1 kHz plant
+
+
+def assert_state_stamps(states, cmds):
+    seen_set = {s[0] for s in states}
+    seen = sorted(seen_set)
+    newest = seen[-1]
+    for c in topics.CONTROLLERS:
+        judged = [stamp for stamp, _ in cmds[c] if stamp <= newest]
+        hits = [stamp for stamp in judged if stamp in seen_set]
+        wrong = []
+        for stamp in judged:
+            k = bisect.bisect_left(seen, stamp)
+            if seen[k] != stamp and k > 0 and seen[k] - seen[k - 1] <= PLANT_DT_NS:
+                wrong.append((seen[k - 1], stamp, seen[k]))
+        assert hits and not wrong, (f'{c}: {len(judged)} commands, {len(hits)} with the stamp '
+                                    f'of a state received; not a state stamp (between the '
+                                    f'states): {wrong[:5]}')
+
+
 def stop_with_sigint(proc, grace=10.0):
     """SIGINT, wait; one more SIGINT only if OSQP took the first ('Solver interrupted')."""
     proc.signal(signal.SIGINT)
@@ -46,10 +67,12 @@ def stop_with_sigint(proc, grace=10.0):
     return proc.stop()
 
 
-@pytest.mark.quarantine(reason='2026-12-21, py311 CI run: the newest 5 MPC commands carried '
-                        'stamps of states the probe had not received yet (fixed: only commands '
-                        'no newer than the newest state received are judged); then 1 failure in '
-                        '9 local runs, not yet read; find it, then lift')
+@pytest.mark.quarantine(reason='2026-12-21: two harness causes fixed (commands judged before the '
+                        'states of their stamps had arrived at a loaded probe; the reset found '
+                        'by index among older states); left: beside a load average of 14, 4 of '
+                        '9 runs held a command stamped between two states received one tick '
+                        "apart, i.e. not on this plant's grid (a foreign plant on the domain? "
+                        'other runs did not lock their domains then); find it, then lift')
 @pytest.mark.parametrize('executor', ['single_threaded', 'events'])
 def test_composed_loop_closes_and_sigint_exits_0(procs, rclpy_context, executor, tmp_path):
     # Per-node parameters through a params file (-p would reach all three nodes).
@@ -72,14 +95,18 @@ def test_composed_loop_closes_and_sigint_exits_0(procs, rclpy_context, executor,
     try:
         harness.spin_until(ex, lambda: len(states) > 100 and all(
             len(v) > 10 for v in cmds.values()), 40.0, 'states and commands from both')
-        # Commands carry the stamp of a state the plant published. (Only commands no newer
-        # than the newest state received: the probe may hold a command of a state still on its
-        # way to it, seen in a CI run of 2026-12-21.)
-        seen = {s[0] for s in states}
-        newest = max(seen)
-        for c in topics.CONTROLLERS:
-            recent = [stamp for stamp, _ in cmds[c] if stamp <= newest][-5:]
-            assert recent and set(recent) & seen, f'{c}: not a state stamp'
+        # Commands carry the stamp of a state the plant published. The probe may miss states
+        # (the plant's writer keeps one sample: a loaded reader loses some) and hold commands
+        # of states still on their way (a CI run of 2026-12-21): so every command no newer than
+        # the newest state received is either the stamp of a state received, or falls where
+        # the probe missed states; one between two states received one tick apart is not a
+        # state's stamp. And some are seen. A loaded probe takes the 1 kHz states later than
+        # the commands: first until each controller has a command no newer than the newest
+        # state received (typically at once; 30 s is far over 10x that).
+        harness.spin_until(ex, lambda: all(
+            cmds[c] and cmds[c][0][0] <= max(s[0] for s in states) for c in topics.CONTROLLERS),
+            30.0, 'the states of the first commands')
+        assert_state_stamps(states, cmds)
 
         # The loop closes: reset, then alpha converges under the MPC (active by default).
         client = node.create_client(Trigger, '/' + topics.RESET_SERVICE)
@@ -88,12 +115,17 @@ def test_composed_loop_closes_and_sigint_exits_0(procs, rclpy_context, executor,
         ex.spin_until_future_complete(future, timeout_sec=10.0)
         assert future.done() and future.result().success
         n0 = len(states)
-        harness.spin_until(ex, lambda: len(states) > n0 + 100, 10.0, 'states after the reset')
-        t_reset = states[n0][0]
-        assert max(abs(s[1]) for s in states[n0:n0 + 50]) > 0.5, 'reset to alpha = pi/3'
+        # The reset's state (alpha = pi/3) is the first after the call with |alpha| > 0.5 (the
+        # loop had settled well below 0.03): the states the probe takes next may be older ones
+        # a loaded probe had not taken yet (50 of them were, 2026-12-21). Within 10 s (the
+        # reset shows in the next tick, typically taken within 0.1 s).
+        harness.spin_until(ex, lambda: any(abs(s[1]) > 0.5 for s in states[n0:]), 10.0,
+                           'the reset to alpha = pi/3')
+        k = next(i for i in range(n0, len(states)) if abs(states[i][1]) > 0.5)
+        t_reset = states[k][0]
         harness.spin_until(ex, lambda: states[-1][0] - t_reset > 3.0e9, 20.0,
                            '3 s of states after the reset')
-        late = [s for s in states[n0:] if s[0] - t_reset > 2.5e9]
+        late = [s for s in states[k:] if s[0] - t_reset > 2.5e9]
         alpha = np.array([s[1] for s in late])
         assert np.max(np.abs(alpha)) < 0.03, f'|alpha| = {np.max(np.abs(alpha)):.4f} rad'
         mpc_torques = {u for _, u in cmds['mpc']}

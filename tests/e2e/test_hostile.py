@@ -31,22 +31,20 @@ def assert_rows(rows):
     assert rows and not bad, bad
 
 
-# Quarantined (tests/conftest.py, README.md "Tests"): docs/reliability.md records the composed
-# malformed-bytes row seeing no rejection and the lifecycle rows missing the one safe command
-# under load, and a quiet fresh-clone run of 2026-12-20 needed one rerun of a test of this file
-# (the old blanket retry did not say which).
-QUARANTINE_LOAD = pytest.mark.quarantine(
-    reason='docs/reliability.md: failed under load (a rejection or the one safe command of a '
-           'depth-1 writer missed by the probe); fix the probe, then lift')
-
-
-@pytest.mark.parametrize('arrangement', ['nodes', pytest.param('composed', marks=QUARANTINE_LOAD),
-                                         'control'], ids=['separate', 'composed', 'control'])
+# The composed malformed-bytes row, quarantined until 2026-12-21, counted no rejection under
+# load: its readers keep one sample and a plant state replaced each malformed one before a loaded
+# executor took it; the bytes now go on until every reader counted some (inputs.py).
+@pytest.mark.parametrize('arrangement', ['nodes', 'composed', 'control'],
+                         ids=['separate', 'composed', 'control'])
 def test_malformed_bytes_are_counted_and_kill_nothing(env, arrangement):
     assert_rows(inputs.case_malformed_bytes(env, seconds=1.0, arrangement=arrangement))
 
 
-@QUARANTINE_LOAD
+@pytest.mark.quarantine(reason="docs/reliability.md: the one safe command and the SMC's commands "
+                        'missed by a loaded probe (since: the safe command is acknowledged before '
+                        'the answer, the probe waits for it and judges by order of arrival); '
+                        '2026-12-21: 4 of 4 runs passed beside a load average of 5-10, 1 of 2 '
+                        'failed beside 14 (not read); then lift')
 def test_lifecycle_invalid_transition_shutdown_and_swaps(env):
     rows = lifecycle.case_lifecycle(env)
     assert len(rows) == 3
@@ -69,8 +67,8 @@ def test_future_stamped_states_are_rejected_and_counted_by_each_controller(env):
     assert_rows(rows)
 
 
-@pytest.mark.quarantine(reason='2026-12-20, e2e tier beside other jobs: the recorder recorded '
-                        '0 states of the right type (passes alone); find why, then lift')
+# Quarantined until 2026-12-21 (0 states recorded beside other jobs): the run passed before the
+# recorder's subscription had matched the plant; it now starts once the bag holds states.
 def test_recorder_records_the_project_type_beside_a_stray_one(env):
     assert_rows(recorder.case_recorder_two_types(env))
 
@@ -79,16 +77,21 @@ def test_use_sim_time_is_refused(env):
     assert_rows(parameters.case_sim_time(env))
 
 
-@pytest.mark.quarantine(reason='2026-12-21, py311 CI run on a quiet machine: both controllers '
-                        "reported level 'none' instead of an ERROR naming the two state "
-                        'publishers (passed in the run before); find it, then lift')
+@pytest.mark.quarantine(reason='2026-12-21, py311 CI run on a quiet machine: no ERROR from '
+                        'either controller within 12.5 s of the second plant. Since: both the '
+                        'arrival and the leaving are waited for (30 s each; 5.8 s to arrive '
+                        'beside a load average of 10, and a leaving seen after > 1.5 s failed '
+                        '1 of 4 runs), and a failure prints what each controller counted; the '
+                        'CI failure did not recur in 4 runs; find it, then lift')
 def test_second_plant_is_an_error_on_diagnostics(env):
     assert_rows(processes.case_duplicate_plant(env))
 
 
 @pytest.mark.quarantine(reason='2026-12-21, py311 CI run: the harness timed out finding '
-                        "/belt_record/list_parameters (discovery) in the fuzz's belt_control "
-                        'arrangement (passed in the run before); find it, then lift')
+                        "/belt_record/list_parameters (discovery) in the fuzz's first (separate "
+                        'processes) arrangement after the recorder logged it was recording; a '
+                        'failure now prints the nodes and services the probe saw; not '
+                        'reproduced yet; find it, then lift')
 def test_fuzz_kills_nothing_and_applies_nothing_stale(env):
     rows = inputs.case_fuzz(env, seconds=3.0, seed=3)
     assert len(rows) == 11  # 4 separate processes, 3 nodes of belt_composed, 4 of belt_control

@@ -89,9 +89,11 @@ def test_command_line_after_params_file_wins(procs, probe, tmp_path):
     assert params_when_up(probe, 'belt_smc', 'preset') == {'preset': 'paper'}  # demo: tuned
 
 
-@pytest.mark.quarantine(reason='2026-12-20, e2e tier beside other jobs: the bag held an empty '
-                        '/belt/joint_state channel in the root namespace (passes alone); '
-                        'find which node announced it, then lift')
+# Quarantined until 2026-12-21 (beside other jobs the bag held an empty /belt/joint_state
+# channel in the root namespace): every run drew its domain ids from 1-100 unlocked, and a
+# graph of another run on the same domain is such a publisher (two probes of 2026-12-21 beside
+# other sessions' runs received states off their plant's grid). Domains are locked now
+# (tests/harness.py).
 def test_launch_arguments_win_under_a_namespace(procs, probe, tmp_path):
     """Separate nodes under /joint1 with a recorder: given arguments win, empty ones keep the
     file's /** values, and every topic and service resolves under the namespace."""

@@ -201,8 +201,11 @@ class Replayer(Node):
             if wall0 is None:
                 wall0 = time.monotonic()
 
-            def bag_at(now, first=first, wall0=wall0):
-                return first + (now - wall0) * rate * 1e9
+            # The bag time at wall time ``now``, never past the message to publish next: a
+            # replay running late (a loaded machine) must not put /clock ahead of the
+            # messages it has not published yet, nor past the bag's end.
+            def bag_at(now, first=first, wall0=wall0, limit=msg.log_time):
+                return min(first + (now - wall0) * rate * 1e9, limit)
             target = wall0 + (msg.log_time - first) / 1e9 / rate
             if not self._sleep_until(target, bag_at):
                 return False

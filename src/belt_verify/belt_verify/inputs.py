@@ -19,6 +19,7 @@ from belt_verify.common import _composed_yaml
 from belt_verify.common import _controlled_after
 from belt_verify.common import _first
 from belt_verify.common import _lines
+from belt_verify.common import _loop_name
 from belt_verify.common import _next_diag
 from belt_verify.common import PLANT_DT_NS
 from belt_verify.common import plant_kept_publishing
@@ -199,6 +200,16 @@ READS = {topics.PLANT_NODE: tuple(topics.torque_cmd(c) for c in topics.CONTROLLE
          **{kinds.node_of(c): (topics.JOINT_STATE,) for c in topics.CONTROLLERS}}
 
 
+MALFORMED_EXTRA_S = 15.0  # s, >= 10x the 1-2 s a loaded node takes to count a malformed one
+
+
+def _count(value):
+    try:
+        return int(value)
+    except (TypeError, ValueError):
+        return 0
+
+
 def case_malformed_bytes(env, seconds=1.5, arrangement='nodes'):
     """Bytes that do not deserialize on the state and command topics (issue item 1)."""
     from geometry_msgs.msg import WrenchStamped
@@ -235,7 +246,18 @@ def case_malformed_bytes(env, seconds=1.5, arrangement='nodes'):
     t0 = time.time()
     sent = 0
     end = time.monotonic() + seconds
-    while time.monotonic() < end:
+    # A reader of depth 1 (the state and command QoS) keeps only the newest sample: a malformed
+    # one that the next plant state (1 ms later) replaced before a loaded executor took it is
+    # never seen at all, and under load few are (the composed row once counted none while its
+    # plant ran at 464 Hz). So the bytes go on, at most MALFORMED_EXTRA_S longer, until every
+    # reading node's /diagnostics (1 s period: typically 1-2 s more) counted some; a node that
+    # never counts still fails below.
+    hard_end = end + MALFORMED_EXTRA_S
+
+    def all_counted():
+        return all(_count(p.diag_value(_loop_name(n), key[n])) > before[n]
+                   for n in children if reads[n])
+    while time.monotonic() < end or (time.monotonic() < hard_end and not all_counted()):
         data = rng.choice(bad)
         p.publish_raw(topics.JOINT_STATE, JointState, data)
         for c in topics.CONTROLLERS:
@@ -539,8 +561,17 @@ def bag_command_stamps(path, wall0, wall1):
 
 def _params_of(p, node):
     from rcl_interfaces.srv import ListParameters
-    names = list(p.call(ListParameters, f'/{node}/list_parameters',
-                        ListParameters.Request()).result.names)
+    try:
+        names = list(p.call(ListParameters, f'/{node}/list_parameters',
+                            ListParameters.Request()).result.names)
+    except TimeoutError as exc:  # say what the probe's graph held (discovery, or the node?)
+        try:
+            nodes = sorted(p.node.get_node_names())
+            services = sorted(s for s, _ in p.node.get_service_names_and_types_by_node(node, '/'))
+        except Exception as why:  # noqa: B902 - rclpy's NodeNameNonExistentError
+            services = f'none ({type(why).__name__})'
+        raise TimeoutError(f'{exc}; the probe sees nodes {nodes}; services of {node}: '
+                           f'{services}') from None
     return p.get_params(node, *names)
 
 

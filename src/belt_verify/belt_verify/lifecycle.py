@@ -74,7 +74,12 @@ def case_lifecycle(env):
     assert _lifecycle(p, 'belt_mpc', label='shutdown')
     (res2,) = p.set_params('belt_plant', active_controller='mpc')
     t = time.time()
-    p.spin_for(0.5)
+    # The probe's view lags a loaded graph: wait (at most 10 s, over 10x the typical 10-50 ms)
+    # for a state that applied a command the SMC sent after the refusals.
+    try:
+        p.spin_until(lambda: _controlled_after(p, 'smc', t) is not None, 10.0, 'SMC control')
+    except TimeoutError:
+        pass  # judged below
     r.check('swap to the inactive MPC refused', not res1.successful)
     r.check('swap to the finalized MPC refused', not res2.successful)
     r.check('reason names the stale commands', 'refused' in res1.reason
@@ -85,13 +90,24 @@ def case_lifecycle(env):
     rows.append(r)
 
     t_sd = time.time()
+    n_sd = len(p.commands['smc'])
     ok = _lifecycle(p, 'belt_smc', label='shutdown')
+    # The safe command was acknowledged by the probe's reader before the answer came; the
+    # probe's executor takes it as soon as it gets through its backlog (at most 10 s, over 10x
+    # the typical): then 0.5 s more for any command that would follow it. Judged by order of
+    # arrival (one writer, reliable), not wall time: a loaded probe receives commands sent
+    # before the shutdown late, after it.
+    try:
+        p.spin_until(lambda: any(x[1] == SAFE_TORQUE for x in p.commands['smc'][n_sd:]), 10.0,
+                     'the safe command')
+    except TimeoutError:
+        pass  # judged below
     p.spin_for(0.5)
-    safe = [x for x in p.commands['smc'] if x[2] >= t_sd and x[1] == SAFE_TORQUE]
-    later = [x for x in p.commands['smc'] if x[2] > t_sd + 0.2]
+    after_sd = p.commands['smc'][n_sd:]
+    safe = [x for x in after_sd if x[1] == SAFE_TORQUE]
     r_shutdown.check('transition succeeded', ok)
     r_shutdown.check('one safe-torque command sent', len(safe) >= 1)
-    r_shutdown.check('no command after it', not later)
+    r_shutdown.check('no command after it', bool(after_sd) and after_sd[-1][1] == SAFE_TORQUE)
     r_shutdown.check('logged', bool(_lines(smc, 'shutting down from active')))
     r_shutdown.check('node alive (finalized)', smc.alive()
                      and _lifecycle_state(p, 'belt_smc') == 'finalized')

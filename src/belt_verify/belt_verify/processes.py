@@ -225,12 +225,15 @@ def case_mpc_overrun(env, horizon=400):
 # Cases: a second plant
 
 
-def case_duplicate_plant(env, overlap_s=2.5, detect_timeout_s=15.0):
+def case_duplicate_plant(env, overlap_s=2.5, detect_timeout_s=30.0):
     """A second belt_plant with the same name beside the first (issue item 8).
 
     The second plant runs at least ``overlap_s`` and until both controllers report it (at most
     ``detect_timeout_s``): DDS discovers it pair by pair, so the probe may see it seconds
-    before a loaded controller process does.
+    before a loaded controller process does (5.8 s at a load average of 10, 2026-12-21; a
+    participant is announced again every 3 s, so 30 s is 10x that). Its leaving is judged the
+    same way: until both controllers report one publisher again, at most ``detect_timeout_s``
+    (a participant that left without a word is dropped at its lease, 20 s).
     """
     p = env.probe
     r = Result('a second belt_plant (same name) starts beside the first',
@@ -255,19 +258,37 @@ def case_duplicate_plant(env, overlap_s=2.5, detect_timeout_s=15.0):
     deadline = time.monotonic() + detect_timeout_s - overlap_s
     while not both_report() and time.monotonic() < deadline:
         p.spin_for(0.2)
-    second.stop()
+    second_alive = second.alive()  # a second plant that died early was never there to report
+    second_rc = second.stop()
     t1 = time.time()
-    p.spin_for(3.0)
+
+    def cleared_of(n):
+        return [d for d in p.diag_log if d[1] == _loop_name(n) and d[0] > t1
+                and 'publishers on' not in d[3]]
+    try:
+        p.spin_until(lambda: all(cleared_of(n) for n in ('belt_smc', 'belt_mpc')),
+                     detect_timeout_s, 'the controllers to see the second plant gone')
+    except TimeoutError:
+        pass  # judged below
     seen = {n: errors(_loop_name(n), t0, t1 + 1.0) for n in ('belt_smc', 'belt_mpc')}
-    cleared = {n: [d for d in p.diag_log if d[1] == _loop_name(n) and d[0] > t1 + 1.5
-                   and 'publishers on' not in d[3]] for n in ('belt_smc', 'belt_mpc')}
+    cleared = {n: cleared_of(n) for n in ('belt_smc', 'belt_mpc')}
     for n in seen:
         r.check(f'{n}: ERROR naming the publishers', bool(seen[n]))
         r.check(f'{n}: cleared after the second plant left', bool(cleared[n]))
     r.check('logged by the controllers', bool(_lines(mpc, 'publishers on belt/joint_state')))
     r.check('first plant alive', env.procs.procs[0].alive())
+    r.check('second plant ran until stopped', second_alive)
     first = next(iter(seen['belt_mpc']), None)
     r.detect_s = first[0] - t0 if first else math.nan
-    r.happened = ('ERROR: "' + (first[3] if first else 'none') + '"; cleared after it left')
+    # What each controller's /diagnostics said while the second plant ran (its count of state
+    # publishers, levels): a failure shows whether the controller never saw the second plant
+    # (discovery) or saw it and did not say so.
+    said = {n: sorted({(d[4].get('state_publishers'), d[2]) for d in p.diag_log
+                       if d[1] == _loop_name(n) and t0 <= d[0] <= t1 + 1.0})
+            for n in ('belt_smc', 'belt_mpc')}
+    r.happened = ('ERROR: "' + (first[3] if first else 'none') + '"; cleared after it left'
+                  + ('' if r.ok else f'; (state_publishers, level) seen: {said} over '
+                     f'{t1 - t0:.1f} s; second plant exit {second_rc}: '
+                     f'{second.tail(5)}'))
     r.lost = 'n/a'
     return [r]

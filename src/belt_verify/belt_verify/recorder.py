@@ -227,11 +227,29 @@ def case_recorder_two_types(env, run_s=2.0):
     env.procs.start(['belt_plant', '--ros-args', '-p', 'active_controller:=none'])
     p.spin_until(lambda: _lines(rec, 'recording /belt/joint_state'), 30.0, 'recording')
     p.spin_until(lambda: len(p.states) > 100, 30.0, 'plant states')
+    # DDS matches the recorder's new subscription with the plant's publisher pair by pair: on a
+    # loaded machine seconds after the probe's (the whole run once passed before it: 0 states
+    # recorded, 2026-12-20). The run starts once the file holds the plant's states (the open
+    # chunk reaches it within chunk_duration, 1 s; 30 s is over 10x that); recording that never
+    # starts fails below.
+    polled = [0.0]
+
+    def recording():
+        if time.monotonic() - polled[0] < 0.2:
+            return False
+        polled[0] = time.monotonic()
+        return bool(_bag_count(out))
+    try:
+        p.spin_until(recording, 30.0, 'states in the bag')
+    except TimeoutError:
+        pass
     p.spin_for(run_s / 2)
     stray.close()
+    left = p.states[-1][0] if p.states else 0  # the newest state stamp when the stray left
     p.spin_for(run_s / 2)
     rc = rec.stop()
     stamps, problems = _bag_stamps(out)
+    after = sum(1 for s in stamps if s > left)
     from belt_mcap import bagio
     with bagio.BagReader(out) as reader:
         types = {t.name: t.msgtype for t in reader.topics.values()}
@@ -242,8 +260,11 @@ def case_recorder_two_types(env, run_s=2.0):
     # 10x below the plant's 1 kHz over run_s (recorded: 1124 in 2 s beside other jobs,
     # docs/reliability.md); none at all is the failure this row is about.
     r.check(f'states recorded (> {int(run_s * 100)})', len(stamps) > run_s * 100)
+    r.check(f'states recorded after the stray publisher left (> {int(run_s * 50)})',
+            after > run_s * 50)
     r.check('exit 0', rc == 0)
-    r.happened = (f'{len(stamps)} states recorded as {types.get("/belt/joint_state")}; '
+    r.happened = (f'{len(stamps)} states recorded as {types.get("/belt/joint_state")} '
+                  f'({after} after the stray publisher left); '
                   f'warning: {warned[0].split("]: ", 1)[-1][:110] if warned else "none"}')
     r.lost = 'n/a'
     return [r]
