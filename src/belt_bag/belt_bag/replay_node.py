@@ -15,6 +15,7 @@ parameters); 3 the bag was replayed up to a truncated or corrupt part (the error
 import sys
 import time
 
+from belt_core.stats import percentile
 from belt_bag.record_node import message_class
 from belt_bag import cli
 from belt_mcap import bagio
@@ -80,13 +81,6 @@ def parse_remaps(entries):
             raise ValueError(f"remap entry {entry!r}: expected 'from:=to'")
         out[src] = dst
     return out
-
-
-def percentile(values, q):
-    if not values:
-        return 0.0
-    values = sorted(values)
-    return values[min(len(values) - 1, int(round(q * (len(values) - 1))))]
 
 
 class Replayer(Node):
@@ -251,7 +245,7 @@ def main(args=None):
         lat = node.lateness
         sys.stdout.write(
             f'published {node.published} messages; lateness p50 '
-            f'{percentile(lat, 0.5) * 1e3:.3f} ms, p99 {percentile(lat, 0.99) * 1e3:.3f} ms, '
+            f'{percentile(lat, 50) * 1e3:.3f} ms, p99 {percentile(lat, 99) * 1e3:.3f} ms, '
             f'max {max(lat, default=0.0) * 1e3:.3f} ms\n')
     except bagio.BagError as exc:
         sys.stderr.write(f'belt_replay: error: {exc}\n')
