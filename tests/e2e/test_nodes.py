@@ -189,9 +189,12 @@ def test_killing_active_controller_goes_safe_then_recovers(procs, probe):
     delay = first_safe[0] * 1e-9 - t_kill
     print(f'kill -> safe torque after {delay * 1e3:.1f} ms (timeout 50 ms)')
     # The rule, not the time: the first safe state is stamped more than command_timeout after
-    # the newest SMC command (by stamp) that the probe saw before it.
+    # the newest SMC command (by stamp) that reached the plant. The probe may have received one
+    # more command than the plant did (SIGKILL between the deliveries to the two readers: a CI
+    # run of 2026-12-21 saw 42 ms), so against the probe's newest the bound is command_timeout
+    # less one control period of the SMC (100 Hz).
     last_cmd = max(c[0] for c in probe.commands['smc'] if c[0] <= first_safe[0])
-    assert first_safe[0] - last_cmd > 0.05e9, 'safe torque before the command went stale'
+    assert first_safe[0] - last_cmd > 0.05e9 - 0.01e9, 'safe torque before the command went stale'
     probe.spin_until(lambda: probe.diag.get('belt_plant: loop', (None, '', {}))[2].get(
         'watchdog_tripped') == 'True', 5.0, 'watchdog on /diagnostics')
     assert 'watchdog' in probe.diag['belt_plant: loop'][1]

@@ -141,9 +141,16 @@ def run_nodes(prog, build, args=None, usage=None):
     try:
         try:
             nodes, kind = build()
-        except STARTUP_ERRORS as exc:
-            sys.stderr.write(f'{prog}: error: invalid parameters: {one_line(exc)}\n')
-            return EXIT_BAD_CONFIG
+        except Exception as exc:  # noqa: B902 - sorted below
+            if not rclpy.ok():
+                # A SIGINT/SIGTERM during start-up: rclpy's handler shut the context down and
+                # the next node could not be created (NotInitializedException, an RCLError).
+                # A requested stop, not a failure: quiet, exit 0.
+                return 0
+            if isinstance(exc, STARTUP_ERRORS):
+                sys.stderr.write(f'{prog}: error: invalid parameters: {one_line(exc)}\n')
+                return EXIT_BAD_CONFIG
+            raise
         executor = make_executor(kind)
         for node in nodes:
             executor.add_node(node)

@@ -667,7 +667,7 @@ def _fuzz_rows(p, children, seconds, rng, arrangement, recorder, reads=READS):
     before_params = {n: _params_of(p, n) for n in nodes}
     before = {n: _next_diag(p, n)[2] for n in loop_nodes}
     t0 = time.time()
-    per_node, kinds, injected = fuzz_graph(p, nodes, seconds, rng, reads=reads)
+    per_node, mutations, injected = fuzz_graph(p, nodes, seconds, rng, reads=reads)
     t1 = time.time()
     # A random request may legitimately have raised command_timeout: judge by the largest the
     # plant reported over the window.
@@ -761,7 +761,7 @@ def _fuzz_rows(p, children, seconds, rng, arrangement, recorder, reads=READS):
                       f'{info["requests"]} random requests ({info["answered"]} answered); '
                       f'{rejected}; {"alive" if alive else "DEAD"}' + extra)
         r.lost = 'n/a (input fault)'
-        r.details['kinds'] = kinds
+        r.details['kinds'] = mutations
         r.details['restored_params'] = restored
         rows.append(r)
     return rows
