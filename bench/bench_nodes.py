@@ -440,10 +440,8 @@ def run_one(arrangement, executor, rate, seconds, warmup, mpc_preset, log_root,
             from bench_live import wait_port
             viewer = Viewer(wait_port(live_child))
             probe.spin_for(1.0)  # the subscriptions reach the graph
-        cyc_cmd = floor_probe.cyclictest_command(1000.0, seconds, run_priority(variant)) \
+        cyc = floor_probe.start_beside(1000.0, seconds, run_priority(variant)) \
             if floor else None
-        cyc = subprocess.Popen(cyc_cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                               text=True) if cyc_cmd else None
         cpu0 = {k: cpu_seconds(p) for k, p in pids.items()}
         own0 = time.process_time()
         w0 = time.time()
@@ -457,14 +455,9 @@ def run_one(arrangement, executor, rate, seconds, warmup, mpc_preset, log_root,
         cpu1 = {k: cpu_seconds(p) for k, p in pids.items()}
         own1 = time.process_time()
         probe.spin_for(DIAG_PERIOD + 0.2)  # the diagnostics window that ends inside the run
-        if cyc is not None:
-            try:
-                text = cyc.communicate(timeout=seconds + 30)[0]
-                out['floor_beside'] = floor_probe.parse_cyclictest(
-                    text, 1000.0, seconds, run_priority(variant)).as_dict()
-            except subprocess.TimeoutExpired:
-                cyc.kill()
-                cyc.communicate()
+        beside = floor_probe.finish_beside(cyc)
+        if beside is not None:
+            out['floor_beside'] = beside.as_dict()
         wall = w1 - w0
         out['wall'] = wall
         out['cpu'] = {k: (100.0 * (cpu1[k] - cpu0[k]) / wall

@@ -44,3 +44,12 @@ def test_cyclictest_histogram_is_read():
     assert f.note == '' and f.policy == 'SCHED_OTHER'
     assert f.deadlines == 300 and 0 <= f.late <= 300
     assert 0.0 <= f.late_p50_ms <= f.late_p99_ms <= f.late_max_ms
+
+
+@pytest.mark.skipif(shutil.which('cyclictest') is None,
+                    reason='cyclictest (Debian rt-tests) is not installed here')
+def test_cyclictest_beside_a_window_reads_the_same_histogram():
+    started = floor.start_beside(1000.0, 0.3, priority=0)
+    f = floor.finish_beside(started)
+    assert f.probe == 'cyclictest' and f.policy == 'SCHED_OTHER' and f.deadlines == 300
+    assert floor.finish_beside(None) is None

@@ -34,7 +34,6 @@ import json
 import math
 import os
 import random
-import subprocess
 import sys
 import time
 
@@ -215,44 +214,14 @@ class PhysicalRun:
         self.client = Probe(domain_id=self.domain_id, name='belt_demo', watch_states=False)
         return self
 
-    def _start_cyclictest(self):
-        """cyclictest beside the run (where rt-tests is installed), for as long as it lasts:
-        a stall of the machine during the run shows in it too, while the floor measured before
-        can only say what the machine allowed a minute earlier."""
-        from belt_core import floor
-        from belt_core import realtime
-        seconds = sum(run for _, run in PHYSICAL_STEPS) + 1.1
-        cmd = floor.cyclictest_command(1000.0, seconds, realtime.DEFAULT_PRIORITY)
-        if cmd is None:
-            return None
-        try:
-            return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                    text=True), seconds
-        except OSError:
-            return None
-
-    def _finish_cyclictest(self, beside):
-        from belt_core import floor
-        from belt_core import realtime
-        if beside is None:
-            return
-        proc, seconds = beside
-        try:
-            out, _ = proc.communicate(timeout=seconds + 30.0)
-        except subprocess.TimeoutExpired:
-            proc.kill()  # by its PID (Popen)
-            proc.communicate()
-            return
-        f = floor.parse_cyclictest(out, 1000.0, seconds, realtime.DEFAULT_PRIORITY).as_dict()
-        f['when'] = 'beside the run'
-        self.floors.append(f)
-
     def stop(self):
         if self.client is not None:
             self.client.close()
         return self.sup.stop_all()
 
     def finish(self):
+        from belt_core import floor
+        from belt_core import realtime
         client, loop = self.client, {}
         try:
             client.wait_graph(self.children, subscriber=topics.RECORD_NODE)
@@ -263,7 +232,10 @@ class PhysicalRun:
             except TimeoutError:
                 pass  # then the counters below include the start-up
             before = dict(client.diag.get(LOOP_STATUS, (None, '', {}))[2])
-            beside = self._start_cyclictest()
+            # cyclictest beside the run too: a stall during it shows there, where the floor
+            # measured before can only say what the machine allowed a minute earlier.
+            beside = floor.start_beside(1000.0, sum(run for _, run in PHYSICAL_STEPS) + 1.1,
+                                        realtime.DEFAULT_PRIORITY)
             t0 = time.monotonic()
             for what, run in PHYSICAL_STEPS:
                 if what == 'reset':
@@ -274,7 +246,9 @@ class PhysicalRun:
                       flush=True)
                 client.spin_for(run)
             client.spin_for(1.1)  # a loop status (1 s period) from after the run
-            self._finish_cyclictest(beside)
+            found = floor.finish_beside(beside)
+            if found is not None:
+                self.floors.append(dict(found.as_dict(), when='beside the run'))
             loop = dict(client.diag.get(LOOP_STATUS, (None, '', {}))[2])
             for key in ('cycles_total', 'overruns_total', 'skipped_ticks_total'):
                 if key in loop and key in before:  # counted over the run, not the start-up

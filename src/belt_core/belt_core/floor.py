@@ -199,6 +199,35 @@ def parse_cyclictest(text, rate_hz, seconds, priority=0, budget=DEFAULT_BUDGET):
     return f
 
 
+def start_beside(rate_hz, seconds, priority=0):
+    """cyclictest started now, to run beside a measured window of ``seconds`` (it stops by
+    itself after its loop count); None where rt-tests is not installed or it cannot start.
+    ``finish_beside`` reads it."""
+    cmd = cyclictest_command(rate_hz, seconds, priority)
+    if cmd is None:
+        return None
+    try:
+        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    except OSError:
+        return None
+    return proc, float(rate_hz), float(seconds), int(priority)
+
+
+def finish_beside(started, budget=DEFAULT_BUDGET):
+    """The ``Floor`` of a ``start_beside`` run (None for none, or when it did not end within
+    30 s after its window: then it is killed by its PID)."""
+    if started is None:
+        return None
+    proc, rate_hz, seconds, priority = started
+    try:
+        text = proc.communicate(timeout=seconds + 30.0)[0]
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.communicate()
+        return None
+    return parse_cyclictest(text, rate_hz, seconds, priority, budget)
+
+
 def cyclictest(rate_hz, seconds, priority=0, budget=DEFAULT_BUDGET, exe=None):
     """cyclictest at the same interval and priority; None where rt-tests is not installed."""
     cmd = cyclictest_command(rate_hz, seconds, priority, exe)
