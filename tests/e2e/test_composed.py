@@ -12,6 +12,7 @@ import subprocess
 import sys
 
 from belt_core import topics
+from belt_core.controller import SAFE_TORQUE
 from geometry_msgs.msg import WrenchStamped
 import harness
 import numpy as np
@@ -37,12 +38,21 @@ def ns(stamp):
 PLANT_DT_NS = 1_000_000  # the 1 kHz plant
 
 
+def after_first_state(commands):
+    """The commands from the first one that can carry a state's stamp on. Before a controller
+    received any state it sends the safe torque stamped with its clock (status ``no_state``:
+    controller_node ``_tick``), which falls anywhere between two states (a CI run of
+    2026-12-21: one such 0.0 N*m, 0.36 ms after a state); those lead the stream."""
+    k = next((i for i, (_, u) in enumerate(commands) if u != SAFE_TORQUE), len(commands))
+    return commands[k:]
+
+
 def assert_state_stamps(states, cmds):
     seen_set = {s[0] for s in states}
     seen = sorted(seen_set)
     newest = seen[-1]
     for c in topics.CONTROLLERS:
-        judged = [stamp for stamp, _ in cmds[c] if stamp <= newest]
+        judged = [stamp for stamp, _ in after_first_state(cmds[c]) if stamp <= newest]
         hits = [stamp for stamp in judged if stamp in seen_set]
         wrong = []
         for stamp in judged:
@@ -67,12 +77,6 @@ def stop_with_sigint(proc, grace=10.0):
     return proc.stop()
 
 
-@pytest.mark.quarantine(reason='2026-12-21: two harness causes fixed (commands judged before the '
-                        'states of their stamps had arrived at a loaded probe; the reset found '
-                        'by index among older states); left: beside a load average of 14, 4 of '
-                        '9 runs held a command stamped between two states received one tick '
-                        "apart, i.e. not on this plant's grid (a foreign plant on the domain? "
-                        'other runs did not lock their domains then); find it, then lift')
 @pytest.mark.parametrize('executor', ['single_threaded', 'events'])
 def test_composed_loop_closes_and_sigint_exits_0(procs, rclpy_context, executor, tmp_path):
     # Per-node parameters through a params file (-p would reach all three nodes).

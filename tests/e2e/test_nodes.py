@@ -16,11 +16,14 @@ from belt_core import topics
 from belt_core.controllers import make_controller
 from belt_core.scenario import PAPER_SCENARIO
 from belt_core.simulate import simulate
+from belt_plant_node.plant_node import MAX_CATCH_UP
 import harness
 import numpy as np
 import pytest
 
 pytestmark = [pytest.mark.ros, pytest.mark.e2e]
+
+PLANT_DT = 1e-3  # s, the plant's tick in these tests (1 kHz, the default)
 
 U_MAX = 5.0  # N*m, paper set
 SAFE_TORQUE = 0.0  # N*m, belt_core.controller.SAFE_TORQUE
@@ -146,17 +149,25 @@ def test_swap_is_next_tick_and_bounded(procs, probe):
         tripped = {s[0] for s in window if s[3] == SAFE_TORQUE
                    and any(0 <= s[0] - t <= 0.1e9 for t in trips)}
         after = [s for s in window if s[0] * 1e-9 >= t_resp + 0.002 and s[0] not in tripped]
-        before = [s for s in window if s[0] * 1e-9 < t_req and s[0] not in tripped]
+        # A plant that fell behind steps the missed ticks at once, up to MAX_CATCH_UP of them
+        # (then it resyncs its stamps to now): a state stamped before the request may have been
+        # stepped after the swap, with the new torque (a CI run of 2026-12-21). So "before" is
+        # what was stamped earlier than the oldest tick a catch-up at the request could step.
+        t_before = t_req - (MAX_CATCH_UP + 1) * PLANT_DT
+        before = [s for s in window if s[0] * 1e-9 < t_before and s[0] not in tripped]
         assert after and before
         # Next tick after the parameter service answered: the new controller's torque.
         stray = [s for s in after[:50] if s[3] not in new_cmds]
         assert not stray, (f'{old}->{new}: applied torques {[s[3] for s in stray[:5]]} right '
                            f'after the swap are not from {new} and no watchdog trip explains '
                            'them')
-        assert before[-1][3] in old_cmds
+        assert before[-1][3] in old_cmds, (
+            f'{old}->{new}: {before[-1][3]!r} N*m applied {t_req - before[-1][0] * 1e-9:.3f} s '
+            f'before the request is not a command of {old} since the reset (one of {new}: '
+            f'{before[-1][3] in new_cmds})')
         # The torque jump at the swap: the old controller's last applied torque against the new
         # one's first (ticks the watchdog explains are skipped).
-        seq = [s for s in window if s[0] * 1e-9 >= t_req - 0.05 and s[0] not in tripped]
+        seq = [s for s in window if s[0] * 1e-9 >= t_before and s[0] not in tripped]
         k = next((i for i, s in enumerate(seq) if i > 0 and s[3] in new_cmds
                   and s[3] not in old_cmds), None)
         if k is None:  # both sent the same torques (e.g. both saturated): no jump at all
