@@ -111,6 +111,31 @@ def test_missed_cycles_hold_the_command_then_the_watchdog_applies_the_safe_torqu
     assert not loop.watchdog.tripped and loop.source == 'smc'
 
 
+def test_a_control_instant_in_skipped_ticks_is_served_by_the_first_cycle_that_runs():
+    # SMC every 10 ticks. Ticks 15..24 skipped: the instant 20 among them. The first cycle
+    # that runs (25) computes for period 2 from its own sample, once; 26..29 do not; 30 does.
+    loop = loop_for(SC, [('smc', 'tuned')], 'smc')
+    computed = []
+    for _ in range(15):  # ticks 0..14
+        c = loop.cycle()
+        computed += [c.tick] if 'smc' in c.results else []
+    loop.skip(10)  # ticks 15..24
+    for _ in range(11):  # ticks 25..35
+        c = loop.cycle()
+        if 'smc' in c.results:
+            computed.append(c.tick)
+            assert loop.held.stamp == c.t  # the command carries the sample it came from
+    assert computed == [0, 10, 25, 30]
+    # A run of such skips, each holding an instant, ages the held command by at most the
+    # skip, not by a period per skip: five in a row keep it under 10 ms + the skip here.
+    loop.command_timeout = 0.017  # s: a 10 ms period + a 6-tick skip + 1 ms
+    for _ in range(5):
+        while loop.tick % 10 != 8:
+            loop.cycle()
+        loop.skip(6)  # ticks 8..13 of each period: the instant 10 inside
+    assert loop.watchdog.trips == 0
+
+
 class FakeClock:
     def __init__(self):
         self.now = 0.0

@@ -253,11 +253,15 @@ def test_slow_controller_is_counted_as_overruns_and_its_ticks_skipped(hosts):
 
 
 def test_controller_blocking_past_the_timeout_trips_the_watchdog_to_the_safe_torque(hosts):
-    # 80 ms per SMC step against the 50 ms command timeout: after each blocked step the held
-    # command is older than the timeout, so the next cycles write the safe torque.
+    # 80 ms per SMC step against the 50 ms command timeout: during the 80 ticks each blocked
+    # step skips, the held command grows older than the timeout and the joint gets the safe
+    # torque (skipped ticks are not recorded); the first cycle that runs serves the period it
+    # falls in (control_loop: an instant in skipped ticks), so the recorded cycles are the
+    # SMC's, each from its own sample.
     snap, recs = run_slow(hosts, 0.08)
     assert snap['watchdog_trips_total'] >= 2
     assert snap['skipped_ticks_total'] >= 50
-    safe = [r for r in recs if r.source == 'safe']
-    assert safe and all(r.u == SAFE_TORQUE for r in safe)
-    assert all(r.source in ('smc', 'safe') for r in recs)
+    trips = [t for t in snap['watchdog_recent_trips'].split(';') if t]
+    assert trips and all('old' in t for t in trips), trips  # "command 0.0xx s old"
+    assert recs and all(r.source in ('smc', 'safe') for r in recs)
+    assert all(r.u == SAFE_TORQUE for r in recs if r.source == 'safe')

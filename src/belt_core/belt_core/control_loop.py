@@ -16,8 +16,10 @@ The joint is behind a small interface, so hardware I/O can replace the simulatio
 
 ``SimJoint`` is that interface over ``belt_core.plant.PlantSim`` (the class ``simulate`` uses).
 
-``ControlLoop.cycle()`` is one tick k: read; every controller whose control instant this is
-(``k % m == 0``, m = its ts / dt) and that is active or kept hot computes from the same sample
+``ControlLoop.cycle()`` is one tick k: read; every controller whose control period this tick
+is the first cycle of (period j = k // m, m = its ts / dt: the tick ``k % m == 0`` when it ran,
+else the first cycle after the skipped ticks that held it) and that is active or kept hot
+computes from the same sample
 with ``u_prev`` = the applied torque; the active controller's command becomes the held torque;
 the watchdog replaces a held command older than ``command_timeout`` (by stamp) with
 SAFE_TORQUE; write. With one controller, no swap and no noise on an inactive controller's
@@ -26,6 +28,12 @@ reproduces it bit for bit.
 
 ``skip(n)`` advances the joint n ticks without any controller update (the cycles a late loop
 missed): the actuator holds the last command until the watchdog's timeout, then the safe torque.
+A control instant among the skipped ticks is served by the first cycle that runs, as the
+phase-locked controller nodes serve a control period on its first state that arrives: so a
+run of short stalls that each hold a control instant (a busy host steals the CPU for a few ms
+while the controllers compute) does not age the held command by a whole period each time
+(the hour soak of 2026-12-21: two watchdog trips at "command 0.051 s old" with no stall over
+10 ms, five control instants in a row lost to skips of 4-6 ticks).
 
 A swap (``set_active``) takes effect at the next cycle: a hot controller's latest command is held
 at once (the plant node does the same with the latest command of the new controller); a cold one
@@ -173,6 +181,7 @@ class ControlLoop:
         self.source = SOURCE_NONE
         self.swaps = 0
         self.skipped_ticks = 0
+        self._served = {n: -1 for n in self.controllers}  # newest control period served
         self._pending_active = None
         self.sections = None  # a Sections to time read / compute_<name> / write into
         self._compute_section = {n: f'compute_{n}' for n in self.controllers}
@@ -245,7 +254,13 @@ class ControlLoop:
         if compute:
             k = self.tick
             for name, ctrl in self.controllers.items():
-                if k % self.control_ticks[name] or not self._is_running(name):
+                period = k // self.control_ticks[name]
+                if period <= self._served[name]:
+                    continue
+                # Served while not running too: a cold controller swapped in takes over at
+                # its next control instant, as before.
+                self._served[name] = period
+                if not self._is_running(name):
                     continue
                 c0 = pc()
                 res = ctrl.compute(t, y, u_prev_ok, self.reference)
