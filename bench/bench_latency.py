@@ -22,6 +22,7 @@ import subprocess
 import sys
 import time
 
+from belt_core import stats
 import numpy as np
 
 PLANT_HZ = 1000.0
@@ -137,8 +138,8 @@ def measure(rate, seconds, priority, tmp):
         raise SystemExit(f'bench_latency: {len(arr)} commands at {rate:g} Hz: no round trip')
     ms = arr[:, 1] * 1e-6
     win = (arr[:, 0] - arr[0, 0]) // int(WINDOW_S * 1e9)
-    p99s = [np.percentile(ms[win == w], 99) for w in np.unique(win) if np.sum(win == w) >= 10]
-    return (len(ms), np.percentile(ms, 50), np.percentile(ms, 99), ms.max(),
+    p99s = [stats.percentile(ms[win == w], 99) for w in np.unique(win) if np.sum(win == w) >= 10]
+    return (len(ms), *stats.summary(ms),
             np.median(p99s), max(p99s))
 
 
