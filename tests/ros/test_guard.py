@@ -1,16 +1,19 @@
 """Tier 2: belt_ros.guard with real rclpy in-process (no DDS peer needed), and its pure parts."""
 
 from belt_bag.record_node import pick_type
+from belt_core.cdr import read_joint_state
 from belt_ros.controller_node import parse_joint_state
 from belt_ros.guard import GuardedNode
 from belt_ros.guard import Rejected
 from belt_ros.guard import ThrottledLog
 from belt_verify.inputs import mutate
+from builtin_interfaces.msg import Time
 import pytest
 from rclpy.node import Node
 from rclpy.serialization import deserialize_message
 from rclpy.serialization import serialize_message
 from sensor_msgs.msg import JointState
+from std_msgs.msg import Header
 from std_srvs.srv import Trigger
 
 pytestmark = pytest.mark.ros
@@ -89,17 +92,21 @@ def test_guarded_callbacks_count_and_survive(rclpy_context):
      'malformed_state'),
     (JointState(name=['belt_torsion'], position=[0.1, 0.2], velocity=[0.0], effort=[0.0]),
      'malformed_state'),
+    (JointState(header=Header(stamp=Time(sec=-1)), name=['belt_torsion'], position=[0.1],
+                velocity=[0.0], effort=[0.0]), 'bad_stamp'),
+    (JointState(header=Header(stamp=Time(sec=1, nanosec=10**9)), name=['belt_torsion'],
+                position=[0.1], velocity=[0.0], effort=[0.0]), 'bad_stamp'),
 ])
 def test_parse_joint_state_rejects_malformed_with_the_reason(msg, key):
     with pytest.raises(Rejected) as err:
-        parse_joint_state(msg)
+        parse_joint_state(read_joint_state(serialize_message(msg)))
     assert err.value.key == key
 
 
 def test_parse_joint_state_uses_the_joint_by_name():
     msg = JointState(name=['other', 'belt_torsion'], position=[9.0, 0.1],
                      velocity=[9.0, -2.0], effort=[9.0, 0.5])
-    stamp, x, effort = parse_joint_state(msg)
+    stamp, x, effort = parse_joint_state(read_joint_state(serialize_message(msg)))
     assert list(x) == [0.1, -2.0] and effort == 0.5
 
 

@@ -23,6 +23,7 @@ import math
 import os
 import time
 
+from belt_core import cdr
 from belt_core import topics
 from belt_core.status import expand
 
@@ -35,11 +36,6 @@ def _count(text):
         return int(text)
     except (TypeError, ValueError):
         return 0
-
-
-def stamp_ns(stamp):
-    """builtin_interfaces/Time as integer nanoseconds."""
-    return stamp.sec * 1_000_000_000 + stamp.nanosec
 
 
 def param_msg(name, value):
@@ -111,36 +107,45 @@ class Probe:
         self._clients = {}
         self.calls_resent = 0  # service requests sent again (``call``)
         self._subs = []
+        # The 1 kHz topics are read from their bytes (belt_core.cdr), not through rclpy's
+        # deserializer: a probe that watches costs the graph it watches less CPU.
         if watch_states:
-            self._subscribe(JointState, topics.JOINT_STATE, self._on_state, deep)
+            self._subscribe(JointState, topics.JOINT_STATE, self._on_state, deep,
+                            cdr.read_joint_state)
         for c in topics.CONTROLLERS:
             self._subscribe(WrenchStamped, topics.torque_cmd(c),
-                            lambda m, c=c: self.commands[c].append(
-                                (stamp_ns(m.header.stamp), m.wrench.torque.z, time.time())),
-                            deep)
+                            lambda w, c=c: self.commands[c].append(
+                                (w.sec * 1_000_000_000 + w.nanosec, w.torque[2], time.time())),
+                            deep, cdr.read_wrench_stamped)
             if watch_status:
                 self._subscribe(String, topics.controller_status(c),
                                 lambda m, c=c: self._on_status(c, m), deep)
         self._subscribe(DiagnosticArray, topics.DIAGNOSTICS, self._on_diag, 100)
         self.state_pub = None
 
-    def _subscribe(self, msg_type, topic, callback, qos):
-        from rclpy.serialization import deserialize_message
+    def _subscribe(self, msg_type, topic, callback, qos, reader=None):
+        """Subscribe to raw bytes; ``callback`` gets ``reader(bytes)`` (default: rclpy's
+        deserializer for ``msg_type``)."""
+        if reader is None:
+            from rclpy.serialization import deserialize_message
+
+            def reader(data):
+                return deserialize_message(data, msg_type)
 
         def on_raw(data):
             if data in self.own:
                 return
             try:
-                msg = deserialize_message(data, msg_type)
+                msg = reader(data)
             except Exception:  # noqa: B902 - garbage on the wire (a fuzz run): counted
                 self.malformed += 1
                 return
             callback(msg)
         self._subs.append(self.node.create_subscription(msg_type, topic, on_raw, qos, raw=True))
 
-    def _on_state(self, m):
-        self.states.append((stamp_ns(m.header.stamp), _first(m.position), _first(m.velocity),
-                            _first(m.effort), time.time()))
+    def _on_state(self, js):
+        self.states.append((js.sec * 1_000_000_000 + js.nanosec, _first(js.position),
+                            _first(js.velocity), _first(js.effort), time.time()))
 
     def _on_status(self, c, m):
         try:

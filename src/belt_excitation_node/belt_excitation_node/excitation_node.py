@@ -28,6 +28,7 @@ import math
 import sys
 import time
 
+from belt_core import cdr
 from belt_core import controllers
 from belt_core import topics
 from belt_core.controller import SAFE_TORQUE
@@ -146,7 +147,8 @@ class ExcitationNode(GuardedNode, Node):
         self.sub = self.timer = self.diag_timer = self.diag_pub = None
         if not self.hosted_by:
             self.sub = self.create_subscription(JointState, topics.JOINT_STATE,
-                                                self._on_state, qos.STATE_QOS)
+                                                self._on_state, qos.STATE_QOS,
+                                                reader=cdr.read_joint_state)
             if self.pace > 0.0:
                 self.timer = self.create_timer(0.001, self._flush)
             self.diag_pub = self.create_publisher(diagnostics.DiagnosticArray,
@@ -215,11 +217,11 @@ class ExcitationNode(GuardedNode, Node):
 
     # -- its own loop ---------------------------------------------------------------------
 
-    def _on_state(self, msg):
-        stamp = msg.header.stamp
-        if stamp.sec < 0 or stamp.nanosec >= 1_000_000_000:
-            raise Rejected('bad_stamp', f'stamp sec={stamp.sec} nanosec={stamp.nanosec}')
-        ns = int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+    def _on_state(self, js):
+        """A decoded JointState (``belt_core.cdr.JointStateFields``): only its stamp counts."""
+        if js.sec < 0 or js.nanosec >= 1_000_000_000:
+            raise Rejected('bad_stamp', f'stamp sec={js.sec} nanosec={js.nanosec}')
+        ns = js.sec * 1_000_000_000 + js.nanosec
         if self.t0_ns is None:
             self.t0_ns = ns
             self.t0_wall = time.monotonic()

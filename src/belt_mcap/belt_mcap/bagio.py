@@ -29,6 +29,7 @@ import sys
 import time
 import zlib
 
+from belt_core import cdr
 import yaml
 
 ROS_DISTRO = 'jazzy'
@@ -201,11 +202,12 @@ def _first_field(text, package):
 
 
 def header_stamp_ns(data):
-    """Stamp (ns) of a CDR message whose first field is a std_msgs/Header; None if unusable."""
-    if len(data) < 12 or data[0] != 0:
+    """Stamp (ns) of a CDR message whose first field is a std_msgs/Header; None if unusable
+    (not plain CDR, too short, out of range, or zero: a stamp nobody set)."""
+    try:
+        sec, nsec = cdr.header_stamp(data)
+    except cdr.CdrError:
         return None
-    fmt = '<iI' if data[1] & 1 else '>iI'
-    sec, nsec = struct.unpack_from(fmt, data, 4)
     if sec < 0 or nsec >= 1_000_000_000 or (sec == 0 and nsec == 0):
         return None
     return sec * 1_000_000_000 + nsec

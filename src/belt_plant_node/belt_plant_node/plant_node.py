@@ -45,6 +45,7 @@ import sys
 import time
 
 from belt_core import topics
+from belt_core.cdr import read_wrench_stamped
 from belt_core.stats import LatencyWindow
 from belt_core.stats import LoopStats
 from belt_core.control_loop import Sections
@@ -275,8 +276,8 @@ class PlantNode(GuardedNode, Node):
         self.state_pub, self.clock_pub, self.diag_pub = create_plant_publishers(self, cfg)
         self.cmd_subs = [
             self.create_subscription(WrenchStamped, topics.torque_cmd(c),
-                                     lambda msg, c=c: self._on_command(c, msg),
-                                     qos.COMMAND_QOS)
+                                     lambda w, c=c: self._on_command(c, w),
+                                     qos.COMMAND_QOS, reader=read_wrench_stamped)
             for c in topics.COMMAND_SOURCES]
         self.reset_srv = self.create_service(Trigger, topics.RESET_SERVICE, self._on_reset)
         self.stats = LoopStats(cfg.dt)
@@ -316,13 +317,13 @@ class PlantNode(GuardedNode, Node):
 
     # -- inputs ---------------------------------------------------------------------------
 
-    def _on_command(self, controller, msg):
-        stamp = msg.header.stamp
-        if stamp.sec < 0 or stamp.nanosec >= 1_000_000_000:
-            raise Rejected('bad_stamp', f'{controller} command stamp sec={stamp.sec} '
-                           f'nanosec={stamp.nanosec}')
-        stamp_ns = stamp.sec * 1_000_000_000 + stamp.nanosec
-        u = float(msg.wrench.torque.z)
+    def _on_command(self, controller, w):
+        """A decoded WrenchStamped (``belt_core.cdr.WrenchStampedFields``) from ``controller``."""
+        if w.sec < 0 or w.nanosec >= 1_000_000_000:
+            raise Rejected('bad_stamp', f'{controller} command stamp sec={w.sec} '
+                           f'nanosec={w.nanosec}')
+        stamp_ns = w.sec * 1_000_000_000 + w.nanosec
+        u = w.torque[2]
         if not math.isfinite(u):
             raise Rejected('non_finite_command', f'{controller} command torque {u}')
         now_ns = self.stamp_ns()

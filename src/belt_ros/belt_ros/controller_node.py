@@ -34,10 +34,11 @@ node computes when a state arrives whose stamp is one of its control instants (a
 1/rate_hz), once per stamp (a republished state gets the same command again).
 
 Hostile input (``belt_ros.guard``): every callback runs guarded. A state that does not
-deserialize, has no joint ``belt_torsion``, arrays whose lengths do not match the names, an
-invalid stamp, or (not in lockstep) a stamp more than ``state_timeout`` ahead of the node clock
-is rejected on arrival, counted on /diagnostics and logged (throttled); the previous state
-stays, so a stream of rejected states goes stale and gives the safe torque. A lifecycle
+decode (``belt_core.cdr.read_joint_state``: from the bytes, as strict as rclpy), has no joint
+``belt_torsion``, arrays whose lengths do not match the names, an invalid stamp, or (not in
+lockstep) a stamp more than ``state_timeout`` ahead of the node clock is rejected on arrival,
+counted on /diagnostics and logged (throttled); the previous state stays, so a stream of
+rejected states goes stale and gives the safe torque. A lifecycle
 transition that is not available from the present state is rejected the same way. More than
 one publisher on the state topic (a second plant) is an ERROR on /diagnostics.
 
@@ -52,9 +53,9 @@ from dataclasses import dataclass
 from dataclasses import fields
 import json
 import math
-import struct
 import time
 
+from belt_core import cdr
 from belt_core import controllers
 from belt_core import status as status_doc
 from belt_core import topics
@@ -96,7 +97,6 @@ from rclpy.duration import Duration
 from rclpy.lifecycle import LifecycleNode
 from rclpy.lifecycle import LifecycleState
 from rclpy.lifecycle import TransitionCallbackReturn
-from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
@@ -120,11 +120,12 @@ DEFAULT_STATUS_RATE = 50.0
 
 
 def _cdr_stamp_ns(data):
-    """header.stamp of a serialized JointState in ns (CDR: 4-byte encapsulation, sec, nanosec),
-    without deserializing it; None when the bytes cannot be one."""
-    if len(data) < 12 or data[0] != 0 or data[1] not in (0, 1):
+    """header.stamp of a serialized JointState in ns, without decoding the rest; None when the
+    bytes cannot be one (belt_core.cdr)."""
+    try:
+        sec, nsec = cdr.header_stamp(data)
+    except cdr.CdrError:
         return None
-    sec, nsec = struct.unpack_from('<iI' if data[1] == 1 else '>iI', data, 4)
     if sec < 0 or nsec >= 1_000_000_000:
         return None
     return sec * 1_000_000_000 + nsec
@@ -172,23 +173,23 @@ def ros_value(value, spec):
     return value
 
 
-def parse_joint_state(msg):
-    """(stamp_ns, x, effort) of the ``belt_torsion`` joint; Rejected if malformed."""
-    names = list(msg.name)
+def parse_joint_state(js):
+    """(stamp_ns, x, effort) of the ``belt_torsion`` joint of a decoded JointState
+    (``belt_core.cdr.JointStateFields``); Rejected if malformed."""
+    names = js.name
     if topics.JOINT_NAME not in names:
         raise Rejected('malformed_state', f'no joint {topics.JOINT_NAME!r} in name '
                        f'{names[:4]}{"..." if len(names) > 4 else ""}')
     for field in ('position', 'velocity', 'effort'):
-        n = len(getattr(msg, field))
+        n = len(getattr(js, field))
         if n != len(names):
             raise Rejected('malformed_state', f'{field} has {n} entries for {len(names)} '
                            'joint names')
-    stamp = msg.header.stamp
-    if stamp.sec < 0 or stamp.nanosec >= 1_000_000_000:
-        raise Rejected('bad_stamp', f'stamp sec={stamp.sec} nanosec={stamp.nanosec}')
+    if js.sec < 0 or js.nanosec >= 1_000_000_000:
+        raise Rejected('bad_stamp', f'stamp sec={js.sec} nanosec={js.nanosec}')
     i = names.index(topics.JOINT_NAME)
-    x = np.array([msg.position[i], msg.velocity[i]], dtype=float)
-    return stamp.sec * 1_000_000_000 + stamp.nanosec, x, float(msg.effort[i])
+    x = np.array([js.position[i], js.velocity[i]], dtype=float)
+    return js.sec * 1_000_000_000 + js.nanosec, x, float(js.effort[i])
 
 
 class ControllerNode(GuardedNode, LifecycleNode):
@@ -454,7 +455,8 @@ class ControllerNode(GuardedNode, LifecycleNode):
             return
         if cfg.lockstep:  # every state may be a control instant: decode each one
             self.state_sub = self.create_subscription(JointState, topics.JOINT_STATE,
-                                                      self._on_state, qos.STATE_QOS)
+                                                      self._on_state, qos.STATE_QOS,
+                                                      reader=cdr.read_joint_state)
         else:
             # The plant publishes at 1 kHz, the controller needs the latest state only at its
             # ticks: keep the serialized bytes and decode once per tick (docs/nodes.md).
@@ -556,9 +558,9 @@ class ControllerNode(GuardedNode, LifecycleNode):
 
     # -- the loop -------------------------------------------------------------------------
 
-    def _on_state(self, msg):
+    def _on_state(self, js):
         try:
-            stamp, x, effort = parse_joint_state(msg)
+            stamp, x, effort = parse_joint_state(js)
             cfg = getattr(self, 'cfg', None)
             if cfg is not None and not cfg.lockstep:
                 ahead = stamp - self.get_clock().now().nanoseconds
@@ -609,13 +611,9 @@ class ControllerNode(GuardedNode, LifecycleNode):
         data, self._raw_state = self._raw_state, None
         if data is None:
             return
-        try:
-            msg = deserialize_message(data, JointState)
-        except Exception as exc:  # noqa: B902 - RMWError; the old state stays
-            self.guard.reject('malformed', f'{len(data)} bytes on {topics.JOINT_STATE} that '
-                              f'do not deserialize as JointState ({type(exc).__name__})')
-            return
-        self._on_state(msg)
+        js = self.guard.decode(topics.JOINT_STATE, data, cdr.read_joint_state)
+        if js is not None:  # else counted as malformed; the old state stays
+            self._on_state(js)
 
     def _on_timer(self):
         if self.cfg.phase_locked:

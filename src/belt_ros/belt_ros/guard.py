@@ -11,6 +11,9 @@ and timer of the node go through it:
   without them (the lifecycle services);
 - a typed subscription is created as a raw one and decoded inside the guard: rclpy's own take
   drops a message it cannot deserialize without a word, the guard counts it (``malformed``).
+  ``reader=`` replaces rclpy's deserializer with a function of the bytes (``belt_core.cdr``'s
+  readers, for the topics a loop takes at its rate); ``Guard.decode`` is the same step for a
+  node that keeps the bytes and decodes later.
 
 Inside a guarded callback:
 
@@ -109,6 +112,17 @@ class Guard:
         self.log(f'error:{where}', 'error', f'{where} failed, node continues: '
                  f'{type(exc).__name__}: {one_line(exc)}')
 
+    def decode(self, topic, data, reader):
+        """``reader(data)``; None when the bytes on ``topic`` do not decode (counted and logged
+        as ``malformed``, nothing else happens)."""
+        try:
+            return reader(data)
+        except Exception as exc:  # noqa: B902 - rmw raises RMWError, belt_core.cdr CdrError
+            name = getattr(reader, 'type_name', 'the topic type')
+            self.reject('malformed', f'{topic}: {len(data)} bytes that do not decode as '
+                        f'{name} ({one_line(exc)})')
+            return None
+
     def take_window(self):
         """{key: count} since the last call."""
         out = dict(self.window)
@@ -156,16 +170,13 @@ def _takes_info(callback):
     return True
 
 
-def _sub_wrapper(node, topic, msg_type, callback, decode):
+def _sub_wrapper(node, topic, callback, reader):
     where = f'subscription {topic}'
 
     def handle(data, *info):
-        if decode:
-            try:
-                msg = deserialize_message(data, msg_type)
-            except Exception as exc:  # noqa: B902 - rmw raises RMWError, or worse
-                node.guard.reject('malformed', f'{topic}: {len(data)} bytes that do not '
-                                  f'deserialize as {msg_type.__name__} ({one_line(exc)})')
+        if reader is not None:
+            msg = node.guard.decode(topic, data, reader)
+            if msg is None:
                 return
         else:
             msg = data
@@ -179,6 +190,14 @@ def _sub_wrapper(node, topic, msg_type, callback, decode):
             handle(data)
     guarded._belt_guarded = True
     return guarded
+
+
+def rclpy_reader(msg_type):
+    """The bytes-to-message function of rclpy's deserializer for ``msg_type``."""
+    def read(data):
+        return deserialize_message(data, msg_type)
+    read.type_name = msg_type.__name__
+    return read
 
 
 def _service_wrapper(node, name, callback):
@@ -212,8 +231,12 @@ class GuardedNode:
         self.guard = Guard(self)
 
     def create_subscription(self, msg_type, topic, callback, qos_profile, *args, raw=False,
-                            **kwargs):
-        wrapped = _sub_wrapper(self, topic, msg_type, callback, decode=not raw)
+                            reader=None, **kwargs):
+        """rclpy's, guarded; ``raw``: the callback gets the bytes; ``reader``: it gets
+        ``reader(bytes)`` (default: rclpy's deserializer for ``msg_type``)."""
+        if not raw and reader is None:
+            reader = rclpy_reader(msg_type)
+        wrapped = _sub_wrapper(self, topic, callback, None if raw else reader)
         return super().create_subscription(msg_type, topic, wrapped, qos_profile, *args,
                                            raw=True, **kwargs)
 
