@@ -258,3 +258,24 @@ def test_mpc_solver_parameter_is_validated_and_live(rclpy_context):
         assert node.controller.params.solver == 'osqp' and node.controller.qp.name == 'osqp'
     finally:
         node.destroy_node()
+
+
+def test_plant_resync_after_a_stall_keeps_the_stamps_on_the_grid(rclpy_context):
+    # A stall of 0.2 s (200 ticks, beyond MAX_CATCH_UP): one tick is stepped, the stamps jump
+    # by a whole number of ticks, and the new sample is at most one tick behind wall time.
+    node = PlantNode(context=rclpy_context)
+    try:
+        dt = node.dt_ns
+        node._on_timer()
+        # The stall: wall time ran on 0.2 s (the pacing's and the stamps' origins move back)
+        node._start_mono -= 0.2
+        node.origin_ns -= 200_000_000
+        before = node.stamp_ns()
+        ticks = node.ticks
+        node._on_timer()
+        after, now = node.stamp_ns(), node.get_clock().now().nanoseconds
+        assert node.ticks == ticks + 1  # resynced: stepped once, not 200 times
+        assert (after - before) % dt == 0 and after - before >= 150 * dt
+        assert 0 <= now - after < dt + 50_000_000  # the check's own run time on a slow day
+    finally:
+        node.destroy_node()

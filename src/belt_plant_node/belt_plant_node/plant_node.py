@@ -424,8 +424,12 @@ class PlantNode(GuardedNode, Node):
             self._start_mono = time.monotonic()
             self._ticks_at_start = self.ticks + 1
             if not self.cfg.publish_clock:
-                self.origin_ns = (self.get_clock().now().nanoseconds
-                                  - (self.ticks + 1) * self.dt_ns)
+                # The origin moves by whole ticks, so the stamps stay on this plant's grid
+                # (origin + k * dt; a reader may check it) and the next one is at most one
+                # tick behind wall time, never ahead.
+                behind = (self.get_clock().now().nanoseconds - (self.ticks + 1) * self.dt_ns
+                          - self.origin_ns)
+                self.origin_ns += behind // self.dt_ns * self.dt_ns
         # Every tick's sample is published, the caught-up ones too: a late timer must not
         # leave gaps in the state stream (a recorder keeps them all; depth-1 readers see the
         # newest).
