@@ -679,8 +679,11 @@ class ControllerNode(GuardedNode, LifecycleNode):
             self.status_window = status_doc.StatusWindow(cfg.status_steps)
         self.cfg = cfg
         self.rebuilds += 1
-        self.get_logger().info(f'{self.kind} rebuilt: preset={cfg.preset} '
-                               f'params={cfg.params.as_dict()}')
+        # Throttled (belt_ros.guard.ThrottledLog): a user's sets each get their line; a storm
+        # of them (50 a second in tools/bench nodes --storm) one line per LOG_PERIOD, which
+        # says how many it held back, instead of a /rosout message of every parameter each.
+        self.guard.log('rebuilt', 'info', f'{self.kind} rebuilt: preset={cfg.preset} '
+                       f'params={cfg.params.as_dict()}')
 
     def _tick(self):
         start = self.stats.tick_start()
