@@ -6,8 +6,10 @@ clock; a "controller" process answers the first state of each control period wit
 WrenchStamped carrying that stamp (phase-locked, as belt_mpc and belt_smc do, with no law);
 the plant takes the arrival time minus the stamp. The same QoS (reliable, depth 1), the same
 EventsExecutor and the same scheduling (SCHED_FIFO on the executor thread after the node is
-built, memory locked) and the same spin (``belt_ros.runtime.spin_executor``) as the project's
-nodes; nothing else of beltdrive. What the nodes add to this is theirs to answer for. Each
+built, memory locked), the same spin (``belt_ros.runtime.spin_executor``) and the same wire
+handling (pre-serialized messages from ``belt_ros.cdr``, stamps read from the bytes with
+``belt_core.cdr``) as the project's nodes; nothing else of beltdrive. What the nodes add to
+this is theirs to answer for. Each
 rate runs on a ROS_DOMAIN_ID of its own (a random one, localhost discovery only).
 
     tools/bench latency --rates 250,1000 --seconds 15 [--priority 50]
@@ -47,6 +49,8 @@ def _node_setup(name, priority):
 def plant(seconds, priority, out):
     from belt_ros.qos import COMMAND_QOS
     from belt_ros.qos import STATE_QOS
+    from belt_core.cdr import header_stamp
+    from belt_ros.cdr import joint_state_patcher
     from geometry_msgs.msg import WrenchStamped
     from sensor_msgs.msg import JointState
     rclpy, node, ex = _node_setup('floor_plant', priority)
@@ -54,19 +58,19 @@ def plant(seconds, priority, out):
     lat = []  # (arrival ns, latency ns)
     t_end = [None]
 
-    def on_cmd(msg):
+    def on_cmd(data):  # the stamp from the bytes, as belt_plant reads a command
         now = time.time_ns()
-        s = msg.header.stamp
+        sec, nsec = header_stamp(data)
         if t_end[0] is not None:
-            lat.append((now, now - (s.sec * 1_000_000_000 + s.nanosec)))
+            lat.append((now, now - (sec * 1_000_000_000 + nsec)))
 
-    node.create_subscription(WrenchStamped, 'floor/torque_cmd', on_cmd, COMMAND_QOS)
-    msg = JointState(name=['alpha'], position=[0.0], velocity=[0.0], effort=[0.0])
+    node.create_subscription(WrenchStamped, 'floor/torque_cmd', on_cmd, COMMAND_QOS, raw=True)
+    state = joint_state_patcher('alpha')  # pre-serialized, as belt_plant publishes
 
     def tick():
         now = time.time_ns()
-        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(now, 1_000_000_000)
-        pub.publish(msg)
+        sec, nsec = divmod(now, 1_000_000_000)
+        pub.publish(state.bytes_for(sec, nsec, 0.0, 0.0, 0.0))
         if t_end[0] is None and pub.get_subscription_count() > 0:
             t_end[0] = time.monotonic() + 2.0 + seconds  # 2 s to settle, then the window
             lat.clear()
@@ -85,31 +89,32 @@ def plant(seconds, priority, out):
 
 
 def controller(rate, priority):
+    from belt_core.cdr import header_stamp
+    from belt_ros.cdr import wrench_torque_z_patcher
     from belt_ros.qos import COMMAND_QOS
     from belt_ros.qos import STATE_QOS
     from belt_ros.runtime import spin_executor
     from geometry_msgs.msg import WrenchStamped
+    from rclpy.executors import ExternalShutdownException
     from sensor_msgs.msg import JointState
     rclpy, node, ex = _node_setup('floor_controller', priority)
     pub = node.create_publisher(WrenchStamped, 'floor/torque_cmd', COMMAND_QOS)
     period_ns = int(round(1e9 / rate))
     last = [None]
-    cmd = WrenchStamped()
+    cmd = wrench_torque_z_patcher('alpha')
 
-    def on_state(msg):
-        s = msg.header.stamp
-        bucket = (s.sec * 1_000_000_000 + s.nanosec) // period_ns
+    def on_state(data):  # the stamp from the bytes, as the controllers read it
+        sec, nsec = header_stamp(data)
+        bucket = (sec * 1_000_000_000 + nsec) // period_ns
         if last[0] is None or bucket > last[0]:  # the first state of a control period
             last[0] = bucket
-            cmd.header.stamp = s
-            cmd.wrench.torque.z = -msg.position[0]
-            pub.publish(cmd)
+            pub.publish(cmd.bytes_for(sec, nsec, 0.0))
 
-    node.create_subscription(JointState, 'floor/joint_state', on_state, STATE_QOS)
+    node.create_subscription(JointState, 'floor/joint_state', on_state, STATE_QOS, raw=True)
     try:
         spin_executor(ex)  # the nodes' own spin (EventsExecutor.spin() busy-waits in this rclpy)
-    except KeyboardInterrupt:
-        pass
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass  # the SIGINT that ends the run
     finally:
         ex.shutdown()
         node.destroy_node()
