@@ -55,7 +55,7 @@ def _string(data, at, u32):
     end = at + n
     if end > len(data):
         raise CdrError(f'a string of {n} bytes runs past the end ({len(data)} bytes)')
-    raw = bytes(data[at:end])
+    raw = data[at:end]  # a slice of bytes is bytes: no second copy
     cut = raw.find(b'\0')
     if cut >= 0:
         raw = raw[:cut]
