@@ -65,6 +65,7 @@ from belt_bringup.probe import Probe
 from belt_core import kinds
 from belt_core import floor as floor_probe
 from belt_core import realtime
+from belt_core import stats
 import numpy as np
 
 HERE = os.path.dirname(os.path.abspath(__file__))
@@ -276,7 +277,7 @@ def command_numbers(cmds, rate):
     steps = np.rint(np.diff(stamps) / period).astype(np.int64)
     lost = int(np.sum(np.maximum(steps - 1, 0)))
     instants = max(1, int(np.sum(np.maximum(steps, 1))))
-    return {'lat50': float(np.percentile(lat, 50)), 'lat99': float(np.percentile(lat, 99)),
+    return {'lat50': stats.percentile(lat, 50), 'lat99': stats.percentile(lat, 99),
             'lost': lost, 'lost_pct': 100.0 * lost / instants, 'n': int(a.shape[0])}
 
 

@@ -32,6 +32,7 @@ from belt_core.controllers import make_controller  # noqa: E402
 from belt_analysis.metrics import metrics_of  # noqa: E402
 from belt_core.scenario import paper_scenario  # noqa: E402
 from belt_core.simulate import simulate  # noqa: E402
+from belt_core.stats import percentile  # noqa: E402
 
 MUS = (0.5, 1.0, 2.5, 6.0)
 CONTROLLERS = (
@@ -82,7 +83,7 @@ def run_one(task):
         'damping': damping, 'mu': mu, 'label': label,
         'settle_rel': m.settle_alpha_rel, 'settle_abs': m.settle_alpha_abs, 'iae': m.iae,
         'peak_u': m.peak_abs_u, 'tv_u': m.tv_u, 'reversals': m.du_reversals,
-        'mean_us': float(step.mean()), 'p99_us': float(np.percentile(step, 99)),
+        'mean_us': float(step.mean()), 'p99_us': percentile(step, 99),
         'max_us': float(step.max()), 'iters': float(res.iterations.mean()),
         'near_pct': 100.0 * float(near.mean()) if rec.entries[0] is not None else None,
         'switches': ctrl.switch_count, 'switch_t': switch_t,

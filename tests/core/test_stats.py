@@ -2,6 +2,7 @@
 
 import math
 
+from belt_core.stats import histogram_percentile
 from belt_core.stats import LatencyWindow
 from belt_core.stats import LoopStats
 from belt_core.stats import percentile
@@ -24,6 +25,19 @@ class Clock:
 
     def __call__(self):
         return self.times.pop(0)
+
+
+def test_histogram_percentile_is_the_lower_rank_bin_and_says_beyond():
+    # 10 samples: 5 at 1, 4 at 3, 1 at 7 (unsorted dict, a zero bin among them).
+    counts = {7: 1, 1: 5, 3: 4, 5: 0}
+    expanded = sorted(v for v, n in counts.items() for _ in range(n))
+    for q in (10, 50, 60, 90, 100):
+        # Lower rank: the ceil(q/100 * n)-th smallest sample (1-based).
+        assert histogram_percentile(counts, q) == expanded[math.ceil(q / 100 * 10) - 1]
+    # Two more samples beyond the histogram (overflows): the 99th is beyond it.
+    assert histogram_percentile(counts, 99, total=12, beyond=1000) == 1000
+    assert histogram_percentile(counts, 50, total=12) == 3  # the 6th of 12
+    assert math.isnan(histogram_percentile({}, 50))
 
 
 def test_loop_stats_counts_a_late_start_and_an_overlong_tick_as_misses():

@@ -9,6 +9,7 @@ import math
 import struct
 from typing import Optional
 
+from belt_core.stats import percentile
 import numpy as np
 
 SIGNALS = {
@@ -159,7 +160,7 @@ def plot_hist(series, path, title, xlabel, scale=1.0, log_x=False, bins=50):
     for label, v in finite.items():
         color = COLORS.get(label.split()[0])
         if v.size:
-            p50, p99 = np.percentile(v, [50, 99])
+            p50, p99 = percentile(v, 50), percentile(v, 99)
             ax.hist(np.clip(v, edges[0], edges[-1]), bins=edges, alpha=0.55, color=color,
                     label=f'{label} (n={v.size}, p50 {p50:.3g}, p99 {p99:.3g})')
         else:

@@ -76,10 +76,6 @@ class ReportError(Exception):
 
 # --------------------------------------------------------------------------- analysis
 
-def _pct(v, q):
-    return percentile(v, q, finite_only=True)
-
-
 def _max(v):
     v = np.asarray(v, dtype=float)
     v = v[np.isfinite(v)]
@@ -135,7 +131,8 @@ def controller_timing(data):
     plant_p = periods['plant']
     out['plant'] = {
         'messages': int(data.state['stamp'].size),
-        'period_p50': _pct(plant_p, 50), 'period_p99': _pct(plant_p, 99),
+        'period_p50': percentile(plant_p, 50, finite_only=True),
+        'period_p99': percentile(plant_p, 99, finite_only=True),
         'period_max': _max(plant_p), 'late': baglog.late_ticks(plant_p),
         'misses_bag': misses.get(topics.PLANT_NODE, (None, None))[0],
         'misses_total': misses.get(topics.PLANT_NODE, (None, None))[1],
@@ -153,13 +150,18 @@ def controller_timing(data):
         node = kinds.node_of(c)
         out[c] = {
             'messages': int(cmd['stamp'].size),
-            'solve_p50': _pct(st['solve_time'], 50), 'solve_p99': _pct(st['solve_time'], 99),
+            'solve_p50': percentile(st['solve_time'], 50, finite_only=True),
+            'solve_p99': percentile(st['solve_time'], 99, finite_only=True),
             'solve_max': _max(st['solve_time']),
-            'period_p50': _pct(per, 50), 'period_p99': _pct(per, 99), 'period_max': _max(per),
+            'period_p50': percentile(per, 50, finite_only=True),
+            'period_p99': percentile(per, 99, finite_only=True),
+            'period_max': _max(per),
             'late': baglog.late_ticks(per),
-            'lat_p50': _pct(by_stamp, 50), 'lat_p99': _pct(by_stamp, 99),
+            'lat_p50': percentile(by_stamp, 50, finite_only=True),
+            'lat_p99': percentile(by_stamp, 99, finite_only=True),
             'lat_max': _max(by_stamp),
-            'arr_p50': _pct(arrive, 50), 'arr_p99': _pct(arrive, 99),
+            'arr_p50': percentile(arrive, 50, finite_only=True),
+            'arr_p99': percentile(arrive, 99, finite_only=True),
             'statuses': statuses,
             'misses_bag': misses.get(node, (None, None))[0],
             'misses_total': misses.get(node, (None, None))[1],
@@ -179,9 +181,10 @@ def _segment_timing(data, seg):
     st = data.status[c]
     ssel = (st['stamp'] >= seg.start) & (st['stamp'] < seg.stop)
     bad = sum(1 for s, k in zip(st['status'], ssel) if k and s not in OK_STATUSES)
-    return {'lat_p50': _pct(by_stamp[sel], 50), 'lat_p99': _pct(by_stamp[sel], 99),
+    return {'lat_p50': percentile(by_stamp[sel], 50, finite_only=True),
+            'lat_p99': percentile(by_stamp[sel], 99, finite_only=True),
             'late': baglog.late_ticks(per), 'commands': int(np.count_nonzero(csel)),
-            'solve_p99': _pct(st['solve_time'][ssel], 99), 'not_ok': bad}
+            'solve_p99': percentile(st['solve_time'][ssel], 99, finite_only=True), 'not_ok': bad}
 
 
 def analyse_bag(path, events=None, allow_truncated=False, headless=True):

@@ -38,6 +38,7 @@ import time
 
 from belt_analysis.runs import Progress
 from belt_analysis.runs import write_rows
+from belt_core.stats import percentile
 import numpy as np
 
 FACTORS = ('omega0_sq', 'mu', 'k2', 'k3', 'b')
@@ -231,7 +232,7 @@ def summarize(rows, controllers):
             v = np.array([np.nan if r[m] is None else r[m] for r in rs], dtype=float)
             v = v[np.isfinite(v)]
             s[f'{m}_median'] = float(np.median(v)) if v.size else math.nan
-            s[f'{m}_p90'] = float(np.percentile(v, 90)) if v.size else math.nan
+            s[f'{m}_p90'] = percentile(v, 90)
         out.append(s)
     return out
 

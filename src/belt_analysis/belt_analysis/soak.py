@@ -218,10 +218,6 @@ def steal_between(steal, t0, t1):
     return max(0.0, pts[-1][1] - pts[0][1])
 
 
-def _pct(a, q):
-    return percentile(a, q)
-
-
 def _fmt(x, digits=1):
     return 'n/a' if x is None or (isinstance(x, float) and not math.isfinite(x)) \
         else f'{x:.{digits}f}'
@@ -294,8 +290,8 @@ def analyse(run, limits=Limits()):
         for c, pts in sorted(run.commands.items()):
             lat = [(lg - st) / 1e6 for st, lg in pts if w0 <= st < w1
                    and not in_fault(st, run.faults, FAULT_BEFORE_NS, NS)]
-            row[f'latency p50 {c}'] = _pct(lat, 50)
-            row[f'latency p99 {c}'] = _pct(lat, 99)
+            row[f'latency p50 {c}'] = percentile(lat, 50)
+            row[f'latency p99 {c}'] = percentile(lat, 99)
         for name, pts in sorted(run.procs.items()):
             inside = [p for p in pts if w0 <= p[0] <= w1]
             if len(inside) >= 2:

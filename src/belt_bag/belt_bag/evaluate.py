@@ -16,6 +16,7 @@ import sys
 
 from belt_mcap import bagio
 from belt_core import topics
+from belt_core.stats import percentile
 import numpy as np
 
 
@@ -101,7 +102,7 @@ def report_markdown(ev, worst=5):
              '| tolerance (N*m) | over tolerance |',
              '| --- | --- | --- | --- | --- | --- |']
     if len(d):
-        lines.append(f'| {len(d)} | {d.max():.3e} | {np.percentile(d, 99):.3e} | '
+        lines.append(f'| {len(d)} | {d.max():.3e} | {percentile(d, 99):.3e} | '
                      f'{d.mean():.3e} | {ev.tolerance:.1e} | {ev.over} |')
         idx = np.argsort(-d)[:worst]
         lines += ['', 'Largest differences:', '',

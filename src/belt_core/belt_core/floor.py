@@ -33,6 +33,7 @@ import time
 
 from belt_core import realtime
 from belt_core.control_loop import Pacer
+from belt_core.stats import histogram_percentile
 from belt_core.stats import percentile
 
 DEFAULT_BUDGET = 0.5  # share of the period a cycle's own work takes (belt_control: 0.4-0.5)
@@ -187,14 +188,8 @@ def parse_cyclictest(text, rate_hz, seconds, priority=0, budget=DEFAULT_BUDGET):
     f.late = sum(n for us, n in counts.items() if us > threshold_us) + overflows
     lat = sorted((us, n) for us, n in counts.items() if n)
     if total and lat:
-        def q(share):
-            acc = 0
-            for us, n in lat:
-                acc += n
-                if acc >= share * total:
-                    return us * 1e-3
-            return HIST_US * 1e-3
-        f.late_p50_ms, f.late_p99_ms = q(0.50), q(0.99)
+        f.late_p50_ms, f.late_p99_ms = (
+            histogram_percentile(counts, q, total, beyond=HIST_US) * 1e-3 for q in (50, 99))
         f.late_max_ms = (HIST_US if overflows else lat[-1][0]) * 1e-3
     return f
 

@@ -32,6 +32,20 @@ def summary(values, qs=(50.0, 99.0)):
     return tuple(float(np.percentile(a, q)) for q in qs) + (float(a.max()),)
 
 
+def histogram_percentile(counts, q, total=None, beyond=math.nan):
+    """The ``q``-th percentile of a histogram ``counts`` ({bin value: count}): the smallest bin
+    value at which the cumulative count reaches q % of ``total`` (default: the counts' sum;
+    more when some samples fell beyond the histogram, which then give ``beyond``); nan for an
+    empty histogram. The lower-rank definition, as cyclictest's own histogram is read."""
+    total = sum(counts.values()) if total is None else total
+    acc = 0
+    for value, n in sorted((v, n) for v, n in counts.items() if n):
+        acc += n
+        if acc >= q / 100.0 * total:
+            return value
+    return beyond if total else math.nan
+
+
 LATE_FACTOR = 1.5  # a tick starting later than 1.5 nominal periods after the last one is missed
 
 

@@ -32,11 +32,6 @@ ERROR = DiagnosticStatus.ERROR
 STALE = DiagnosticStatus.STALE
 
 
-def percentiles(samples, qs=(50.0, 99.0)):
-    """Percentiles of ``samples`` (nan for none) plus the max, as a tuple (belt_core.stats)."""
-    return summary(samples, qs)
-
-
 class SampleWindow:
     """Values collected over one reporting window (e.g. solve times), with percentiles."""
 
@@ -48,7 +43,7 @@ class SampleWindow:
 
     def take(self):
         """(p50, p99, max) of the window, then clear."""
-        out = percentiles(self.samples)
+        out = summary(self.samples)  # belt_core.stats
         self.samples = []
         return out
 
