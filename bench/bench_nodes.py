@@ -5,7 +5,7 @@ Plant at 1 kHz, MPC and SMC at 100 / 250 / 1000 Hz, for each arrangement x execu
 - ``separate``: belt_plant, belt_mpc, belt_smc as three processes (what ``ros2 run`` starts;
   the controllers phase-locked to the state stream);
 - ``composed``: the same three node objects in one process on one executor
-  (``python -m belt_bringup.composed``);
+  (``python -m belt_control.composed``);
 - ``control``: ``belt_control``, the controller manager (one process, one loop thread at
   absolute deadlines; its ``belt_control: loop`` status gives cycles, overruns, skipped ticks,
   cycle-start lateness and the time per section of a cycle), measured for ``--control-seconds``;
@@ -60,8 +60,8 @@ import sys
 import tempfile
 import time
 
-from belt_bringup.launcher import Supervisor
-from belt_bringup.probe import Probe
+from belt_verify.launcher import Supervisor
+from belt_verify.probe import Probe
 from belt_core import kinds
 from belt_core import floor as floor_probe
 from belt_core import realtime
@@ -351,7 +351,7 @@ def storm_window(probe, seconds, hz):
     """Serve the probe for ``seconds`` while sending ``hz`` set_parameters requests a second
     to /belt_mpc (r_du alternating between two valid values: each accepted one rebuilds the
     MPC). Returns (sent, answered, successful)."""
-    from belt_bringup.probe import param_msg
+    from belt_verify.probe import param_msg
     from rcl_interfaces.srv import SetParameters
     client = probe.node.create_client(SetParameters, '/belt_mpc/set_parameters')
     futures = []
@@ -419,7 +419,7 @@ def run_one(arrangement, executor, rate, seconds, warmup, mpc_preset, log_root,
                 'smc': procs.start([os.path.join(VENV_BIN, 'belt_smc')] + common, name='smc').pid,
             })
         elif arrangement == 'composed':
-            pids['all'] = procs.start([sys.executable, '-m', 'belt_bringup.composed'] + common,
+            pids['all'] = procs.start([sys.executable, '-m', 'belt_control.composed'] + common,
                                       name='composed').pid
         else:
             pids['all'] = procs.start([os.path.join(VENV_BIN, 'belt_control')] + common,

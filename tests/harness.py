@@ -14,11 +14,11 @@ import sys
 import tempfile
 import time
 
-# The project's own supervisor (src/belt_bringup/belt_bringup/launcher.py): the same code starts
+# The project's own supervisor (src/belt_verify/belt_verify/launcher.py): the same code starts
 # and stops processes in belt_demo, belt_faults and here.
-from belt_bringup.launcher import Child as Proc  # noqa: F401 (re-exported for the tests)
-from belt_bringup.launcher import ros_environ  # noqa: F401
-from belt_bringup.launcher import Supervisor as ProcGroup  # noqa: F401
+from belt_verify.launcher import Child as Proc  # noqa: F401 (re-exported for the tests)
+from belt_verify.launcher import ros_environ  # noqa: F401
+from belt_verify.launcher import Supervisor as ProcGroup  # noqa: F401
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 VENV_BIN = os.path.dirname(sys.executable)

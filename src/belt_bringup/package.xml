@@ -3,7 +3,7 @@
 <package format="3">
   <name>belt_bringup</name>
   <version>0.1.0</version>
-  <description>Launch files, configs and the demo orchestrator of beltdrive.</description>
+  <description>Launch files, configs and the demo of beltdrive (belt_demo, and belt_excite, the identification experiment).</description>
   <maintainer email="maintainers@beltdrive.invalid">beltdrive maintainers</maintainer>
   <license>Apache-2.0</license>
 
@@ -18,6 +18,8 @@
   <exec_depend>belt_excitation_node</exec_depend>
   <exec_depend>belt_bag</exec_depend>
   <exec_depend>belt_control</exec_depend>
+  <exec_depend>belt_verify</exec_depend>
+  <exec_depend>belt_live</exec_depend>
   <exec_depend>launch</exec_depend>
   <exec_depend>launch_ros</exec_depend>
   <exec_depend>ament_index_python</exec_depend>

@@ -20,12 +20,11 @@ setup(
     zip_safe=True,
     maintainer='beltdrive maintainers',
     maintainer_email='maintainers@beltdrive.invalid',
-    description='Launch files, configs and the demo orchestrator of beltdrive.',
+    description='Launch files, configs and the demo of beltdrive.',
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
             'belt_demo = belt_core.entry:belt_demo',
-            'belt_composed = belt_core.entry:belt_composed',
             'belt_excite = belt_core.entry:belt_excite',
         ],
     },

@@ -3,7 +3,7 @@
 <package format="3">
   <name>belt_control</name>
   <version>0.1.0</version>
-  <description>Controller manager of beltdrive: joint and controllers in one real-time loop.</description>
+  <description>The one-process arrangements of beltdrive: belt_control (joint and controllers in one real-time loop) and belt_composed (the nodes on one executor).</description>
   <maintainer email="maintainers@beltdrive.invalid">beltdrive maintainers</maintainer>
   <license>Apache-2.0</license>
 

@@ -15,11 +15,13 @@ setup(
     zip_safe=True,
     maintainer='beltdrive maintainers',
     maintainer_email='maintainers@beltdrive.invalid',
-    description='Controller manager of beltdrive: joint and controllers in one real-time loop.',
+    description=('The one-process arrangements of beltdrive: belt_control (joint and '
+                 'controllers in one real-time loop), belt_composed (the nodes on one executor).'),
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
             'belt_control = belt_core.entry:belt_control',
+            'belt_composed = belt_core.entry:belt_composed',
         ],
     },
 )

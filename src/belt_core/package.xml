@@ -11,6 +11,7 @@
   <maintainer email="maintainers@beltdrive.invalid">beltdrive maintainers</maintainer>
   <license>Apache-2.0</license>
 
+  <exec_depend>belt_native</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <!-- osqp and daqp have no rosdep keys on Jazzy; they come from pip

@@ -3,7 +3,7 @@
 <package format="3">
   <name>belt_verify</name>
   <version>0.1.0</version>
-  <description>Verification harness of beltdrive: the fault cases (belt_faults) and the soak.</description>
+  <description>Verification harness of beltdrive: the fault cases (belt_faults), the soak (belt_soak), the probe that watches and drives a graph, and the process supervisor.</description>
   <maintainer email="maintainers@beltdrive.invalid">beltdrive maintainers</maintainer>
   <license>Apache-2.0</license>
 
@@ -17,7 +17,7 @@
   <exec_depend>belt_smc_node</exec_depend>
   <exec_depend>belt_bag</exec_depend>
   <exec_depend>belt_control</exec_depend>
-  <exec_depend>belt_bringup</exec_depend>
+  <exec_depend>belt_excitation_node</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>lifecycle_msgs</exec_depend>

@@ -5,9 +5,10 @@ plotting or bag library has no business in a 1 kHz loop, and importing one costs
 belt_mcap and belt_analysis run after the loop and stay ROS-free too.
 
 Between the workspace packages, imports run only downward through LAYERS: a package imports
-only packages of a lower layer, so the node packages never import each other, belt_bringup
-(launch, config, the demo) imports no harness, and belt_verify (the fault cases and the soak,
-which attack everything below) is imported by nothing.
+only packages of a lower layer, so the node packages never import each other, belt_verify (the
+fault cases, the soak, the probe and the supervisor, which attack everything below) imports no
+launch file, and belt_bringup (launch, config and the demo, which drives the graph with the
+probe) is imported by nothing.
 """
 
 import json
@@ -35,8 +36,8 @@ LAYERS = {
     'belt_analysis': 3, 'belt_bag': 3, 'belt_live': 3,
     'belt_plant_node': 3, 'belt_mpc_node': 3, 'belt_smc_node': 3, 'belt_excitation_node': 3,
     'belt_control': 4,  # hosts the node packages' nodes in one loop
-    'belt_bringup': 5,  # launch, config, the demo, the supervisor and the probe
-    'belt_verify': 6,  # the verification harness: fault cases, soak
+    'belt_verify': 5,  # the verification harness: fault cases, soak, probe, supervisor
+    'belt_bringup': 6,  # launch, config, the demo (it drives the graph with the probe)
 }
 
 
@@ -75,14 +76,24 @@ def _imports_of(path):
     return out
 
 
-def test_no_import_cycle_inside_belt_analysis():
-    """Each module's belt_analysis imports, as a graph: it has no cycle (sweep and robustness
-    imported each other for Progress and write_csv; belt_analysis.runs holds them now)."""
-    pkg = 'belt_analysis'
+def workspace_packages():
+    src = os.path.join(harness.REPO, 'src')
+    return sorted(d for d in os.listdir(src)
+                  if os.path.isfile(os.path.join(src, d, 'package.xml')))
+
+
+@pytest.mark.parametrize('pkg', workspace_packages())
+def test_no_import_cycle_inside_a_package(pkg):
+    """Each module's imports of its own package, as a graph: no cycle, in any package (sweep
+    and robustness imported each other for Progress and write_csv; belt_verify's inputs and
+    lifecycle for the lifecycle state and the arrangements: belt_analysis.runs and
+    belt_verify.common hold those now)."""
     mods = {m.split('.')[-1] for m in modules_of(pkg)}
     graph = {}
     for m in mods:
         path = os.path.join(harness.REPO, 'src', pkg, pkg, f'{m}.py')
+        if not os.path.isfile(path):  # a subpackage: its modules are not checked here
+            continue
         graph[m] = {i.split('.')[1] for i in _imports_of(path)
                     if i.startswith(pkg + '.') and i.split('.')[1] in mods} - {m}
 
@@ -90,7 +101,7 @@ def test_no_import_cycle_inside_belt_analysis():
         stack = [(start, [start])]
         while stack:
             node, trail = stack.pop()
-            for nxt in graph[node]:
+            for nxt in graph.get(node, ()):
                 if nxt == start:
                     return trail + [nxt]
                 if nxt not in trail:
@@ -100,19 +111,13 @@ def test_no_import_cycle_inside_belt_analysis():
     assert not cycles, cycles
 
 
-def workspace_packages():
-    src = os.path.join(harness.REPO, 'src')
-    return sorted(d for d in os.listdir(src)
-                  if os.path.isfile(os.path.join(src, d, 'package.xml')))
-
-
 def test_every_workspace_package_has_a_layer():
     assert set(workspace_packages()) == set(LAYERS), set(workspace_packages()) ^ set(LAYERS)
 
 
 def test_workspace_imports_run_only_downward():
     """No module of a package imports a package of its own layer or above (ast, every import,
-    also inside functions): belt_verify sits above belt_bringup, nothing imports it."""
+    also inside functions): belt_bringup sits above belt_verify, nothing imports it."""
     upward = []
     for pkg in workspace_packages():
         root = os.path.join(harness.REPO, 'src', pkg, pkg)
@@ -124,3 +129,44 @@ def test_workspace_imports_run_only_downward():
                     if top in LAYERS and top != pkg and LAYERS[top] >= LAYERS.get(pkg, -1):
                         upward.append(f'{os.path.relpath(path, harness.REPO)} imports {mod}')
     assert not upward, '\n'.join(sorted(set(upward)))
+
+
+def _declared(pkg):
+    """The packages ``pkg``'s package.xml depends on (any kind of depend tag)."""
+    import xml.etree.ElementTree as ET
+    root = ET.parse(os.path.join(harness.REPO, 'src', pkg, 'package.xml')).getroot()
+    return {e.text.strip() for e in root if e.tag.endswith('depend') and e.text}
+
+
+# The packages that start other packages' executables by name (elsewhere a node's name, the
+# same string as its executable, is only a name).
+STARTERS = ('belt_verify', 'belt_bringup')
+
+
+def test_package_xml_declares_every_workspace_package_it_uses():
+    """What a package imports of the workspace (ast, as above) and, for the packages that
+    start processes (STARTERS: a harness, a launch plan, a demo), the packages of the
+    executables they name, are in its package.xml, so colcon orders and installs them
+    (belt_verify started belt_excitation, the launch plan belt_live, undeclared)."""
+    import re
+    exe_pkg = {}  # console script -> its package, from every setup.py
+    for pkg in workspace_packages():
+        with open(os.path.join(harness.REPO, 'src', pkg, 'setup.py'), encoding='utf-8') as f:
+            for name in re.findall(r"'(belt_\w+) = belt_core\.entry:", f.read()):
+                exe_pkg[name] = pkg
+    missing = []
+    for pkg in workspace_packages():
+        used = set()
+        root = os.path.join(harness.REPO, 'src', pkg, pkg)
+        for dirpath, _, files in os.walk(root):
+            for name in (f for f in files if f.endswith('.py')):
+                path = os.path.join(dirpath, name)
+                used.update(m.split('.')[0] for m in _imports_of(path))
+                if pkg in STARTERS:
+                    with open(path, encoding='utf-8') as f:
+                        names = re.findall(r"'(belt_\w+)'", f.read())
+                    used.update(exe_pkg[e] for e in names if e in exe_pkg)
+        used = {u for u in used if u in LAYERS and u != pkg}
+        for dep in sorted(used - _declared(pkg)):
+            missing.append(f'{pkg}/package.xml lacks {dep}')
+    assert not missing, '\n'.join(missing)

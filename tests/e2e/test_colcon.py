@@ -39,7 +39,7 @@ CLI_EXECUTABLES = (
     ('belt_bringup', 'belt_demo'),
     ('belt_verify', 'belt_faults'),
     ('belt_verify', 'belt_soak'),
-    ('belt_bringup', 'belt_composed'),
+    ('belt_control', 'belt_composed'),
     ('belt_control', 'belt_control'),
     ('belt_plant_node', 'belt_plant'),
     ('belt_mpc_node', 'belt_mpc'),

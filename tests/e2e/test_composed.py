@@ -1,6 +1,6 @@
-"""Tier 3: belt_plant + belt_mpc + belt_smc composed in one process (belt_bringup.composed).
+"""Tier 3: belt_plant + belt_mpc + belt_smc composed in one process (belt_control.composed).
 
-The process is started as ``python -m belt_bringup.composed`` (the console script
+The process is started as ``python -m belt_control.composed`` (the console script
 ``belt_composed`` runs the same ``main()``). A probe in the test process checks that the state
 flows, both controllers answer with commands stamped with a state's stamp, the loop closes
 (alpha converges after a reset) and SIGINT ends the process with exit code 0.
@@ -83,7 +83,7 @@ def test_composed_loop_closes_and_sigint_exits_0(procs, rclpy_context, executor,
     params = tmp_path / 'composed.yaml'
     params.write_text('belt_mpc:\n  ros__parameters:\n    preset: recommended\n'
                       'belt_smc:\n  ros__parameters:\n    preset: tuned\n')
-    proc = procs.start([sys.executable, '-m', 'belt_bringup.composed', '--ros-args',
+    proc = procs.start([sys.executable, '-m', 'belt_control.composed', '--ros-args',
                         '--params-file', str(params), '-p', f'executor:={executor}'],
                        name='belt_composed')
     node = Node('belt_test_probe', context=rclpy_context)

@@ -7,7 +7,7 @@ are the loop's own bookkeeping: tests/core/test_loop_process.py.)
 
 import time
 
-from belt_bringup.probe import Probe
+from belt_verify.probe import Probe
 from belt_core import topics
 from belt_core.controllers import make_controller
 from belt_core.excitation import ExcitationController

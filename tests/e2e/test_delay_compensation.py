@@ -2,7 +2,7 @@
 model predicts one delay after the sample (checked against the exact solution of a linear
 plant), the parameter changes live and bad values are rejected leaving the old one."""
 
-from belt_bringup.probe import Probe
+from belt_verify.probe import Probe
 from belt_core.controllers import make_controller
 from belt_core.model import jacobian
 from belt_core.params import PlantParams

@@ -5,7 +5,7 @@ belt_verify.faults``); here their checks are asserted. Timings are never asserte
 generous bounds (the machine is shared); the killed-controller basics are in test_nodes.py.
 """
 
-from belt_bringup.probe import Probe
+from belt_verify.probe import Probe
 from belt_verify import inputs
 from belt_verify import parameters
 from belt_verify import processes

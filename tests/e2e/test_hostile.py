@@ -5,7 +5,7 @@ The same case functions fill the hostile-input rows of docs/reliability.md (``be
 (belt_faults: 10 s) and the signal loop 2 rounds per signal and executable (belt_faults: 20).
 """
 
-from belt_bringup.probe import Probe
+from belt_verify.probe import Probe
 from belt_verify import inputs
 from belt_verify import lifecycle
 from belt_verify import parameters

@@ -16,7 +16,7 @@ import struct
 import sys
 import threading
 
-from belt_bringup.probe import Probe
+from belt_verify.probe import Probe
 from belt_core import topics
 import harness
 import pytest

@@ -19,7 +19,7 @@ import re
 import shutil
 import subprocess
 
-from belt_bringup.probe import Probe
+from belt_verify.probe import Probe
 from belt_core import topics
 from belt_mcap import bagio
 import harness

@@ -6,7 +6,7 @@ import socket
 import sys
 
 from belt_bringup import launch_plan
-from belt_bringup.probe import Probe
+from belt_verify.probe import Probe
 import harness
 import pytest
 

@@ -10,8 +10,8 @@ import math
 import signal
 import time
 
-from belt_bringup.probe import PLANT_LOOP
-from belt_bringup.probe import Probe
+from belt_verify.probe import PLANT_LOOP
+from belt_verify.probe import Probe
 from belt_core import topics
 from belt_core.controllers import make_controller
 from belt_core.scenario import PAPER_SCENARIO

@@ -12,7 +12,7 @@ below builds the exact command launch_ros runs for a ``Node(...)`` (read from la
 import os
 
 from belt_bringup import launch_plan
-from belt_bringup.probe import Probe
+from belt_verify.probe import Probe
 from belt_core import topics
 from belt_mcap import bagio
 import harness

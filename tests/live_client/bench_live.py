@@ -29,9 +29,9 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 REPO = os.path.dirname(os.path.dirname(HERE))
 sys.path.insert(0, HERE)
 
-from belt_bringup.launcher import ros_environ  # noqa: E402
-from belt_bringup.launcher import Supervisor  # noqa: E402
-from belt_bringup.probe import Probe  # noqa: E402
+from belt_verify.launcher import ros_environ  # noqa: E402
+from belt_verify.launcher import Supervisor  # noqa: E402
+from belt_verify.probe import Probe  # noqa: E402
 from rawws import OP_MESSAGE_DATA  # noqa: E402
 from rawws import RawWS  # noqa: E402
 

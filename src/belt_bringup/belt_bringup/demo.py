@@ -40,9 +40,9 @@ import time
 from belt_core import topics
 import numpy as np
 
-from belt_bringup.launcher import ros_environ
-from belt_bringup.launcher import Supervisor
-from belt_bringup.probe import Probe
+from belt_verify.launcher import ros_environ
+from belt_verify.launcher import Supervisor
+from belt_verify.probe import Probe
 
 DEFAULT_PARAMS = ('paper.yaml', 'demo.yaml')
 PHYSICAL_PARAMS = ('paper.yaml', 'wrist_belt.yaml', 'wrist_belt_1khz.yaml')

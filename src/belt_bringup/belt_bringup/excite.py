@@ -6,7 +6,7 @@ every arrangement can host), started here as its own executable.
 
 - ``belt_excite``: the experiment. It starts ``belt_record``, ``belt_plant`` (lockstep, so the
   run is deterministic and the bag has every tick) and ``belt_excitation`` through the project's
-  launcher (belt_bringup.launcher), waits for the lockstep run to reach ``--duration``, stops
+  launcher (belt_verify.launcher), waits for the lockstep run to reach ``--duration``, stops
   everything by PID, then identifies the bag (belt_analysis.identify) and writes
   ``identified.yaml`` (loadable by every node after paper.yaml), ``fit.png`` and ``fit.md``.
 
@@ -111,56 +111,34 @@ def overrides_yaml(args, exc, rate):
                            topics.EXCITE_NODE: {'ros__parameters': excite}}, sort_keys=False)
 
 
-class _Watcher:
-    """The experiment's own rclpy node: is the recorder subscribed, how far has the plant run."""
+def _wait(probe, predicate, children, timeout, what):
+    """Serve the probe until ``predicate()``; RuntimeError when a child exits first,
+    TimeoutError (an OSError) after ``timeout`` s."""
+    def done():
+        dead = [c.name for c in children if not c.alive()]
+        if dead:
+            raise RuntimeError(f'{", ".join(dead)} exited while waiting for {what}')
+        return predicate()
+    probe.spin_until(done, timeout, what)
 
-    def __init__(self, domain_id):
-        import rclpy
-        from rclpy.context import Context
-        from rclpy.executors import SingleThreadedExecutor
-        from rclpy.node import Node
-        from belt_ros import qos
-        from sensor_msgs.msg import JointState
-        self.rclpy = rclpy
-        os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-        self.ctx = Context()
-        rclpy.init(context=self.ctx, domain_id=domain_id)
-        self.node = Node('belt_excite_watch', context=self.ctx)
-        self.executor = SingleThreadedExecutor(context=self.ctx)
-        self.executor.add_node(self.node)
-        self.last_stamp = -1.0
-        self.node.create_subscription(JointState, topics.JOINT_STATE, self._on_state,
-                                      qos.STATE_QOS)
 
-    def _on_state(self, msg):
-        self.last_stamp = max(self.last_stamp, msg.header.stamp.sec
-                              + 1e-9 * msg.header.stamp.nanosec)
+def _recorder_subscribed(probe):
+    return any(i.node_name == topics.RECORD_NODE for i in
+               probe.node.get_subscriptions_info_by_topic('/' + topics.JOINT_STATE))
 
-    def wait(self, predicate, children, timeout, what):
-        deadline = time.monotonic() + timeout
-        while not predicate():
-            dead = [c.name for c in children if not c.alive()]
-            if dead:
-                raise RuntimeError(f'{", ".join(dead)} exited while waiting for {what}')
-            if time.monotonic() > deadline:
-                raise RuntimeError(f'timed out after {timeout:.0f} s waiting for {what}')
-            self.executor.spin_once(timeout_sec=0.05)
 
-    def recorder_subscribed(self):
-        return any(i.node_name == topics.RECORD_NODE for i in
-                   self.node.get_subscriptions_info_by_topic('/' + topics.JOINT_STATE))
-
-    def close(self):
-        self.executor.shutdown()
-        self.node.destroy_node()
-        self.rclpy.try_shutdown(context=self.ctx)
+def _last_stamp(probe):
+    """s, the stamp of the last state the probe received (-1 before the first; a lockstep
+    plant publishes its stamps in order)."""
+    return probe.states[-1][0] * 1e-9 if probe.states else -1.0
 
 
 def run_experiment(args, out_dir):
     """Record the excited lockstep run; return the bag path (raises RuntimeError)."""
     from belt_bringup.demo import config_dir
-    from belt_bringup.launcher import ros_environ
-    from belt_bringup.launcher import Supervisor
+    from belt_verify.launcher import ros_environ
+    from belt_verify.launcher import Supervisor
+    from belt_verify.probe import Probe
     exc, rate = schedule_of(args)
     files = args.params_file or [os.path.join(config_dir(), f) for f in SETS[args.set]['files']]
     for path in files:
@@ -189,17 +167,18 @@ def run_experiment(args, out_dir):
         recorder = sup.start(['belt_record', '--ros-args', '-p', f'output:={bag}', '-p',
                               f'topics:=["/{topics.JOINT_STATE}", "{topics.DIAGNOSTICS}"]'])
         plant = sup.start(['belt_plant', *ros_args])
-        watch = _Watcher(domain_id)
-        watch.wait(watch.recorder_subscribed, [recorder, plant], 60.0,
-                   'the recorder to subscribe to the joint state')
+        os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+        # The project's one probe watches the run (the states' stamps, the recorder's
+        # subscription); nothing of its records is used but the newest stamp.
+        watch = Probe(domain_id=domain_id, name='belt_excite_watch', watch_status=False)
+        _wait(watch, lambda: _recorder_subscribed(watch), [recorder, plant], 60.0,
+              'the recorder to subscribe to the joint state')
         # The lockstep plant waits for the first command: nothing is lost before this point.
         node = sup.start(['belt_excitation', *ros_args])
         children = [recorder, plant, node]
-        watch.wait(lambda: watch.last_stamp >= args.duration - 1e-9, children, timeout,
-                   f'the lockstep run to reach {args.duration:g} s')
-        settle = time.monotonic() + 0.5  # the recorder takes the last samples meanwhile
-        while time.monotonic() < settle:
-            watch.executor.spin_once(timeout_sec=0.05)
+        _wait(watch, lambda: _last_stamp(watch) >= args.duration - 1e-9, children, timeout,
+              f'the lockstep run to reach {args.duration:g} s')
+        watch.spin_for(0.5)  # the recorder takes the last samples meanwhile
     finally:
         if watch is not None:
             watch.close()

@@ -195,7 +195,7 @@ def processes(values, override_file=None):
         out.append(Process('belt_bag', 'belt_record', topics.RECORD_NODE,
                            ('-o', values['bag_output']) if values.get('bag_output') else ()))
     if arrangement == 'composed':
-        out.append(Process('belt_bringup', 'belt_composed', None, hosted, files))
+        out.append(Process('belt_control', 'belt_composed', None, hosted, files))
     elif arrangement == 'control':
         out.append(Process('belt_control', 'belt_control', None, hosted, files))
     else:

@@ -27,7 +27,7 @@ TARGETS = {
     'belt_replay': 'belt_bag.replay_node:main',
     'belt_bag_eval': 'belt_bag.evaluate:main',
     'belt_demo': 'belt_bringup.demo:main',
-    'belt_composed': 'belt_bringup.composed:main',
+    'belt_composed': 'belt_control.composed:main',
     'belt_faults': 'belt_verify.faults:main',
     'belt_soak': 'belt_verify.soak:main',
     'belt_excite': 'belt_bringup.excite:main',

@@ -100,7 +100,7 @@ class Forwarder:
 
         An unanswered request is sent again every ``RESEND`` s (``resend``; parameter requests
         are idempotent): DDS matches a client's response reader on its own, and a server that
-        does not know it yet answers into the void (belt_bringup.probe.Probe.call)."""
+        does not know it yet answers into the void (belt_verify.probe.Probe.call)."""
         if not client.service_is_ready():
             raise ForwardError(f'{what}: service {client.srv_name} is not available')
         deadline = time.monotonic() + self.timeout

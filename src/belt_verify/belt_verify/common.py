@@ -2,7 +2,7 @@
 
 A case returns one or more :class:`Result` rows; ``Result.checks`` says which expectations held
 (belt_verify.faults prints them as the table of docs/reliability.md, the tests assert them).
-The helpers judge what the probe recorded (belt_bringup.probe): behaviour, never wall-clock
+The helpers judge what the probe recorded (belt_verify.probe): behaviour, never wall-clock
 rates.
 """
 
@@ -12,7 +12,9 @@ import math
 import os
 import time
 
-from belt_bringup.probe import PLANT_LOOP
+from belt_core import kinds
+from belt_core import topics
+from belt_verify.probe import PLANT_LOOP
 
 
 SAFE_TORQUE = 0.0  # N*m, belt_core.controller.SAFE_TORQUE (kept here: no rclpy at import)
@@ -136,7 +138,7 @@ def watchdog_violations(probe, c, wall0, wall1, timeout_s=0.05):
     return bad
 
 
-def _first(seq, pred):
+def first_of(seq, pred):
     return next((x for x in seq if pred(x)), None)
 
 
@@ -149,14 +151,14 @@ def start_loop(procs, controller='smc', timeout='0.05', extra=()):
     return plant, ctrl
 
 
-def _safe_after(probe, wall):
-    return _first(probe.states, lambda s: s[4] > wall and s[3] == SAFE_TORQUE)
+def safe_after(probe, wall):
+    return first_of(probe.states, lambda s: s[4] > wall and s[3] == SAFE_TORQUE)
 
 
-def _controlled_after(probe, c, wall):
+def controlled_after(probe, c, wall):
     """First state after ``wall`` whose applied torque is a command ``c`` sent after ``wall``."""
     sent = {x[1] for x in probe.commands[c] if x[2] > wall}
-    return _first(probe.states, lambda s: s[4] > wall and s[3] != SAFE_TORQUE and s[3] in sent)
+    return first_of(probe.states, lambda s: s[4] > wall and s[3] != SAFE_TORQUE and s[3] in sent)
 
 
 def exit_times(procs, timeout):
@@ -175,36 +177,61 @@ def exit_times(procs, timeout):
 # Reading the graph
 
 
-def _loop_name(node):
+def loop_name(node):
     """The /diagnostics status of ``node`` (belt_control's own: its loop)."""
     if node == 'belt_plant':
         return PLANT_LOOP
     return 'belt_control: loop' if node == 'belt_control' else f'{node}: control loop'
 
 
-def _next_diag(p, node, timeout=5.0):
+def next_diag(p, node, timeout=5.0):
     """Serve callbacks until ``node`` published /diagnostics again; its newest values."""
-    name = _loop_name(node)
+    name = loop_name(node)
     n0 = sum(1 for d in p.diag_log if d[1] == name)
     p.spin_until(lambda: sum(1 for d in p.diag_log if d[1] == name) > n0, timeout,
                  f'{name} diagnostics')
     return p.diag[name]
 
 
-def _cdr(msg):
+def cdr_of(msg):
     from rclpy.serialization import serialize_message
     return serialize_message(msg)
 
 
-def _lines(child, *words):
+def log_lines(child, *words):
     out, err = child.output()
     return [ln for ln in (err + out).splitlines() if all(w in ln for w in words)]
 
 
-def _composed_yaml(tmp):
+def composed_yaml(tmp):
     path = os.path.join(tmp, 'composed.yaml')
     with open(path, 'w') as f:
         f.write('belt_plant:\n  ros__parameters:\n    active_controller: smc\n'
                 'belt_smc:\n  ros__parameters:\n    preset: tuned\n'
                 'belt_mpc:\n  ros__parameters:\n    preset: recommended\n')
     return path
+
+
+def lifecycle_state(p, node):
+    from lifecycle_msgs.srv import GetState
+    return p.call(GetState, f'/{node}/get_state', GetState.Request()).current_state.label
+
+
+ARRANGEMENTS = {'nodes': 'separate processes', 'composed': 'belt_composed (one process)',
+                'control': 'belt_control (one process, one loop)'}
+
+
+def start_arrangement(env, arrangement):
+    """The plant (SMC active) and both controllers in ``arrangement``: node name -> process.
+
+    'nodes': three processes; 'composed': belt_composed; 'control': belt_control, whose nodes
+    are named as the separate ones and take the same parameter file (belt_plant, belt_mpc,
+    belt_smc; its own node belt_control is not in the map)."""
+    if arrangement == 'nodes':
+        plant, smc = start_loop(env.procs)
+        mpc = env.procs.start(['belt_mpc', '--ros-args', '-p', 'preset:=recommended'])
+        return {'belt_plant': plant, 'belt_smc': smc, 'belt_mpc': mpc}
+    exe = {'composed': 'belt_composed', 'control': 'belt_control'}[arrangement]
+    child = env.procs.start([exe, '--ros-args', '--params-file', composed_yaml(env.tmp)])
+    nodes = (topics.PLANT_NODE,) + tuple(kinds.node_of(c) for c in topics.CONTROLLERS)
+    return {n: child for n in nodes}

@@ -29,9 +29,9 @@ import sys
 import tempfile
 import time
 
-from belt_bringup.launcher import ros_environ
-from belt_bringup.launcher import Supervisor
-from belt_bringup.probe import Probe
+from belt_verify.launcher import ros_environ
+from belt_verify.launcher import Supervisor
+from belt_verify.probe import Probe
 from belt_verify.common import Env
 from belt_verify.common import Result
 from belt_verify.common import table

@@ -11,25 +11,27 @@ import signal
 import struct
 import time
 
-from belt_bringup.probe import PLANT_LOOP
+from belt_verify.probe import PLANT_LOOP
 from belt_core import kinds
 from belt_core import topics
-from belt_verify.common import _cdr
-from belt_verify.common import _composed_yaml
-from belt_verify.common import _controlled_after
-from belt_verify.common import _first
-from belt_verify.common import _lines
-from belt_verify.common import _loop_name
-from belt_verify.common import _next_diag
+from belt_verify.common import ARRANGEMENTS
+from belt_verify.common import cdr_of
+from belt_verify.common import composed_yaml
+from belt_verify.common import controlled_after
+from belt_verify.common import first_of
+from belt_verify.common import lifecycle_state
+from belt_verify.common import log_lines
+from belt_verify.common import loop_name
+from belt_verify.common import next_diag
 from belt_verify.common import PLANT_DT_NS
 from belt_verify.common import plant_kept_publishing
 from belt_verify.common import Result
 from belt_verify.common import SAFE_TORQUE
+from belt_verify.common import start_arrangement
 from belt_verify.common import start_loop
 from belt_verify.common import state_rate
 from belt_verify.common import U_MAX
 from belt_verify.common import watchdog_violations
-from belt_verify.lifecycle import _lifecycle_state
 
 
 # ---------------------------------------------------------------------------------------------
@@ -147,8 +149,8 @@ def case_bad_state(env, phase_s=0.6, good_s=0.4, rate_hz=200.0):
             r.check(f'{c}: status {want} seen', first is not None)
             r.check(f'{c}: only SAFE_TORQUE for the bad input', not unsafe)
             r.check(f'{c}: no non-finite command', not nonfinite)
-            ok_back = _first(st, lambda s: s[4] >= after[2] and s[1] in ('ok', 'solved')
-                             and s[0] in after[4])
+            ok_back = first_of(st, lambda s: s[4] >= after[2] and s[1] in ('ok', 'solved')
+                               and s[0] in after[4])
             r.check(f'{c}: normal status again with good states', ok_back is not None)
             if ok_back is not None:
                 recovers.append(ok_back[4] - after[2])
@@ -167,26 +169,6 @@ def case_bad_state(env, phase_s=0.6, good_s=0.4, rate_hz=200.0):
 
 # ---------------------------------------------------------------------------------------------
 # Cases: hostile input
-
-
-ARRANGEMENTS = {'nodes': 'separate processes', 'composed': 'belt_composed (one process)',
-                'control': 'belt_control (one process, one loop)'}
-
-
-def start_arrangement(env, arrangement):
-    """The plant (SMC active) and both controllers in ``arrangement``: node name -> process.
-
-    'nodes': three processes; 'composed': belt_composed; 'control': belt_control, whose nodes
-    are named as the separate ones and take the same parameter file (belt_plant, belt_mpc,
-    belt_smc; its own node belt_control is not in the map)."""
-    if arrangement == 'nodes':
-        plant, smc = start_loop(env.procs)
-        mpc = env.procs.start(['belt_mpc', '--ros-args', '-p', 'preset:=recommended'])
-        return {'belt_plant': plant, 'belt_smc': smc, 'belt_mpc': mpc}
-    exe = {'composed': 'belt_composed', 'control': 'belt_control'}[arrangement]
-    child = env.procs.start([exe, '--ros-args', '--params-file', _composed_yaml(env.tmp)])
-    nodes = (topics.PLANT_NODE,) + tuple(kinds.node_of(c) for c in topics.CONTROLLERS)
-    return {n: child for n in nodes}
 
 
 def _readers(p, nodes, topic):
@@ -227,10 +209,10 @@ def case_malformed_bytes(env, seconds=1.5, arrangement='nodes'):
     # non_finite_command, ...): for it every rejection counts.
     key = {n: 'rejected_total' if n == 'belt_plant' else 'rejected_malformed_total'
            for n in children}
-    before = {n: int(_next_diag(p, n)[2].get(key[n], 0)) for n in children}
+    before = {n: int(next_diag(p, n)[2].get(key[n], 0)) for n in children}
     rng = random.Random(11)
     bad = [b'\x00', b'\x00\x01\x00\x00', b'\x00\x01\x00\x00' + b'\xff' * 40,
-           _cdr(JointState(name=['belt_torsion'], position=[0.1]))[:-3]]
+           cdr_of(JointState(name=['belt_torsion'], position=[0.1]))[:-3]]
     attacked = [topics.JOINT_STATE] + [topics.torque_cmd(c) for c in topics.CONTROLLERS]
     p.raw_publisher(topics.JOINT_STATE, JointState)
     for c in topics.CONTROLLERS:
@@ -255,7 +237,7 @@ def case_malformed_bytes(env, seconds=1.5, arrangement='nodes'):
     hard_end = end + MALFORMED_EXTRA_S
 
     def all_counted():
-        return all(_count(p.diag_value(_loop_name(n), key[n])) > before[n]
+        return all(_count(p.diag_value(loop_name(n), key[n])) > before[n]
                    for n in children if reads[n])
     while time.monotonic() < end or (time.monotonic() < hard_end and not all_counted()):
         data = rng.choice(bad)
@@ -266,7 +248,7 @@ def case_malformed_bytes(env, seconds=1.5, arrangement='nodes'):
         p.spin_for(0.005)
     p.drop_raw_publishers()
     t1 = time.time()
-    after = {n: int(_next_diag(p, n)[2].get(key[n], 0)) for n in children}
+    after = {n: int(next_diag(p, n)[2].get(key[n], 0)) for n in children}
     grown = {n: after[n] - before[n] for n in children}
     for n, ch in children.items():
         r.check(f'{n} alive', ch.alive())
@@ -275,7 +257,7 @@ def case_malformed_bytes(env, seconds=1.5, arrangement='nodes'):
         if reads[n]:
             r.check(f'{n}: {key[n]} grew', grown[n] > 0)
     r.check('the loop kept running (plant publishing, SMC commands applied)',
-            plant_kept_publishing(p, t0, t1) and _controlled_after(p, 'smc', t1) is not None)
+            plant_kept_publishing(p, t0, t1) and controlled_after(p, 'smc', t1) is not None)
     r.check('no non-finite torque applied',
             all(math.isfinite(s[3]) for s in p.states if s[4] >= t0))
     r.happened = (f'{sent} malformed messages in {seconds:g} s; rejected (plant: any '
@@ -298,7 +280,7 @@ def case_future_command(env, offset_s=1.0, hold_s=1.6):
     _, smc = start_loop(env.procs)
     p.wait_commands(['smc'])
     p.spin_until(lambda: len(p.states) > 10, 10.0, 'plant states')
-    n0 = int(_next_diag(p, 'belt_plant')[2].get('rejected_future_command_total', 0))
+    n0 = int(next_diag(p, 'belt_plant')[2].get('rejected_future_command_total', 0))
     smc.signal(signal.SIGSTOP)
     p.spin_for(0.2)
     m = WrenchStamped()
@@ -306,20 +288,20 @@ def case_future_command(env, offset_s=1.0, hold_s=1.6):
     m.header.stamp.sec, m.header.stamp.nanosec = divmod(stamp, 10**9)
     m.wrench.torque.z = 3.21
     t0 = time.time()
-    p.publish_raw('belt/smc/torque_cmd', WrenchStamped, _cdr(m))
+    p.publish_raw('belt/smc/torque_cmd', WrenchStamped, cdr_of(m))
     p.spin_for(hold_s)
     applied = [s for s in p.states if s[4] >= t0 and s[3] == 3.21]
-    n1 = int(_next_diag(p, 'belt_plant')[2].get('rejected_future_command_total', 0))
+    n1 = int(next_diag(p, 'belt_plant')[2].get('rejected_future_command_total', 0))
     smc.signal(signal.SIGCONT)
     t1 = time.time()
     try:
-        p.spin_until(lambda: _controlled_after(p, 'smc', t1), 10.0, 'control after SIGCONT')
+        p.spin_until(lambda: controlled_after(p, 'smc', t1), 10.0, 'control after SIGCONT')
     except TimeoutError:
         pass
-    resumed = _controlled_after(p, 'smc', t1)
+    resumed = controlled_after(p, 'smc', t1)
     r.check('never applied', not applied)
     r.check('counted as rejected_future_command', n1 - n0 == 1)
-    r.check('logged', bool(_lines(env.procs.procs[0], 'future_command')))
+    r.check('logged', bool(log_lines(env.procs.procs[0], 'future_command')))
     r.check('control resumed: a command the SMC sent after SIGCONT applied within 10 s',
             resumed is not None and resumed[3] != 3.21)
     r.happened = (f'applied in {len(applied)} ticks over {hold_s:g} s (its stamp came due after '
@@ -340,7 +322,7 @@ def _inject_future_states(p, ahead_s, seconds, rate_hz, alpha):
                        effort=[0.0])
         stamp = (p.states[-1][0] if p.states else p.now_ns()) + int(ahead_s * 1e9) + len(sent)
         m.header.stamp.sec, m.header.stamp.nanosec = divmod(stamp, 10**9)
-        p.publish_raw(topics.JOINT_STATE, JointState, _cdr(m))
+        p.publish_raw(topics.JOINT_STATE, JointState, cdr_of(m))
         sent.add(stamp)
         p.spin_for(1.0 / rate_hz)
     p.drop_raw_publishers()
@@ -375,7 +357,7 @@ def case_future_state(env, ahead_s=5.0, seconds=1.5, rate_hz=50.0, alpha=2.0):
                    'future command and applies only fresh commands; control goes on')
         before = {c: _diag_int(p, f'{kinds.node_of(c)}: control loop', key, before=time.time())
                   for c in topics.CONTROLLERS}
-        plant0 = int(_next_diag(p, 'belt_plant')[2].get('rejected_future_command_total', 0))
+        plant0 = int(next_diag(p, 'belt_plant')[2].get('rejected_future_command_total', 0))
         t0 = time.time()
         sent = _inject_future_states(p, ahead_s, seconds, rate_hz, alpha)
         t1 = time.time()
@@ -389,7 +371,7 @@ def case_future_state(env, ahead_s=5.0, seconds=1.5, rate_hz=50.0, alpha=2.0):
             except TimeoutError:
                 pass
             grew[c] = _diag_int(p, name, key, after=t1 + 0.3) - before[c]
-        plant1 = int(_next_diag(p, 'belt_plant')[2].get('rejected_future_command_total', 0))
+        plant1 = int(next_diag(p, 'belt_plant')[2].get('rejected_future_command_total', 0))
         for c in topics.CONTROLLERS:
             cmds = [x for x in p.commands[c] if t0 <= x[2] <= t1 + 0.3]
             # A command computed from a real state carries a stamp the plant's clock had
@@ -407,11 +389,11 @@ def case_future_state(env, ahead_s=5.0, seconds=1.5, rate_hz=50.0, alpha=2.0):
                     for s in p.states if t0 <= s[4] <= t1))
         r.check('plant kept publishing', plant_kept_publishing(p, t0, t1))
         try:
-            p.spin_until(lambda: _controlled_after(p, active, t1), 10.0, 'control after')
+            p.spin_until(lambda: controlled_after(p, active, t1), 10.0, 'control after')
         except TimeoutError:
             pass
         r.check(f'{active} in control after the injection',
-                _controlled_after(p, active, t1) is not None)
+                controlled_after(p, active, t1) is not None)
         r.happened = (f'{len(sent)} future states sent in {seconds:g} s; '
                       + ', '.join(f'{c}: rejected_future_stamp +{grew[c]}'
                                   for c in topics.CONTROLLERS)
@@ -627,7 +609,7 @@ def fuzz_graph(p, targets, seconds, rng, rate_hz=200.0, request_share=0.5, reads
     end = time.monotonic() + seconds
     while time.monotonic() < end:
         for topic, (cls, _) in subs.items():
-            kind, data = mutate(_cdr(_template(cls, p)), rng)
+            kind, data = mutate(cdr_of(_template(cls, p)), rng)
             if cls is WrenchStamped:
                 try:
                     m = deserialize_message(data, cls)
@@ -665,7 +647,7 @@ def _fuzz_rows(p, children, seconds, rng, arrangement, recorder, reads=READS):
     loop_nodes = [n for n in nodes if n != 'belt_record']
     reads = {n: tps for n, tps in reads.items() if n in children}
     before_params = {n: _params_of(p, n) for n in nodes}
-    before = {n: _next_diag(p, n)[2] for n in loop_nodes}
+    before = {n: next_diag(p, n)[2] for n in loop_nodes}
     t0 = time.time()
     per_node, mutations, injected = fuzz_graph(p, nodes, seconds, rng, reads=reads)
     t1 = time.time()
@@ -689,7 +671,7 @@ def _fuzz_rows(p, children, seconds, rng, arrangement, recorder, reads=READS):
     p.reset_plant()
     t_back = time.time()
     try:
-        resumed = p.spin_until(lambda: _controlled_after(p, 'smc', t_back), 10.0,
+        resumed = p.spin_until(lambda: controlled_after(p, 'smc', t_back), 10.0,
                                'control after the fuzz')
     except TimeoutError:
         resumed = False
@@ -702,10 +684,10 @@ def _fuzz_rows(p, children, seconds, rng, arrangement, recorder, reads=READS):
     except TimeoutError:
         settled = False
     settle_s = time.time() - t_back
-    after = {n: _next_diag(p, n)[2] for n in loop_nodes}
+    after = {n: next_diag(p, n)[2] for n in loop_nodes}
     # No random request may move a lifecycle node out of active: those that would (deactivate,
     # cleanup, shutdown) are not sent, every other one is not available from active.
-    states = {n: _lifecycle_state(p, n) for n in nodes
+    states = {n: lifecycle_state(p, n) for n in nodes
               if f'/{n}/change_state' in {s for s, _ in
                                           p.node.get_service_names_and_types_by_node(n, '/')}}
     # Every command the recorder (a separate, lightly loaded process) got: the probe, busy
@@ -776,29 +758,29 @@ def case_fuzz(env, seconds=10.0, seed=None):
     mpc = env.procs.start(['belt_mpc', '--ros-args', '-p', 'preset:=recommended'])
     rec = env.procs.start(['belt_record', '--ros-args', '-p', f'output:={out}'])
     p.wait_commands(topics.CONTROLLERS)
-    p.spin_until(lambda: _lines(rec, 'recording /belt/joint_state'), 30.0, 'the recorder')
+    p.spin_until(lambda: log_lines(rec, 'recording /belt/joint_state'), 30.0, 'the recorder')
     children = {'belt_plant': plant, 'belt_smc': smc, 'belt_mpc': mpc, 'belt_record': rec}
     rows = _fuzz_rows(p, children, seconds, rng, 'separate processes', (rec, out))
     env.procs.stop_all()
     p.clear()
     p.diag.clear()
     comp = env.procs.start(['belt_composed', '--ros-args', '--params-file',
-                            _composed_yaml(env.tmp)])
+                            composed_yaml(env.tmp)])
     out = os.path.join(env.tmp, 'fuzz_bag_composed')
     rec = env.procs.start(['belt_record', '--ros-args', '-p', f'output:={out}'])
     p.wait_commands(topics.CONTROLLERS)
-    p.spin_until(lambda: _lines(rec, 'recording /belt/joint_state'), 30.0, 'the recorder')
+    p.spin_until(lambda: log_lines(rec, 'recording /belt/joint_state'), 30.0, 'the recorder')
     children = {n: comp for n in ('belt_plant', 'belt_smc', 'belt_mpc')}
     rows += _fuzz_rows(p, children, seconds, rng, 'belt_composed, one process', (rec, out))
     env.procs.stop_all()
     p.clear()
     p.diag.clear()
     ctl = env.procs.start(['belt_control', '--ros-args', '--params-file',
-                           _composed_yaml(env.tmp)])
+                           composed_yaml(env.tmp)])
     out = os.path.join(env.tmp, 'fuzz_bag_control')
     rec = env.procs.start(['belt_record', '--ros-args', '-p', f'output:={out}'])
     p.wait_commands(topics.CONTROLLERS)
-    p.spin_until(lambda: _lines(rec, 'recording /belt/joint_state'), 30.0, 'the recorder')
+    p.spin_until(lambda: log_lines(rec, 'recording /belt/joint_state'), 30.0, 'the recorder')
     children = {n: ctl for n in ('belt_plant', 'belt_smc', 'belt_mpc', 'belt_control')}
     rows += _fuzz_rows(p, children, seconds, rng, 'belt_control, one process', (rec, out),
                        reads={})

@@ -7,16 +7,19 @@ import signal
 import subprocess
 import time
 
-from belt_bringup.probe import PLANT_LOOP
+from belt_verify.probe import PLANT_LOOP
 from belt_core import kinds
 from belt_core import topics
-from belt_verify.common import _controlled_after
-from belt_verify.common import _lines
-from belt_verify.common import _loop_name
-from belt_verify.common import _next_diag
-from belt_verify.common import _safe_after
+from belt_verify.common import ARRANGEMENTS
+from belt_verify.common import controlled_after
+from belt_verify.common import log_lines
+from belt_verify.common import loop_name
+from belt_verify.common import next_diag
+from belt_verify.common import safe_after
 from belt_verify.common import Result
+from belt_verify.common import lifecycle_state
 from belt_verify.common import SAFE_TORQUE
+from belt_verify.common import start_arrangement
 from belt_verify.common import start_loop
 from belt_verify.recorder import write_state_bag
 
@@ -32,11 +35,6 @@ def _lifecycle(p, node, transition_id=0, label=''):
     return p.call(ChangeState, f'/{node}/change_state', req, resend_after=None).success
 
 
-def _lifecycle_state(p, node):
-    from lifecycle_msgs.srv import GetState
-    return p.call(GetState, f'/{node}/get_state', GetState.Request()).current_state.label
-
-
 def case_lifecycle(env):
     """Invalid transition by id; shutdown from active; swaps to inactive/finalized controllers."""
     from lifecycle_msgs.msg import Transition
@@ -49,16 +47,16 @@ def case_lifecycle(env):
     r = Result('ChangeState by id: TRANSITION_ACTIVATE to an active controller (issue item 2)',
                'rejected (success false), counted as rejected_invalid_transition, node alive '
                'and still active')
-    n0 = int(_next_diag(p, 'belt_smc')[2].get('rejected_invalid_transition_total', 0))
+    n0 = int(next_diag(p, 'belt_smc')[2].get('rejected_invalid_transition_total', 0))
     ok = _lifecycle(p, 'belt_smc', Transition.TRANSITION_ACTIVATE)
-    n1 = int(_next_diag(p, 'belt_smc')[2].get('rejected_invalid_transition_total', 0))
+    n1 = int(next_diag(p, 'belt_smc')[2].get('rejected_invalid_transition_total', 0))
     p.wait_commands(['smc'])
     r.check('answered success=false', ok is False)
     r.check('counted on /diagnostics', n1 - n0 == 1)
-    r.check('node alive and active', smc.alive() and _lifecycle_state(p, 'belt_smc') == 'active')
-    r.check('reason logged', bool(_lines(smc, 'invalid_transition')))
+    r.check('node alive and active', smc.alive() and lifecycle_state(p, 'belt_smc') == 'active')
+    r.check('reason logged', bool(log_lines(smc, 'invalid_transition')))
     r.happened = (f'success={ok}; rejected_invalid_transition +{n1 - n0}; belt_smc '
-                  f'{_lifecycle_state(p, "belt_smc")}, commands continue')
+                  f'{lifecycle_state(p, "belt_smc")}, commands continue')
     r.lost = 'n/a'
     rows.append(r)
 
@@ -77,14 +75,14 @@ def case_lifecycle(env):
     # The probe's view lags a loaded graph: wait (at most 10 s, over 10x the typical 10-50 ms)
     # for a state that applied a command the SMC sent after the refusals.
     try:
-        p.spin_until(lambda: _controlled_after(p, 'smc', t) is not None, 10.0, 'SMC control')
+        p.spin_until(lambda: controlled_after(p, 'smc', t) is not None, 10.0, 'SMC control')
     except TimeoutError:
         pass  # judged below
     r.check('swap to the inactive MPC refused', not res1.successful)
     r.check('swap to the finalized MPC refused', not res2.successful)
     r.check('reason names the stale commands', 'refused' in res1.reason
             and 'refused' in res2.reason)
-    r.check('SMC still in control', _controlled_after(p, 'smc', t) is not None)
+    r.check('SMC still in control', controlled_after(p, 'smc', t) is not None)
     r.happened = f'refused: "{res1.reason}"; then "{res2.reason[:80]}"'
     r.lost = 'n/a'
     rows.append(r)
@@ -108,14 +106,14 @@ def case_lifecycle(env):
     r_shutdown.check('transition succeeded', ok)
     r_shutdown.check('one safe-torque command sent', len(safe) >= 1)
     r_shutdown.check('no command after it', bool(after_sd) and after_sd[-1][1] == SAFE_TORQUE)
-    r_shutdown.check('logged', bool(_lines(smc, 'shutting down from active')))
+    r_shutdown.check('logged', bool(log_lines(smc, 'shutting down from active')))
     r_shutdown.check('node alive (finalized)', smc.alive()
-                     and _lifecycle_state(p, 'belt_smc') == 'finalized')
+                     and lifecycle_state(p, 'belt_smc') == 'finalized')
     p.spin_until(lambda: p.diag_value(PLANT_LOOP, 'watchdog_tripped') == 'True', 5.0,
                  'plant watchdog')
-    r_shutdown.check('the plant applies the safe torque', _safe_after(p, t_sd) is not None)
+    r_shutdown.check('the plant applies the safe torque', safe_after(p, t_sd) is not None)
     r_shutdown.happened = (f'{len(safe)} safe command(s) at shutdown, none after; '
-                           f'"{(_lines(smc, "shutting down from active") or [""])[0][-70:]}"')
+                           f'"{(log_lines(smc, "shutting down from active") or [""])[0][-70:]}"')
     r_shutdown.lost = 'n/a'
     rows.append(r_shutdown)
     return rows
@@ -141,19 +139,19 @@ def _bad_ids_rows(p, children, arrangement, ids=BAD_TRANSITION_IDS):
                    'each rejected (success false) and counted as rejected_invalid_transition '
                    'where the node reports its rejections; state unchanged, process alive, '
                    'the controller still commanding')
-        d0 = _next_diag(p, node)[2]
+        d0 = next_diag(p, node)[2]
         n0 = int(d0.get(key, 0))
-        state0 = _lifecycle_state(p, node)
+        state0 = lifecycle_state(p, node)
         answers = [_lifecycle(p, node, i) for i in ids]
-        state1 = _lifecycle_state(p, node)
+        state1 = lifecycle_state(p, node)
 
         def counted():
-            return int(p.diag.get(_loop_name(node), (None, '', {}))[2].get(key, 0))
+            return int(p.diag.get(loop_name(node), (None, '', {}))[2].get(key, 0))
         try:  # the count, as soon as a /diagnostics has it (1 s period); judged below
             p.spin_until(lambda: counted() >= n0 + len(ids), 5.0, f'{node} {key}')
         except TimeoutError:
             pass
-        d1 = _next_diag(p, node)[2]
+        d1 = next_diag(p, node)[2]
         n1 = int(d1.get(key, 0))
         n = len(p.commands[kind])
         try:
@@ -178,8 +176,6 @@ def _bad_ids_rows(p, children, arrangement, ids=BAD_TRANSITION_IDS):
 
 def case_lifecycle_bad_ids(env, arrangements=('nodes', 'composed', 'control')):
     """Out-of-range and non-existent transition ids to every lifecycle node, per arrangement."""
-    from belt_verify.inputs import ARRANGEMENTS
-    from belt_verify.inputs import start_arrangement
     p = env.probe
     rows = []
     for k, arrangement in enumerate(arrangements):
@@ -237,7 +233,7 @@ def case_shutdown_signals(env, rounds=20):
             children = _start_shutdown_set(env, bag, k, signal.Signals(sig).name)
             end = time.monotonic() + 60.0
             while time.monotonic() < end and not all(
-                    _lines(ch, UP_LINES[exe]) for exe, ch in children.items()):
+                    log_lines(ch, UP_LINES[exe]) for exe, ch in children.items()):
                 if env.probe is not None:
                     env.probe.spin_for(0.1)
                 else:
@@ -256,7 +252,7 @@ def case_shutdown_signals(env, rounds=20):
                 out, err = ch.output()
                 text = out + err
                 outcome[exe].append((rc, 'Traceback' in text, 'FATAL' in text,
-                                     bool(_lines(ch, UP_LINES[exe]))))
+                                     bool(log_lines(ch, UP_LINES[exe]))))
             env.procs.procs.clear()
         name = signal.Signals(sig).name
         for exe in SHUTDOWN_EXES:

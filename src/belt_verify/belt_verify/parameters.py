@@ -5,10 +5,10 @@ import os
 import re
 import time
 
-from belt_bringup.probe import PLANT_LOOP
+from belt_verify.probe import PLANT_LOOP
 from belt_core import kinds
 from belt_core.mpc_params import MpcParams
-from belt_verify.common import _first
+from belt_verify.common import first_of
 from belt_verify.common import exit_times
 from belt_verify.common import plant_kept_publishing
 from belt_verify.common import Result
@@ -115,7 +115,7 @@ def case_osqp_failures(env, phase_s=1.5):
         p.spin_for(phase_s)
         p.spin_until(lambda: p.diag_value(name, 'fallbacks_total') is not None, 3.0, 'diag')
         counts = _status_counts(p, 'mpc', t_set, time.time())
-        first_fb = _first(p.status['mpc'], lambda s: s[4] > t_set and s[1] in want)
+        first_fb = first_of(p.status['mpc'], lambda s: s[4] > t_set and s[1] in want)
         r.detect_s = first_fb[4] - t_set if first_fb else math.nan
         r.check(f'status {"/".join(want)} reported', first_fb is not None)
         chain = [x for x in p.status['mpc'] if x[4] > t_set and x[1] in want]
@@ -151,10 +151,10 @@ def case_osqp_failures(env, phase_s=1.5):
                 len(cmds) >= 0.1 * 100.0 * phase_s)
         t_back = time.time()
         res = p.set_params('belt_mpc', atomically=True, **restore)
-        p.spin_until(lambda: _first(p.status['mpc'], lambda s: s[4] > t_back and s[1] ==
-                                    'solved'), 5.0, 'solved after restoring')
-        r.recover_s = _first(p.status['mpc'], lambda s: s[4] > t_back and s[1] ==
-                             'solved')[4] - t_back
+        p.spin_until(lambda: first_of(p.status['mpc'], lambda s: s[4] > t_back and s[1] ==
+                                      'solved'), 5.0, 'solved after restoring')
+        r.recover_s = first_of(p.status['mpc'], lambda s: s[4] > t_back and s[1] ==
+                               'solved')[4] - t_back
         r.happened = (f'statuses {counts}; |alpha| {max(map(abs, alpha)):.3f} rad '
                       f'{phase_s - 0.3:g} s after a reset; fallbacks_total +{fb}; '
                       f'{trips} plant watchdog trips'

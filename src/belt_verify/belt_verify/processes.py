@@ -4,14 +4,14 @@ import math
 import signal
 import time
 
-from belt_bringup.probe import PLANT_LOOP
+from belt_verify.probe import PLANT_LOOP
 from belt_core import topics
-from belt_verify.common import _controlled_after
-from belt_verify.common import _first
-from belt_verify.common import _lines
-from belt_verify.common import _loop_name
+from belt_verify.common import controlled_after
+from belt_verify.common import first_of
+from belt_verify.common import log_lines
+from belt_verify.common import loop_name
 from belt_verify.common import _ms
-from belt_verify.common import _safe_after
+from belt_verify.common import safe_after
 from belt_verify.common import missing_ticks
 from belt_verify.common import plant_kept_publishing
 from belt_verify.common import Result
@@ -37,8 +37,8 @@ def case_controller_killed(env, stall=1.0):
     p.spin_for(0.3)
     t_kill = time.time()
     ctrl.signal(signal.SIGKILL)
-    p.spin_until(lambda: _safe_after(p, t_kill), 5.0, 'safe torque after the kill')
-    first = _safe_after(p, t_kill)
+    p.spin_until(lambda: safe_after(p, t_kill), 5.0, 'safe torque after the kill')
+    first = safe_after(p, t_kill)
     r.detect_s = first[0] * 1e-9 - t_kill
     p.spin_until(lambda: p.diag_value(PLANT_LOOP, 'watchdog_tripped') == 'True', 5.0,
                  'watchdog on /diagnostics')
@@ -53,9 +53,9 @@ def case_controller_killed(env, stall=1.0):
     p.spin_for(stall)
     t_restart = time.time()
     env.procs.start(['belt_smc', '--ros-args', '-p', 'preset:=tuned'])
-    p.spin_until(lambda: _controlled_after(p, 'smc', t_restart), 30.0,
+    p.spin_until(lambda: controlled_after(p, 'smc', t_restart), 30.0,
                  'control after the restart')
-    back = _controlled_after(p, 'smc', t_restart)
+    back = controlled_after(p, 'smc', t_restart)
     r.recover_s = back[4] - t_restart
     try:  # judged below on what the plant reported, not on whether the wait ended
         p.spin_until(lambda: p.diag_value(PLANT_LOOP, 'watchdog_tripped') == 'False', 5.0,
@@ -91,16 +91,16 @@ def case_controller_hung(env, stall=1.0):
     trips0 = int(p.diag_value(PLANT_LOOP, 'watchdog_trips_total', 0))
     t_stop = time.time()
     ctrl.signal(signal.SIGSTOP)
-    p.spin_until(lambda: _safe_after(p, t_stop), 5.0, 'safe torque after SIGSTOP')
-    first = _safe_after(p, t_stop)
+    p.spin_until(lambda: safe_after(p, t_stop), 5.0, 'safe torque after SIGSTOP')
+    first = safe_after(p, t_stop)
     r.detect_s = first[0] * 1e-9 - t_stop
     p.spin_until(lambda: p.diag_value(PLANT_LOOP, 'watchdog_tripped') == 'True', 5.0,
                  'watchdog on /diagnostics')
     p.spin_for(max(0.0, stall - (time.time() - t_stop)))
     t_cont = time.time()
     ctrl.signal(signal.SIGCONT)
-    p.spin_until(lambda: _controlled_after(p, 'smc', t_cont), 10.0, 'control after SIGCONT')
-    back = _controlled_after(p, 'smc', t_cont)
+    p.spin_until(lambda: controlled_after(p, 'smc', t_cont), 10.0, 'control after SIGCONT')
+    back = controlled_after(p, 'smc', t_cont)
     r.recover_s = back[0] * 1e-9 - t_cont
     p.spin_until(lambda: p.diag_value(PLANT_LOOP, 'watchdog_tripped') == 'False', 5.0,
                  'watchdog cleared')
@@ -154,12 +154,12 @@ def case_controller_slowed(env, bursts=5, stop_s=0.15, run_s=0.35):
     detects, recovers = [], []
     for k, (t_stop, t_cont) in enumerate(windows):
         t_next = windows[k + 1][0] if k + 1 < len(windows) else math.inf
-        safe = _first(p.states, lambda s: s[0] * 1e-9 > t_stop and s[3] == SAFE_TORQUE)
+        safe = first_of(p.states, lambda s: s[0] * 1e-9 > t_stop and s[3] == SAFE_TORQUE)
         if safe is not None and safe[0] * 1e-9 <= t_cont + 0.1:
             detects.append(safe[0] * 1e-9 - t_stop)
         sent = {x[1] for x in p.commands['smc'] if x[0] * 1e-9 > t_cont}
-        back = _first(p.states, lambda s: s[0] * 1e-9 > t_cont and s[3] != SAFE_TORQUE
-                      and s[3] in sent)
+        back = first_of(p.states, lambda s: s[0] * 1e-9 > t_cont and s[3] != SAFE_TORQUE
+                        and s[3] in sent)
         if back is not None and back[0] * 1e-9 < t_next:
             recovers.append(back[0] * 1e-9 - t_cont)
     trips = int(p.diag_value(PLANT_LOOP, 'watchdog_trips_total', 0)) - trips0
@@ -171,7 +171,7 @@ def case_controller_slowed(env, bursts=5, stop_s=0.15, run_s=0.35):
     r.check('control back after every burst', len(recovers) == bursts)
     r.check(f'>= {bursts} watchdog trips counted', trips >= bursts)
     # belt_ros.guard.LOG_PERIOD = 2 s: at most one trip and one clear line per 2 s (+ the first).
-    lines = _lines(plant, 'watchdog:')
+    lines = log_lines(plant, 'watchdog:')
     bound = 2 * (int((time.time() - t_begin) / 2.0) + 2)
     r.check(f'watchdog log throttled (<= {bound} lines)', len(lines) <= bound)
     r.check('controller alive', ctrl.alive())
@@ -210,8 +210,8 @@ def case_mpc_overrun(env, horizon=400):
     r.check('deadline misses reported', misses > 0)
     t_back = time.time()
     (res,) = p.set_params('belt_mpc', horizon=20)
-    p.spin_until(lambda: _controlled_after(p, 'mpc', t_back + 0.5), 10.0, 'MPC control back')
-    back = _controlled_after(p, 'mpc', t_back + 0.5)
+    p.spin_until(lambda: controlled_after(p, 'mpc', t_back + 0.5), 10.0, 'MPC control back')
+    back = controlled_after(p, 'mpc', t_back + 0.5)
     r.recover_s = back[4] - t_back
     r.detect_s = math.nan
     r.happened = (f'solve p99 {solve:.0f} ms (period 10 ms), {misses} deadline misses on '
@@ -253,7 +253,7 @@ def case_duplicate_plant(env, overlap_s=2.5, detect_timeout_s=30.0):
                 and 'publishers on' in d[3]]
 
     def both_report():
-        return all(errors(_loop_name(n), t0, math.inf) for n in ('belt_smc', 'belt_mpc'))
+        return all(errors(loop_name(n), t0, math.inf) for n in ('belt_smc', 'belt_mpc'))
     p.spin_for(overlap_s)
     deadline = time.monotonic() + detect_timeout_s - overlap_s
     while not both_report() and time.monotonic() < deadline:
@@ -263,19 +263,19 @@ def case_duplicate_plant(env, overlap_s=2.5, detect_timeout_s=30.0):
     t1 = time.time()
 
     def cleared_of(n):
-        return [d for d in p.diag_log if d[1] == _loop_name(n) and d[0] > t1
+        return [d for d in p.diag_log if d[1] == loop_name(n) and d[0] > t1
                 and 'publishers on' not in d[3]]
     try:
         p.spin_until(lambda: all(cleared_of(n) for n in ('belt_smc', 'belt_mpc')),
                      detect_timeout_s, 'the controllers to see the second plant gone')
     except TimeoutError:
         pass  # judged below
-    seen = {n: errors(_loop_name(n), t0, t1 + 1.0) for n in ('belt_smc', 'belt_mpc')}
+    seen = {n: errors(loop_name(n), t0, t1 + 1.0) for n in ('belt_smc', 'belt_mpc')}
     cleared = {n: cleared_of(n) for n in ('belt_smc', 'belt_mpc')}
     for n in seen:
         r.check(f'{n}: ERROR naming the publishers', bool(seen[n]))
         r.check(f'{n}: cleared after the second plant left', bool(cleared[n]))
-    r.check('logged by the controllers', bool(_lines(mpc, 'publishers on belt/joint_state')))
+    r.check('logged by the controllers', bool(log_lines(mpc, 'publishers on belt/joint_state')))
     r.check('first plant alive', env.procs.procs[0].alive())
     r.check('second plant ran until stopped', second_alive)
     first = next(iter(seen['belt_mpc']), None)
@@ -284,7 +284,7 @@ def case_duplicate_plant(env, overlap_s=2.5, detect_timeout_s=30.0):
     # publishers, levels): a failure shows whether the controller never saw the second plant
     # (discovery) or saw it and did not say so.
     said = {n: sorted({(d[4].get('state_publishers'), d[2]) for d in p.diag_log
-                       if d[1] == _loop_name(n) and t0 <= d[0] <= t1 + 1.0})
+                       if d[1] == loop_name(n) and t0 <= d[0] <= t1 + 1.0})
             for n in ('belt_smc', 'belt_mpc')}
     r.happened = ('ERROR: "' + (first[3] if first else 'none') + '"; cleared after it left'
                   + ('' if r.ok else f'; (state_publishers, level) seen: {said} over '

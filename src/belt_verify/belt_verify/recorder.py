@@ -10,9 +10,9 @@ import struct
 import subprocess
 import time
 
-from belt_bringup.probe import Probe
+from belt_verify.probe import Probe
 from belt_core import topics
-from belt_verify.common import _lines
+from belt_verify.common import log_lines
 from belt_verify.common import exit_times
 from belt_verify.common import PLANT_DT_NS
 from belt_verify.common import plant_kept_publishing
@@ -222,10 +222,10 @@ def case_recorder_two_types(env, run_s=2.0):
     rec = env.procs.start(['belt_record', '--ros-args', '-p', f'output:={out}',
                            '-p', "topics:=['/belt/joint_state']", '-p',
                            'discovery_period:=0.2'])
-    p.spin_until(lambda: _lines(rec, 'belt/joint_state', 'std_msgs/msg/String'), 30.0,
+    p.spin_until(lambda: log_lines(rec, 'belt/joint_state', 'std_msgs/msg/String'), 30.0,
                  'the recorder noticing the stray type')
     env.procs.start(['belt_plant', '--ros-args', '-p', 'active_controller:=none'])
-    p.spin_until(lambda: _lines(rec, 'recording /belt/joint_state'), 30.0, 'recording')
+    p.spin_until(lambda: log_lines(rec, 'recording /belt/joint_state'), 30.0, 'recording')
     p.spin_until(lambda: len(p.states) > 100, 30.0, 'plant states')
     # DDS matches the recorder's new subscription with the plant's publisher pair by pair: on a
     # loaded machine seconds after the probe's (the whole run once passed before it: 0 states
@@ -253,7 +253,7 @@ def case_recorder_two_types(env, run_s=2.0):
     from belt_mcap import bagio
     with bagio.BagReader(out) as reader:
         types = {t.name: t.msgtype for t in reader.topics.values()}
-    warned = _lines(rec, 'belt/joint_state', 'std_msgs/msg/String')
+    warned = log_lines(rec, 'belt/joint_state', 'std_msgs/msg/String')
     r.check('warned about the two types', bool(warned))
     r.check('recorded as sensor_msgs/msg/JointState',
             types.get('/belt/joint_state') == 'sensor_msgs/msg/JointState')

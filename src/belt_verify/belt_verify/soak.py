@@ -52,10 +52,10 @@ import tempfile
 import threading
 import time
 
-from belt_bringup.launcher import ros_environ
-from belt_bringup.launcher import Supervisor
-from belt_bringup.probe import PLANT_LOOP
-from belt_bringup.probe import Probe
+from belt_verify.launcher import ros_environ
+from belt_verify.launcher import Supervisor
+from belt_verify.probe import PLANT_LOOP
+from belt_verify.probe import Probe
 from belt_core import kinds
 from belt_core import floor
 from belt_core import realtime

@@ -11,7 +11,7 @@ difference. The separate executables stay as they are.
 (``belt_core.kinds``; default: the feedback controllers mpc, smc); ``excite`` adds the
 excitation source ``belt_excitation`` (its node class, the one its executable runs).
 
-    python -m belt_bringup.composed --ros-args --params-file config/paper.yaml
+    python -m belt_control.composed --ros-args --params-file config/paper.yaml
     belt_composed --ros-args -p executor:=events       # once registered as a console script
     belt_composed --sources mpc,smc,excite --ros-args --params-file config/paper.yaml
 
