@@ -216,3 +216,23 @@ def test_the_one_watchdog_trips_once_per_stale_stretch_and_says_why():
     assert not wd.fresh(8, math.nan, 0.0) and wd.just_tripped == 'non-finite command'
     assert wd.trips == 4
     assert [k for k, _ in wd.trip_log] == [0, 4, 6, 8]
+
+
+def test_the_watchdog_trips_drain_into_one_value_that_parses_back():
+    """The one 'stamp_ns:why;...' format both belt_plant and belt_control publish: drained by
+    ``take_trips`` (keys turned into stamps by the caller's clock), read by ``parse_trips``."""
+    from belt_core.control_loop import parse_trips
+    from belt_core.control_loop import Watchdog
+    wd = Watchdog(0.05)
+    wd.fresh(5, None, None)
+    wd.fresh(6, 1.0, 0.0)
+    wd.fresh(9, 1.0, 0.06)
+    assert wd.take_trips() == '5:no command yet;9:command 0.060 s old'
+    assert not wd.trip_log and wd.take_trips() == ''  # drained
+    wd.fresh(10, 1.0, 0.0)
+    wd.fresh(12, math.inf, 0.0)  # keyed by tick, stamped by the caller's clock
+    assert parse_trips(wd.take_trips(lambda tick: 1000 + tick)) == [
+        (1012, 'non-finite command')]
+    assert parse_trips('5:no command yet;9:command 0.060 s old') == [
+        (5, 'no command yet'), (9, 'command 0.060 s old')]
+    assert parse_trips('x:y;;7:ok') == [(7, 'ok')]  # malformed items are skipped

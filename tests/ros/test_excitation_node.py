@@ -1,6 +1,8 @@
 """Tier 2: the excitation source as a guarded command source, and the hosted node classes, with
 real rclpy in-process (a private Context; no DDS peer needed)."""
 
+import math
+
 from belt_core import kinds
 from belt_core import topics
 from belt_core.excitation import ExcitationController
@@ -75,4 +77,54 @@ def test_hosted_nodes_have_no_loop_of_their_own(rclpy_context):
         assert mpc.controller is not None
     finally:
         exc.destroy_node()
+        mpc.destroy_node()
+
+
+@pytest.mark.parametrize('hosted', [False, True], ids=['separate', 'hosted'])
+def test_a_controller_reports_the_same_counts_and_level_hosted_or_not(rclpy_context, hosted):
+    """One post-step path (``finish_step``) and one diagnostics builder
+    (``diagnostic_status``) for the node on its own and for the node belt_control hosts: the
+    same steps give the same counts (safe commands, fallbacks, statuses) and the same level
+    and message. The steps: a good solve, a shifted fallback, a step with no state (the safe
+    torque), a non-finite torque (the safe torque)."""
+    from belt_core.controller import ControlResult
+    from belt_core.controller import SOURCE_QP
+    from belt_core.controller import SOURCE_SHIFTED_PLAN
+    from belt_core.controller import STATUS_FALLBACK_SHIFTED
+    from belt_core.controller import STATUS_SOLVED
+    from belt_ros import diagnostics
+    cls = MpcNode.hosted('belt_control') if hosted else MpcNode
+    mpc = cls(context=rclpy_context)
+    try:
+        mpc.trigger_configure()
+        mpc.trigger_activate()
+        sent = []
+        mpc.cmd_pub.publish = sent.append  # the node's own publisher, read back (no DDS peer)
+        ns = 7_000_000_000
+
+        def level_and_message():
+            st = mpc.diagnostic_status({'hosted_by': 'belt_control'} if hosted else None)
+            return st.level, st.message, dict(st.values)
+
+        mpc.finish_step(ns, ControlResult(0.5, 0.5, STATUS_SOLVED, SOURCE_QP), STATUS_SOLVED,
+                        '', ns)
+        level, message, values = level_and_message()
+        assert (level, message) == (diagnostics.OK[0], 'active')
+        assert values['status_solved'] == '1' and values['safe_commands_total'] == '0'
+        shifted = ControlResult(0.4, -0.1, STATUS_FALLBACK_SHIFTED, SOURCE_SHIFTED_PLAN)
+        mpc.finish_step(ns + 1, shifted, STATUS_FALLBACK_SHIFTED, 'QP late', ns)
+        level, message, values = level_and_message()
+        assert (level, message) == (diagnostics.WARN[0], 'active: solver fallbacks')
+        assert values['fallbacks_total'] == '1' and values['safe_commands_total'] == '0'
+        mpc.finish_step(ns + 2, None, 'no_state', 'no state received yet', ns)
+        mpc.finish_step(ns + 3, ControlResult(math.nan, 0.0, STATUS_SOLVED, SOURCE_QP),
+                        STATUS_SOLVED, '', ns)
+        level, message, values = level_and_message()
+        assert (level, message) == (diagnostics.ERROR[0],
+                                    'active: no usable state, sending safe torque')
+        assert values['safe_commands_total'] == '2' and values['fallbacks_total'] == '1'
+        assert values['status_total_solved'] == '2' and values['status_total_no_state'] == '1'
+        assert ('hosted_by' in values) is hosted and ('state_publishers' in values) is not hosted
+        assert len(sent) == 4  # every step published, the last two as the safe torque
+    finally:
         mpc.destroy_node()

@@ -134,21 +134,6 @@ def test_mutations_stay_non_empty_and_most_do_not_decode():
     assert fails > 100, fails  # most mutations are malformed; some decode (flipped values)
 
 
-def test_trip_log_round_trip_and_drains():
-    """The one 'stamp_ns:why;...' format both belt_plant and belt_control publish."""
-    import collections
-    from belt_ros.diagnostics import parse_trip_log
-    from belt_ros.diagnostics import take_trip_log
-    log = collections.deque([(5, 'command 0.051 s old'), (9, 'no command yet')], maxlen=64)
-    assert parse_trip_log(take_trip_log(log)) == [
-        (5, 'command 0.051 s old'), (9, 'no command yet')]
-    assert not log and take_trip_log(log) == ''
-    log.extend([(2, 'non-finite command')])  # keyed by tick, stamped by the caller's clock
-    assert parse_trip_log(take_trip_log(log, lambda tick: 1000 + tick)) == [
-        (1002, 'non-finite command')]
-    assert parse_trip_log('x:y;;7:ok') == [(7, 'ok')]  # malformed items are skipped
-
-
 def test_gc_pauses_count_and_time_each_generation():
     """belt_core.gcpause against the collector itself: gc.collect(g) runs exactly one collection
     of generation g (its callbacks fire once), timed with a clock that advances 2 ms a call."""

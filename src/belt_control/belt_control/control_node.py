@@ -56,6 +56,8 @@ from belt_core.scenario import ticks_per
 from belt_plant_node.plant_node import build_config as build_plant_config
 from belt_plant_node.plant_node import plant_specs
 from belt_plant_node.plant_node import create_plant_publishers
+from belt_plant_node.plant_node import reset_message
+from belt_plant_node.plant_node import take_changes
 from belt_ros import diagnostics
 from belt_ros.cdr import joint_state_patcher
 from belt_ros.guard import GuardedNode
@@ -201,7 +203,7 @@ class ControlNode(GuardedNode, Node):
         x0 = self.pcfg.x0
         self.loop.send('reset', tuple(x0))
         response.success = True
-        response.message = f'reset to alpha={x0[0]:g} rad, alpha_dot={x0[1]:g} rad/s'
+        response.message = reset_message(x0)
         self.get_logger().info(response.message)
         return response
 
@@ -215,12 +217,11 @@ class ControlNode(GuardedNode, Node):
     def _take_changes(self):
         """Accepted belt_plant parameters, to the loop's mailbox (the drain thread, per
         record: a swap reaches the loop within a cycle or two)."""
-        cfg = self.plant_host.bridge.take()
+        cfg = take_changes(self.plant_host.bridge, self.pcfg.active_controller,
+                           self.get_logger())
         if cfg is None:
             return
         if cfg.active_controller != self.pcfg.active_controller:
-            self.get_logger().info(f'active_controller {self.pcfg.active_controller} -> '
-                                   f'{cfg.active_controller}')
             self.loop.send('active', cfg.active_controller)
         self.loop.send('plant', cfg.disturbance, cfg.noise, cfg.command_timeout)
         self.pcfg = cfg
@@ -315,28 +316,24 @@ class ControlNode(GuardedNode, Node):
         values = dict(snap['plant'])
         values.update({'lockstep': cfg.lockstep, 'hosted_by': CONTROL_NODE})
         values.update({f'commands_{c}': n for c, n in self.received.items()})
+        # This node publishes the joint state: a second publisher of it is the plant node's
+        # finding here too (one graph query per snapshot, in this receiving thread; the loop
+        # runs in its own process). The commands are the loop's own: no topic to count.
+        publishers = self.other_publishers(topics.JOINT_STATE)
+        if publishers > 1:
+            self.guard.log('duplicate_state', 'error',
+                           f'{publishers} publishers on {topics.JOINT_STATE}: another plant '
+                           'or a stray publisher; readers mix the streams')
+        values['state_publishers'] = publishers
         # Rejections of this node and of the hosted belt_plant (its parameters, reset service).
-        guards = (self.guard, self.plant_host.guard)
-        values['rejected_total'] = sum(sum(g.rejected.values()) for g in guards)
-        values['callback_errors_total'] = sum(g.errors for g in guards)
-        for g in guards:
-            for key, n in g.rejected.items():
-                values[f'rejected_{key}_total'] = values.get(f'rejected_{key}_total', 0) + n
-        statuses = [diagnostics.plant_status(snap, values)]
-        for host in self.hosts.values():
-            statuses.append(self._controller_status(host))
+        values.update(self.guard.values(self.plant_host.guard))
+        first, then = diagnostics.plant_findings(
+            snap['applied_source'], self.guard.take_window(self.plant_host.guard), publishers)
+        statuses = [diagnostics.plant_status(snap, values, first, then)]
+        for host in self.hosts.values():  # each source's own builder, as its node publishes
+            statuses.append(host.diagnostic_status({'hosted_by': CONTROL_NODE}))
         statuses.append(self._loop_status(snap))
         diagnostics.publish(self.diag_pub, stamp_ns, statuses)
-
-    def _controller_status(self, host):
-        values = {'lifecycle_state': 'active' if host.active else 'inactive'}
-        values.update(host.step_values()[0])  # the controller node's own builder
-        values.update(host.guard.values())  # its rejections, as the separate node reports them
-        values.update({'hosted_by': CONTROL_NODE, 'rate_nominal_hz': host.cfg.rate_hz})
-        level = diagnostics.ERROR if host.bridge.problem else diagnostics.OK
-        message = host.bridge.problem or ('active' if host.active else 'inactive')
-        return diagnostics.status(host.diagnostics_name, level, message, values,
-                                  hardware_id=topics.JOINT_NAME)
 
     def _loop_status(self, snap):
         values = {key: snap[key] for key in LOOP_KEYS}

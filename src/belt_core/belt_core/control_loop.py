@@ -53,6 +53,8 @@ from typing import Optional
 
 from belt_core.controller import Reference
 from belt_core.controller import SAFE_TORQUE
+from belt_core.model import ALPHA
+from belt_core.model import ALPHA_DOT
 from belt_core.plant import PlantSim
 from belt_core.stats import summary
 
@@ -158,6 +160,56 @@ class Watchdog:
             self.just_tripped = self.why(u, age)
             self.trip_log.append((key, self.just_tripped))
         return False
+
+    def take_trips(self, stamp_of=None):
+        """Drain ``trip_log`` into one diagnostics value, 'stamp_ns:why;stamp_ns:why' (empty
+        when none; the deque's maxlen bounds it), ``stamp_of(key)`` turning a key into its
+        stamp (the key is the stamp when None). Entries are taken one by one with
+        ``popleft``, so the thread that steps the watchdog may append meanwhile."""
+        items = []
+        log = self.trip_log
+        while True:
+            try:
+                key, why = log.popleft()
+            except IndexError:
+                break
+            items.append(f'{key if stamp_of is None else stamp_of(key)}:{why}')
+        return ';'.join(items)
+
+
+def parse_trips(text):
+    """[(stamp_ns, why)] from a ``Watchdog.take_trips`` value (malformed items are skipped)."""
+    out = []
+    for item in filter(None, str(text).split(';')):
+        stamp, _, why = item.partition(':')
+        try:
+            out.append((int(stamp), why))
+        except ValueError:
+            continue
+    return out
+
+
+# The joint's values every arrangement reports on ``belt_plant: loop`` (the plant node's own
+# tick, and belt_control's loop through its snapshot): ``joint_values`` builds them.
+PLANT_JOINT_KEYS = ('active_controller', 'applied_source', 'applied_torque_nm',
+                    'watchdog_tripped', 'watchdog_trips_total', 'watchdog_recent_trips',
+                    'command_timeout_s', 'swaps_total', 'resets_total', 'sim_time_s',
+                    'alpha_rad', 'alpha_dot_rad_s')
+
+
+def joint_values(active, source, sim, watchdog, trips, command_timeout, swaps, resets):
+    """The joint's ``PLANT_JOINT_KEYS`` values: the active controller and the applied source,
+    the simulator's (``PlantSim``) torque, time and state, the watchdog's flag and count,
+    ``trips`` (its ``take_trips`` value), the command timeout (s) and the swap and reset
+    counts."""
+    return {
+        'active_controller': active, 'applied_source': source,
+        'applied_torque_nm': float(sim.u), 'watchdog_tripped': watchdog.tripped,
+        'watchdog_trips_total': watchdog.trips, 'watchdog_recent_trips': trips,
+        'command_timeout_s': command_timeout, 'swaps_total': swaps, 'resets_total': resets,
+        'sim_time_s': sim.t, 'alpha_rad': float(sim.x[ALPHA]),
+        'alpha_dot_rad_s': float(sim.x[ALPHA_DOT]),
+    }
 
 
 class ControlLoop:

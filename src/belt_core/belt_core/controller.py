@@ -35,6 +35,13 @@ STATUS_FALLBACK_SAFE = 'fallback_safe'  # QP failed and no plan left: the declar
 STATUS_INVALID_STATE = 'invalid_state'  # state non-finite or out of range: SAFE_TORQUE
 STATUSES = (STATUS_OK, STATUS_SOLVED, STATUS_INACCURATE, STATUS_FALLBACK_SHIFTED,
             STATUS_FALLBACK_SAFE, STATUS_INVALID_STATE)
+# Statuses of a node's step that had no state to compute from (the safe torque instead):
+# none received yet, or the newest one older than the node's state_timeout.
+STATUS_NO_STATE = 'no_state'
+STATUS_STALE_STATE = 'stale_state'
+# Steps without a usable state, and steps from a fallback of the primary law.
+NO_STATE_STATUSES = (STATUS_NO_STATE, STATUS_STALE_STATE, STATUS_INVALID_STATE)
+FALLBACK_STATUSES = (STATUS_FALLBACK_SHIFTED, STATUS_FALLBACK_SAFE)
 # Steps whose torque came from the controller's primary law (counted as good everywhere).
 OK_STATUSES = (STATUS_OK, STATUS_SOLVED, STATUS_INACCURATE)
 

@@ -58,6 +58,7 @@ from belt_core import gcpause
 from belt_core import realtime
 from belt_core.control_loop import ControlLoop
 from belt_core.control_loop import CycleStats
+from belt_core.control_loop import joint_values
 from belt_core.control_loop import Pacer
 from belt_core.control_loop import Sections
 from belt_core.control_loop import SimJoint
@@ -380,18 +381,10 @@ class Runner:
         """The counts and the raw windows, taken in the loop thread at O(1) cost: the maths
         (percentiles of a window, 0.9 ms for 500 cycles) is ``complete``'s, on the ROS side."""
         loop, s, sim = self.loop, self.stats, self.sim
-        trips = []
-        while loop.watchdog.trip_log:
-            tick, why = loop.watchdog.trip_log.popleft()
-            trips.append(f'{self.origin_ns + tick * self.dt_ns}:{why}')
+        trips = loop.watchdog.take_trips(lambda tick: self.origin_ns + tick * self.dt_ns)
         return {
-            'active_controller': loop.active, 'applied_source': loop.source,
-            'applied_torque_nm': float(sim.u), 'watchdog_tripped': loop.watchdog.tripped,
-            'watchdog_trips_total': loop.watchdog.trips,
-            'watchdog_recent_trips': ';'.join(trips),
-            'command_timeout_s': loop.command_timeout, 'swaps_total': loop.swaps,
-            'resets_total': self.resets, 'sim_time_s': sim.t,
-            'alpha_rad': float(sim.x[ALPHA]), 'alpha_dot_rad_s': float(sim.x[ALPHA_DOT]),
+            **joint_values(loop.active, loop.source, sim, loop.watchdog, trips,
+                           loop.command_timeout, loop.swaps, self.resets),
             'cycles_total': s.cycles_total, 'overruns_total': s.overruns_total,
             'overrun_worst_ms': s.overrun_worst * 1e3, 'overrun_last_ms': s.overrun_last * 1e3,
             'overrun_last_tick': s.overrun_last_tick, 'skipped_ticks_total': s.skipped_total,

@@ -113,7 +113,7 @@ class ExcitationNode(GuardedNode, Node):
 
     The public methods are those belt_control uses on every hosted command source (the
     controller nodes have the same): ``recipe``, ``apply_pending``, ``active``,
-    ``finish_step``, ``step_values``, ``stagger_status``, ``hosted``."""
+    ``finish_step``, ``step_values``, ``diagnostic_status``, ``stagger_status``, ``hosted``."""
 
     kind = topics.EXCITATION
     node_name = topics.EXCITE_NODE
@@ -241,18 +241,22 @@ class ExcitationNode(GuardedNode, Node):
             self.pending = None
             self.sent += 1
 
-    def _publish_diagnostics(self):
-        values, _ = self.step_values()
+    def diagnostic_status(self, extra=None):
+        """The source's one /diagnostics status, for every arrangement (its own timer, a
+        host's snapshots): ``step_values``, its rejections, level and message from
+        ``diagnostics.source_status`` (the rules of the controllers; a schedule has no state
+        to lack and no fallback). ``extra``: the host's values, listed last."""
+        values, window = self.step_values()
         values.update(self.guard.values())
-        rejected = self.guard.take_window()
-        level, message = diagnostics.OK, 'running' if self.t0_ns is not None else \
-            'waiting for the first state'
-        if rejected:
-            level, message = diagnostics.WARN, 'rejected input ' + ', '.join(
-                f'{k} x{v}' for k, v in sorted(rejected.items()))
-        st = diagnostics.status(self.diagnostics_name, level, message, values,
-                                hardware_id=topics.JOINT_NAME)
-        diagnostics.publish(self.diag_pub, self.get_clock().now().nanoseconds, [st])
+        values.update(extra or {})
+        label = 'waiting for the first state' if self.t0_ns is None and not self.hosted_by \
+            else 'running'
+        return diagnostics.source_status(self.diagnostics_name, label, values, window,
+                                         self.guard.take_window(), self.bridge.problem)
+
+    def _publish_diagnostics(self):
+        diagnostics.publish(self.diag_pub, self.get_clock().now().nanoseconds,
+                            [self.diagnostic_status()])
 
     @classmethod
     def usage(cls):

@@ -49,6 +49,7 @@ from belt_core.cdr import read_wrench_stamped
 from belt_core.stats import LatencyWindow
 from belt_core.stats import LoopStats
 from belt_core.control_loop import Sections
+from belt_core.control_loop import joint_values
 from belt_core.control_loop import Watchdog
 from belt_core.controller import SAFE_TORQUE
 from belt_core.disturbance import Disturbance
@@ -212,6 +213,22 @@ def build_config(values):
     return cfg
 
 
+def take_changes(bridge, active, logger):
+    """belt_plant's parameter set accepted since the last call (None: none), a change of the
+    active controller logged: one rule for the plant node's tick and belt_control's loop,
+    which each apply the set to their own joint (the simulator here, the loop's mailbox
+    there). ``active``: the controller active until now."""
+    cfg = bridge.take()
+    if cfg is not None and cfg.active_controller != active:
+        logger.info(f'active_controller {active} -> {cfg.active_controller}')
+    return cfg
+
+
+def reset_message(x0):
+    """The reset service's answer (and log line) for a reset to ``x0`` (alpha, alpha_dot)."""
+    return f'reset to alpha={x0[0]:g} rad, alpha_dot={x0[1]:g} rad/s'
+
+
 @dataclass
 class _Command:
     stamp_ns: int  # stamp of the state the command was computed from
@@ -348,7 +365,7 @@ class PlantNode(GuardedNode, Node):
         self.resets += 1
         self._publish_state()
         response.success = True
-        response.message = f'reset to alpha={x0[0]:g} rad, alpha_dot={x0[1]:g} rad/s'
+        response.message = reset_message(x0)
         self.get_logger().info(response.message)
         return response
 
@@ -371,12 +388,10 @@ class PlantNode(GuardedNode, Node):
         return SetParametersResult(successful=True)
 
     def _apply_pending(self):
-        cfg = self.bridge.take()
+        cfg = take_changes(self.bridge, self.active, self.get_logger())
         if cfg is None:
             return
         if cfg.active_controller != self.active:
-            self.get_logger().info(f'active_controller {self.active} -> '
-                                   f'{cfg.active_controller}')
             self.active = cfg.active_controller
             self.swaps += 1
         self.sim.disturbance = cfg.disturbance
@@ -506,36 +521,22 @@ class PlantNode(GuardedNode, Node):
 
     def _publish_diagnostics(self):
         cfg = self.cfg
-        rejected = self.guard.take_window()
         publishers = self.other_publishers(topics.JOINT_STATE)
         cmd_publishers = {c: self.other_publishers(topics.torque_cmd(c))
                           for c in topics.CONTROLLERS}
-        first = then = None
         if publishers > 1:
             self.guard.log('duplicate_state', 'error',
                            f'{publishers} publishers on {topics.JOINT_STATE}: another plant '
                            '(same name?) or a stray publisher; controllers mix the streams')
-            first = (diagnostics.ERROR, f'{publishers} publishers on {topics.JOINT_STATE} '
-                     '(expected this plant only)')
-        elif cfg.lockstep and self._waiting_since is not None:
-            first = (diagnostics.WARN, f'lockstep: waiting '
-                     f'{time.monotonic() - self._waiting_since:.1f} s for the {self.active} '
-                     f'command at t={self.sim.t:.3f} s')
-        if rejected:
-            then = (diagnostics.WARN, f'running, applying {self.source}; rejected input '
-                    + ', '.join(f'{k} x{v}' for k, v in sorted(rejected.items())))
-        elif any(n > 1 for n in cmd_publishers.values()):
-            then = (diagnostics.WARN, f'running, applying {self.source}; several publishers '
-                    f'on a command topic: {cmd_publishers}')
-        joint = {
-            'active_controller': self.active, 'applied_source': self.source,
-            'applied_torque_nm': float(self.sim.u), 'watchdog_tripped': self.watchdog.tripped,
-            'watchdog_trips_total': self.watchdog.trips,
-            'watchdog_recent_trips': diagnostics.take_trip_log(self.watchdog.trip_log),
-            'command_timeout_s': cfg.command_timeout, 'swaps_total': self.swaps,
-            'resets_total': self.resets, 'sim_time_s': self.sim.t,
-            'alpha_rad': float(self.sim.x[ALPHA]), 'alpha_dot_rad_s': float(self.sim.x[ALPHA_DOT]),
-        }
+        waiting = None
+        if cfg.lockstep and self._waiting_since is not None:
+            waiting = (f'lockstep: waiting {time.monotonic() - self._waiting_since:.1f} s for '
+                       f'the {self.active} command at t={self.sim.t:.3f} s')
+        first, then = diagnostics.plant_findings(self.source, self.guard.take_window(),
+                                                 publishers, cmd_publishers, waiting)
+        joint = joint_values(self.active, self.source, self.sim, self.watchdog,
+                             self.watchdog.take_trips(), cfg.command_timeout, self.swaps,
+                             self.resets)
         values = dict(self.stats.report())
         values.update({
             'damping': f'{cfg.plant.damping} (d={cfg.plant.d:+.0f})',

@@ -66,6 +66,8 @@ from belt_core.controller import Reference
 from belt_core.controller import SAFE_TORQUE
 from belt_core.controller import STATUS_FALLBACK_SAFE
 from belt_core.controller import STATUS_FALLBACK_SHIFTED
+from belt_core.controller import STATUS_NO_STATE
+from belt_core.controller import STATUS_STALE_STATE
 from belt_core.delay import check_delay
 from belt_core.params import check_finite
 from belt_core.params import check_positive
@@ -100,8 +102,6 @@ from rclpy.lifecycle import TransitionCallbackReturn
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
-STATUS_NO_STATE = 'no_state'  # node-level statuses (the core's are in belt_core.controller)
-STATUS_STALE_STATE = 'stale_state'
 # Phase-locked: the timer computes only when no state started a control period for this many
 # periods (the plant stopped or the link broke); then the stale-state rules give the safe torque.
 WATCHDOG_PERIODS = 1.5
@@ -813,44 +813,49 @@ class ControllerNode(GuardedNode, LifecycleNode):
             values['damping'] = f'{self.cfg.plant.damping} (d={self.cfg.plant.d:+.0f})'
         return values, window
 
-    def _publish_diagnostics(self):
-        loop = self.stats.report()
+    def diagnostic_status(self, extra=None):
+        """This controller's one /diagnostics status, for every arrangement: its own timer
+        publishes it, a host (belt_control) publishes it with each of its snapshots. The
+        window's step values (``step_values``), rejections, sections and collector pauses;
+        the level and message from ``diagnostics.source_status`` (a stray state publisher,
+        invalid parameters, steps without a usable state, fallbacks, rejected input). A node
+        with a loop of its own adds its tick figures, sections and the state topic's publisher
+        count; hosted, none of them (the host's loop and publishing thread are timed on its
+        own status, and its threads do not query the graph). ``extra``: the host's values,
+        listed last."""
         label = self._state_machine.current_state[1] if hasattr(self, '_state_machine') \
             else 'unknown'
         steps, window = self.step_values()
-        level = diagnostics.OK
-        message = label
         rejected = self.guard.take_window()
-        publishers = self.other_publishers(topics.JOINT_STATE)
-        if publishers > 1:
-            self.guard.log('duplicate_state', 'error',
-                           f'{publishers} publishers on {topics.JOINT_STATE}: a second plant or '
-                           'a stray publisher; states from all of them are mixed')
-            level, message = diagnostics.ERROR, f'{label}: {publishers} publishers on ' \
-                f'{topics.JOINT_STATE} (expected one plant)'
-        elif self.bridge.problem:
-            level, message = diagnostics.ERROR, f'{label}: invalid parameters: ' \
-                f'{self.bridge.problem}'
-        elif self._active and (window.get(STATUS_NO_STATE) or window.get(STATUS_STALE_STATE)
-                               or window.get('invalid_state')):
-            level, message = diagnostics.ERROR, f'{label}: no usable state, sending safe torque'
-        elif self._active and (window.get(STATUS_FALLBACK_SHIFTED)
-                               or window.get(STATUS_FALLBACK_SAFE)):
-            level, message = diagnostics.WARN, f'{label}: solver fallbacks'
-        elif rejected:
-            level, message = diagnostics.WARN, f'{label}: rejected input ' + ', '.join(
-                f'{k} x{v}' for k, v in sorted(rejected.items()))
-        values = dict(loop)
+        values = {}
+        publishers = None
+        if not self.hosted_by:
+            values.update(self.stats.report())
+            publishers = self.other_publishers(topics.JOINT_STATE)
+            if publishers > 1:
+                self.guard.log('duplicate_state', 'error',
+                               f'{publishers} publishers on {topics.JOINT_STATE}: a second plant '
+                               'or a stray publisher; states from all of them are mixed')
         values['lifecycle_state'] = label
         values.update(steps)
-        values['state_publishers'] = publishers
-        values['executor_scheduling'] = getattr(self, 'executor_policy', 'SCHED_OTHER')
+        if publishers is not None:
+            values['state_publishers'] = publishers
+            values['executor_scheduling'] = getattr(self, 'executor_policy', 'SCHED_OTHER')
+        else:
+            values['rate_nominal_hz'] = self.cfg.rate_hz if getattr(self, 'cfg', None) \
+                else self.get_parameter('rate_hz').value
         values.update(self.guard.values())
-        values.update(self.sections.report())
+        if not self.hosted_by:  # hosted, the host times its publishing thread
+            values.update(self.sections.report())
         values.update(gcpause.PAUSES.report())  # the collector's pauses in this process
-        st = diagnostics.status(self.diagnostics_name, level, message, values,
-                                hardware_id=topics.JOINT_NAME)
-        diagnostics.publish(self.diag_pub, self.get_clock().now().nanoseconds, [st])
+        values.update(extra or {})
+        return diagnostics.source_status(self.diagnostics_name, label, values, window,
+                                         rejected, self.bridge.problem, publishers,
+                                         self._active)
+
+    def _publish_diagnostics(self):
+        diagnostics.publish(self.diag_pub, self.get_clock().now().nanoseconds,
+                            [self.diagnostic_status()])
 
 
 def run(node_cls, args=None):

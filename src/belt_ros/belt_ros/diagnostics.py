@@ -20,7 +20,10 @@ import struct
 from typing import NamedTuple
 
 from belt_core import topics
+from belt_core.control_loop import PLANT_JOINT_KEYS
 from belt_core.controller import SAFE_TORQUE
+from belt_core.controller import FALLBACK_STATUSES
+from belt_core.controller import NO_STATE_STATUSES
 from belt_core.stats import summary
 from diagnostic_msgs.msg import DiagnosticArray
 from diagnostic_msgs.msg import DiagnosticStatus
@@ -65,35 +68,6 @@ class StatusCounts:
         return out
 
 
-def take_trip_log(log, stamp_ns=None):
-    """Drain a deque of ``(key, why)`` watchdog trips into one diagnostics value.
-
-    The value is 'stamp_ns:why;stamp_ns:why' (empty when none; the deque's maxlen bounds it),
-    ``stamp_ns(key)`` turning a key into its stamp (the key is the stamp when None). Entries are
-    taken one by one with ``popleft``, so a control thread may append meanwhile.
-    """
-    items = []
-    while True:
-        try:
-            key, why = log.popleft()
-        except IndexError:
-            break
-        items.append(f'{key if stamp_ns is None else stamp_ns(key)}:{why}')
-    return ';'.join(items)
-
-
-def parse_trip_log(text):
-    """[(stamp_ns, why)] from a ``take_trip_log`` value (malformed items are skipped)."""
-    out = []
-    for item in filter(None, str(text).split(';')):
-        stamp, _, why = item.partition(':')
-        try:
-            out.append((int(stamp), why))
-        except ValueError:
-            continue
-    return out
-
-
 def _fmt(value):
     if isinstance(value, float):
         return 'nan' if math.isnan(value) else f'{value:.6g}'
@@ -115,14 +89,6 @@ def status(name, level, message, values, hardware_id=''):
     lvl = level[0] if isinstance(level, (bytes, bytearray)) else int(level)
     return Status(lvl, str(name), str(message), str(hardware_id),
                   [(str(k), _fmt(v)) for k, v in values.items()])
-
-
-# The joint's values every arrangement reports on ``belt_plant: loop`` (the plant node's own
-# tick, and belt_control's loop through its snapshot).
-PLANT_JOINT_KEYS = ('active_controller', 'applied_source', 'applied_torque_nm',
-                    'watchdog_tripped', 'watchdog_trips_total', 'watchdog_recent_trips',
-                    'command_timeout_s', 'swaps_total', 'resets_total', 'sim_time_s',
-                    'alpha_rad', 'alpha_dot_rad_s')
 
 
 def plant_status(joint, values, first=None, then=None):
@@ -148,6 +114,59 @@ def plant_status(joint, values, first=None, then=None):
         level, message = OK, f'running, applying {source}'
     return status(f'{topics.PLANT_NODE}: loop', level, message, out,
                   hardware_id=topics.JOINT_NAME)
+
+
+def plant_findings(source, rejected, publishers=None, cmd_publishers=None, waiting=None):
+    """The host's findings for ``plant_status``, one rule for every arrangement: (first, then).
+
+    ``first`` outranks the watchdog: a second publisher on the state topic (``publishers``,
+    those beyond the plant's own; None: not counted), else a lockstep plant ``waiting`` (the
+    message, or None). ``then`` is a lesser finding: input rejected in the window
+    (``rejected``: {key: count}), else several publishers on a command topic
+    (``cmd_publishers``: {source: count}, None: not counted)."""
+    first = then = None
+    if publishers is not None and publishers > 1:
+        first = (ERROR, f'{publishers} publishers on {topics.JOINT_STATE} (expected this plant '
+                 'only)')
+    elif waiting:
+        first = (WARN, waiting)
+    if rejected:
+        then = (WARN, f'running, applying {source}; rejected input ' + _counts(rejected))
+    elif cmd_publishers and any(n > 1 for n in cmd_publishers.values()):
+        then = (WARN, f'running, applying {source}; several publishers on a command topic: '
+                f'{cmd_publishers}')
+    return first, then
+
+
+def source_status(name, label, values, window=None, rejected=None, problem='',
+                  publishers=None, active=True):
+    """The one /diagnostics status of a command source, for every arrangement (a controller
+    node's own, the excitation node's, and belt_control's for the sources it hosts).
+
+    The level and message, most serious first: ERROR for a second publisher on the state topic
+    (``publishers`` beyond this node's view of the plant; None: not counted), for invalid
+    parameters (``problem``) and, while ``active``, for steps without a usable state in the
+    window (``window``: {status: count}); WARN while active for solver fallbacks, then for
+    input rejected in the window (``rejected``: {key: count}); else OK, ``label``."""
+    window = window or {}
+    if publishers is not None and publishers > 1:
+        level, message = ERROR, (f'{label}: {publishers} publishers on {topics.JOINT_STATE} '
+                                 '(expected one plant)')
+    elif problem:
+        level, message = ERROR, f'{label}: invalid parameters: {problem}'
+    elif active and any(window.get(s) for s in NO_STATE_STATUSES):
+        level, message = ERROR, f'{label}: no usable state, sending safe torque'
+    elif active and any(window.get(s) for s in FALLBACK_STATUSES):
+        level, message = WARN, f'{label}: solver fallbacks'
+    elif rejected:
+        level, message = WARN, f'{label}: rejected input ' + _counts(rejected)
+    else:
+        level, message = OK, label
+    return status(name, level, message, values, hardware_id=topics.JOINT_NAME)
+
+
+def _counts(counts):
+    return ', '.join(f'{k} x{v}' for k, v in sorted(counts.items()))
 
 
 def array(stamp, statuses):

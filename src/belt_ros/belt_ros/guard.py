@@ -96,12 +96,14 @@ class Guard:
         self.window = Counter()  # key -> since the last diagnostics report
         self.errors = 0
         self.last = ''  # text of the newest rejection or failure
+        self.last_at = 0.0  # monotonic s of it
 
     def reject(self, key, why):
         """Count and log one rejected input."""
         self.rejected[key] += 1
         self.window[key] += 1
         self.last = f'{key}: {why}'
+        self.last_at = time.monotonic()
         self.log(f'reject:{key}', 'warning', f'rejected input ({key}): {why}')
 
     def failure(self, where, exc):
@@ -109,6 +111,7 @@ class Guard:
         self.errors += 1
         self.window['callback_error'] += 1
         self.last = f'{where}: {type(exc).__name__}: {one_line(exc)}'
+        self.last_at = time.monotonic()
         self.log(f'error:{where}', 'error', f'{where} failed, node continues: '
                  f'{type(exc).__name__}: {one_line(exc)}')
 
@@ -123,19 +126,28 @@ class Guard:
                         f'{name} ({one_line(exc)})')
             return None
 
-    def take_window(self):
-        """{key: count} since the last call."""
-        out = dict(self.window)
+    def take_window(self, *others):
+        """{key: count} since the last call, of this guard and ``others`` (a node that reports
+        for the nodes it hosts: belt_control and its belt_plant), summed."""
+        out = Counter(self.window)
         self.window = Counter()
-        return out
+        for g in others:
+            out.update(g.take_window())
+        return dict(out)
 
-    def values(self):
-        """Totals for the /diagnostics key-value list."""
-        out = {'rejected_total': sum(self.rejected.values()),
-               'callback_errors_total': self.errors}
-        out.update({f'rejected_{k}_total': v for k, v in sorted(self.rejected.items())})
-        if self.last:
-            out['last_rejection'] = self.last
+    def values(self, *others):
+        """Totals for the /diagnostics key-value list, of this guard and ``others`` summed;
+        the newest rejection among them."""
+        guards = (self,) + others
+        rejected = Counter()
+        for g in guards:
+            rejected.update(g.rejected)
+        out = {'rejected_total': sum(rejected.values()),
+               'callback_errors_total': sum(g.errors for g in guards)}
+        out.update({f'rejected_{k}_total': v for k, v in sorted(rejected.items())})
+        last = max((g for g in guards if g.last), key=lambda g: g.last_at, default=None)
+        if last is not None:
+            out['last_rejection'] = last.last
         return out
 
     def run(self, where, fn, args, default=None):

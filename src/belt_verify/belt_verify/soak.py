@@ -317,7 +317,7 @@ def read_run(args, bag, t0_ns, t1_ns, fault_windows, events, samples, steal, soa
     from belt_core import topics
     from belt_mcap import bagio
     from belt_core import gcpause
-    from belt_ros.diagnostics import parse_trip_log
+    from belt_core.control_loop import parse_trips
     states, commands, misses, trips = [], {c: [] for c in topics.CONTROLLERS}, {}, []
     rates = set()  # Hz, the controllers' nominal rates (their /diagnostics)
     totals = []  # (log_ns, the plant's watchdog_trips_total, trips logged with it)
@@ -340,7 +340,7 @@ def read_run(args, bag, t0_ns, t1_ns, fault_windows, events, samples, steal, soa
                 if st.name.endswith(': control loop') and 'rate_nominal_hz' in v:
                     rates.add(float(v['rate_nominal_hz']))
                 if st.name == PLANT_LOOP:
-                    logged = parse_trip_log(v.get('watchdog_recent_trips', ''))
+                    logged = parse_trips(v.get('watchdog_recent_trips', ''))
                     trips += logged
                     if 'watchdog_trips_total' in v:
                         totals.append((m.log_time, int(v['watchdog_trips_total']), len(logged)))
