@@ -76,3 +76,36 @@ def test_launch_plan_takes_its_kinds_from_the_registry():
         launch_plan.processes(_values(sources='mpc,pid'))
     doc = launch_plan.overrides(_values(mpc_preset='recommended', smc_preset='tuned'))
     assert doc == {'belt_mpc': {'preset': 'recommended'}, 'belt_smc': {'preset': 'tuned'}}
+
+
+def _repo(*parts):
+    import os
+    return os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(
+        os.path.abspath(__file__)))), *parts)
+
+
+# The packages that host or start every kind: the one-process arrangements, the harness, the
+# launch files and the demo.
+HOSTS = ('belt_control', 'belt_verify', 'belt_bringup')
+
+
+@pytest.mark.parametrize('kind', kinds.ALL)
+def test_every_kind_is_a_package_with_its_executable_wired_in(kind):
+    """What 'Adding a controller kind' (docs/architecture.md) lists besides the core module
+    and the entry: the node package exists with the registry's executable as a console script
+    pointing at belt_core.entry, the entry table runs the node class's module, and the
+    packages that host or start every kind declare the node package in their package.xml."""
+    import os
+    import re
+    from belt_core import entry
+    k = kinds.get(kind)
+    with open(_repo('src', k.package, 'setup.py'), encoding='utf-8') as f:
+        scripts = dict(re.findall(r"'(\w+) = belt_core\.entry:(\w+)'", f.read()))
+    assert scripts.get(k.executable) == k.executable, scripts
+    module = k.node_class.partition(':')[0]
+    assert entry.TARGETS[k.executable] == module + ':main'
+    assert os.path.isfile(_repo('src', k.package, *module.split('.')[:-1],
+                                module.split('.')[-1] + '.py'))
+    for host in HOSTS:
+        with open(_repo('src', host, 'package.xml'), encoding='utf-8') as f:
+            assert f'<exec_depend>{k.package}</exec_depend>' in f.read(), host
