@@ -22,6 +22,7 @@ import time
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.join(HERE, '..', 'tests'))
 
+from belt_core import topics  # noqa: E402
 import harness  # noqa: E402
 
 
@@ -42,9 +43,9 @@ def publish(scale, seconds, env):
     from sensor_msgs.msg import JointState
     rclpy.init()
     node = Node('bench_pub')
-    js = node.create_publisher(JointState, '/belt/joint_state', 100)
-    cmds = [node.create_publisher(WrenchStamped, f'/belt/{c}/torque_cmd', 100)
-            for c in ('mpc', 'smc')]
+    js = node.create_publisher(JointState, '/' + topics.JOINT_STATE, 100)
+    cmds = [node.create_publisher(WrenchStamped, '/' + topics.torque_cmd(c), 100)
+            for c in topics.CONTROLLERS]
     diag = node.create_publisher(DiagnosticArray, '/diagnostics', 10)
     deadline = time.monotonic() + 20.0
     while js.get_subscription_count() < 1 and time.monotonic() < deadline:

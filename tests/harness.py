@@ -16,11 +16,16 @@ import time
 
 # The project's own supervisor (src/belt_verify/belt_verify/launcher.py): the same code starts
 # and stops processes in belt_demo, belt_faults and here.
+from belt_core import kinds
+from belt_core import topics
 from belt_verify.launcher import Child as Proc  # noqa: F401 (re-exported for the tests)
 from belt_verify.launcher import ros_environ  # noqa: F401
 from belt_verify.launcher import Supervisor as ProcGroup  # noqa: F401
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+# The separate arrangement's executables: the plant and every feedback controller, from the
+# registry (belt_core.kinds).
+GRAPH_EXES = (topics.PLANT_NODE,) + tuple(kinds.get(c).executable for c in topics.CONTROLLERS)
 VENV_BIN = os.path.dirname(sys.executable)
 
 # Domain ids: a per-session random base, then one per test. Valid ROS_DOMAIN_ID for Fast DDS on

@@ -215,11 +215,12 @@ def test_the_loop_in_c_is_bit_identical_to_the_python_loop(case):
     if case == 'mpc delay-compensated':
         pairs = [(ctrls['reference'].inner, ctrls['compiled'].inner)]
     for ref, got in pairs:
-        if hasattr(ref, '_plan'):
-            assert (ref._plan is None) == (got._plan is None), case
-            if ref._plan is not None:
-                assert same_bits(got._plan, ref._plan) and got._plan_age == ref._plan_age
-            assert got.qp._warm == ref.qp._warm
+        if hasattr(ref, 'native_state'):
+            (rp, ra, rw), (gp, ga, gw) = ref.native_state(), got.native_state()
+            assert (rp is None) == (gp is None), case
+            if rp is not None:
+                assert same_bits(gp, rp) and ga == ra
+            assert gw == rw
             assert got.last_solution.du0 == ref.last_solution.du0, case
             assert got.last_solution.iterations == ref.last_solution.iterations, case
 

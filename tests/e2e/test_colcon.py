@@ -10,6 +10,7 @@ import os
 import subprocess
 import sys
 
+from belt_core import kinds
 import pytest
 
 import harness
@@ -17,19 +18,19 @@ import harness
 pytestmark = [pytest.mark.ros, pytest.mark.e2e]
 
 WORKSPACE = os.path.join(harness.REPO, 'ros2_ws')
-PACKAGES = ('belt_core', 'belt_mcap', 'belt_analysis', 'belt_ros', 'belt_plant_node',
-            'belt_mpc_node', 'belt_smc_node', 'belt_bag', 'belt_bringup', 'belt_control',
-            'belt_native', 'belt_live', 'belt_verify', 'belt_excitation_node')
-# (package, executable, node name): started with --ros-args, must appear in the graph.
+# The workspace's packages: every src/ folder with a package.xml (what colcon must find).
+PACKAGES = tuple(sorted(d for d in os.listdir(os.path.join(harness.REPO, 'src'))
+                        if os.path.isfile(os.path.join(harness.REPO, 'src', d, 'package.xml'))))
+# (package, executable, node name): started with --ros-args, must appear in the graph: the
+# plant, every command source of the registry, the recorder and the loop.
 NODE_EXECUTABLES = (
     ('belt_plant_node', 'belt_plant', 'belt_plant'),
-    ('belt_mpc_node', 'belt_mpc', 'belt_mpc'),
-    ('belt_smc_node', 'belt_smc', 'belt_smc'),
+    *((k.package, k.executable, k.node) for k in kinds.KINDS.values()),
     ('belt_bag', 'belt_record', 'belt_record'),
     ('belt_control', 'belt_control', 'belt_control'),
-    ('belt_excitation_node', 'belt_excitation', 'belt_excitation'),
 )
-# Every executable (tools and nodes): --help prints usage and exits 0, starting nothing.
+# Every executable (tools and nodes): --help prints usage and exits 0, starting nothing. Kept
+# as a list on purpose: test_help_is_checked_for_every_console_script holds it to setup.py.
 CLI_EXECUTABLES = (
     ('belt_analysis', 'belt_sim'),
     ('belt_analysis', 'belt_report'),

@@ -48,7 +48,7 @@ class Graph:
         env = harness.ros_environ(self.domain, tmp / 'roslog')
         self.procs = harness.ProcGroup(env, tmp / 'proc')
         self.children = [self.procs.start([exe, '--ros-args', '--params-file', CONFIG])
-                         for exe in ('belt_plant', 'belt_mpc', 'belt_smc')]
+                         for exe in harness.GRAPH_EXES]
         self.live = self.procs.start(['belt_live', '--ros-args', '-p', 'port:=0',
                                       '-p', 'diagnostics_period:=0.5'])
         self.probe = Probe(domain_id=self.domain)

@@ -93,7 +93,7 @@ def test_foxglove_client_sees_the_bagged_values_and_swaps(node_client, tmp_path)
     try:
         recorder = group.start(['belt_record', '-o', str(bag)])
         children = [group.start([exe, '--ros-args', '--params-file', CONFIG])
-                    for exe in ('belt_plant', 'belt_mpc', 'belt_smc')]
+                    for exe in harness.GRAPH_EXES]
         live = group.start(['belt_live', '--ros-args', '-p', 'port:=0'])
         probe = Probe(domain_id=domain, watch_states=False, watch_status=False)
         probe.wait_graph(children + [live, recorder], timeout=60.0, subscriber='belt_record')

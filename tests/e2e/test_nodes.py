@@ -285,14 +285,15 @@ def test_config_files_start_all_nodes(procs, probe, files):
     args = []
     for f in files:
         args += ['--params-file', f'{harness.REPO}/config/{f}']
-    for exe in ('belt_plant', 'belt_mpc', 'belt_smc'):
+    for exe in harness.GRAPH_EXES:
         procs.start([exe, '--ros-args', *args])
     wait_commands(probe, topics.CONTROLLERS)
     probe.spin_until(lambda: 'belt_plant: loop' in probe.diag, 10.0, 'plant diagnostics')
     model = probe.diag['belt_plant: loop'][2]['model']
     assert f'plant_set={"wrist_belt" if len(files) > 1 else "paper"}' in model
     assert 'damping=physical' in model
-    for name in ('belt_mpc: control loop', 'belt_smc: control loop'):
+    from belt_core import kinds
+    for name in (f'{kinds.node_of(c)}: control loop' for c in topics.CONTROLLERS):
         probe.spin_until(lambda: name in probe.diag and float(
             probe.diag[name][2].get('rate_achieved_hz', 'nan')) > 0, 15.0, name)
         values = probe.diag[name][2]

@@ -10,6 +10,7 @@ import os
 import subprocess
 import time
 
+from belt_core import topics
 import pytest
 
 import harness
@@ -51,8 +52,8 @@ def test_main_job_runs_end_to_end(tmp_path, domain_id):
     counts = summary['counts']
     # 11 s of the timeline at 1 kHz plus start-up; the margin covers a loaded machine.
     assert counts['/belt/joint_state'] > 5000, counts
-    for c in ('mpc', 'smc'):
-        assert counts[f'/belt/{c}/torque_cmd'] > 500, counts
+    for c in topics.CONTROLLERS:
+        assert counts['/' + topics.torque_cmd(c)] > 500, counts
     assert counts.get('/diagnostics', 0) > 0 and counts.get('/parameter_events', 0) > 0
     assert all(code == 0 for code in summary['exit_codes'].values()), summary['exit_codes']
     assert [what for _t, what in summary['events']] == [

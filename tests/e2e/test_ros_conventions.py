@@ -105,7 +105,7 @@ def test_launch_arguments_win_under_a_namespace(procs, probe, tmp_path):
               'lockstep': '', 'use_sim_time': '', 'record': 'true', 'bag_output': str(bag)}
     override = launch_plan.write_overrides(values, '/joint1', directory=tmp_path)
     plan = launch_plan.processes(values, override)
-    assert [p.executable for p in plan] == ['belt_record', 'belt_plant', 'belt_mpc', 'belt_smc']
+    assert [p.executable for p in plan] == ['belt_record', *harness.GRAPH_EXES]
     started = [procs.start(launch_ros_argv(p, 'joint1')) for p in plan]
 
     assert params_when_up(probe, 'joint1/belt_plant', 'active_controller') == {

@@ -12,6 +12,7 @@ import os
 import subprocess
 import sys
 
+from harness import GRAPH_EXES
 from harness import next_domain_id
 import pytest
 
@@ -28,7 +29,7 @@ ABORT = pytest.mark.quarantine(
 
 
 @pytest.mark.parametrize('arrangement,processes', [
-    ('nodes', {'belt_plant', 'belt_mpc', 'belt_smc', 'belt_record'}),
+    ('nodes', {*GRAPH_EXES, 'belt_record'}),
     pytest.param('control', {'belt_control', 'belt_record'}, marks=ABORT)])
 def test_short_soak(arrangement, processes, tmp_path):
     out = tmp_path / 'soak.json'

@@ -28,10 +28,12 @@ import time
 HERE = os.path.dirname(os.path.abspath(__file__))
 REPO = os.path.dirname(os.path.dirname(HERE))
 sys.path.insert(0, HERE)
+sys.path.insert(1, os.path.dirname(HERE))  # tests/: harness
 
 from belt_verify.launcher import ros_environ  # noqa: E402
 from belt_verify.launcher import Supervisor  # noqa: E402
 from belt_verify.probe import Probe  # noqa: E402
+from harness import GRAPH_EXES  # noqa: E402
 from rawws import OP_MESSAGE_DATA  # noqa: E402
 from rawws import RawWS  # noqa: E402
 
@@ -110,7 +112,7 @@ def demo(seconds, tmp, domain):
     try:
         nodes = {exe: group.start([exe, '--ros-args', '--params-file',
                                    os.path.join(CONFIG, 'paper.yaml')])
-                 for exe in ('belt_plant', 'belt_mpc', 'belt_smc')}
+                 for exe in GRAPH_EXES}
         live = group.start(['belt_live', '--ros-args', '-p', 'port:=0'])
         port = wait_port(live)
         time.sleep(5.0)  # discovery, warm-up

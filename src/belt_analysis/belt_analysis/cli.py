@@ -145,7 +145,7 @@ def main(argv=None):
                 print(format_table(sweep))
         paper_runs = {}
         alt_runs = {}
-        for kind in ('smc', 'mpc'):
+        for kind in ('smc', 'mpc'):  # the paper's two controllers (not the registry's list)
             for table, presets in ((paper_runs, PAPER_PRESETS), (alt_runs, ALT_PRESETS)):
                 name = f'{kind}_{presets[kind]}'
                 if name in runs:

@@ -597,7 +597,7 @@ def plot_fit(path, data, fit, substeps=10):
     idx = np.concatenate([np.arange(i0, i1) for i0, i1 in fit.windows])
     t = data.t[idx]
     meas = np.column_stack([data.alpha[idx], data.alpha_dot[idx]])
-    fig, ax = plots._figure(rows=4, width=10.0, height=2.2)
+    fig, ax = plots.figure(rows=4, width=10.0, height=2.2)
     for c, (name, unit) in enumerate((('alpha', 'rad'), ('alpha_dot', 'rad/s'))):
         ax[2 * c].plot(t, meas[:, c], '.', ms=1.5, color='0.5', label='measured')
         ax[2 * c].plot(t, y[:, c], '-', lw=0.8, color='C0', label='re-simulated (fit)')
@@ -612,7 +612,7 @@ def plot_fit(path, data, fit, substeps=10):
     ax[-1].set_xlabel('t [s]')
     ax[0].set_title(f'belt_identify: output-error fit, {len(fit.windows)} window(s), rms '
                     f'{fit.rms[0]:.3g} rad / {fit.rms[1]:.3g} rad/s')
-    return plots._save(fig, path)
+    return plots.save(fig, path)
 
 
 def build_parser():

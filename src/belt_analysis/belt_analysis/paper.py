@@ -49,7 +49,7 @@ class Claim:
         """Run keys the measure needs (from the key's prefix)."""
         head = self.key.split('_')[0]
         if head == 'abstract':
-            return ('smc', 'mpc')
+            return ('smc', 'mpc')  # the paper's abstract compares these two
         if self.key == 'mu_best':
             return tuple(SWEEP_KEYS.values())
         if head.startswith('mu'):

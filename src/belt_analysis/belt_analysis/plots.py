@@ -9,6 +9,7 @@ import math
 import struct
 from typing import Optional
 
+from belt_core import kinds
 from belt_core.stats import percentile
 import numpy as np
 
@@ -17,7 +18,10 @@ SIGNALS = {
     'alpha_dot': ('angular velocity alpha_dot [rad/s]', 1),
     'u': ('torque u [N*m]', None),
 }
-COLORS = {'mpc': 'tab:blue', 'smc': 'tab:orange', 'none': 'tab:gray', '?': 'tab:gray'}
+# One colour per command source, in the registry's order (mpc blue, smc orange, excite green).
+_PALETTE = ('tab:blue', 'tab:orange', 'tab:green', 'tab:brown', 'tab:pink', 'tab:olive')
+COLORS = {k: _PALETTE[i % len(_PALETTE)] for i, k in enumerate(kinds.ALL)}
+COLORS.update({'none': 'tab:gray', '?': 'tab:gray'})
 EVENT_STYLE = {'swap': ('tab:purple', '-'), 'reset': ('black', '--'), 'fault': ('tab:red', ':')}
 DPI = 100
 PNG_MAGIC = b'\x89PNG\r\n\x1a\n'
@@ -36,7 +40,9 @@ class Run:
     u_step: bool = True  # u is held between samples (drawn as steps)
 
 
-def _figure(rows=1, width=8.0, height=3.0):
+def figure(rows=1, width=8.0, height=3.0):
+    """A figure of ``rows`` axes stacked (inches: ``width`` by ``height`` per row), drawn off
+    screen (Agg); (figure, [axes]). Every figure of the project starts here."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
     fig = Figure(figsize=(width, height * rows), dpi=DPI)
@@ -45,7 +51,8 @@ def _figure(rows=1, width=8.0, height=3.0):
     return fig, axes
 
 
-def _save(fig, path):
+def save(fig, path):
+    """Lay out ``fig`` and write it as PNG to ``path``; the path (str)."""
     fig.tight_layout()
     fig.savefig(str(path), format='png', dpi=DPI)
     return str(path)
@@ -73,7 +80,7 @@ def plot_signal(runs, signal, path, title, xlabel='time [s]', inset=None):
     ``inset``: optional (t0, t1) to add a zoomed panel below (small late-time deviations).
     """
     rows = 2 if inset else 1
-    fig, axes = _figure(rows, height=3.2 if rows == 1 else 2.6)
+    fig, axes = figure(rows, height=3.2 if rows == 1 else 2.6)
     for ax in axes:
         for r in runs:
             _draw(ax, r, signal)
@@ -94,7 +101,7 @@ def plot_signal(runs, signal, path, title, xlabel='time [s]', inset=None):
             ax.set_ylim(lo - pad, hi + pad)
         ax.set_title(f'zoom: {t0:g} s to {t1:g} s', fontsize=9)
     axes[-1].set_xlabel(xlabel)
-    return _save(fig, path)
+    return save(fig, path)
 
 
 def plot_stack(runs, path, title, events=(), spans=(), xlabel='time [s]'):
@@ -103,7 +110,7 @@ def plot_stack(runs, path, title, events=(), spans=(), xlabel='time [s]'):
     ``events``: [(t, kind, label)] drawn as vertical lines (kind in EVENT_STYLE);
     ``spans``: [(t0, t1, color, label)] shaded backgrounds (e.g. the active controller).
     """
-    fig, axes = _figure(3, width=10.0, height=2.5)
+    fig, axes = figure(3, width=10.0, height=2.5)
     for ax, signal in zip(axes, ('alpha', 'alpha_dot', 'u')):
         for t0, t1, color, _label in spans:
             ax.axvspan(t0, t1, color=color, alpha=0.08, linewidth=0)
@@ -136,7 +143,7 @@ def plot_stack(runs, path, title, events=(), spans=(), xlabel='time [s]'):
     axes[2].legend(handles, labels, loc='best', fontsize=7, ncol=2)
     axes[0].set_title(title)
     axes[-1].set_xlabel(xlabel)
-    return _save(fig, path)
+    return save(fig, path)
 
 
 def plot_hist(series, path, title, xlabel, scale=1.0, log_x=False, bins=50):
@@ -144,7 +151,7 @@ def plot_hist(series, path, title, xlabel, scale=1.0, log_x=False, bins=50):
 
     Empty or all-NaN series are listed in the legend as 'no data'.
     """
-    fig, (ax,) = _figure(1, height=3.2)
+    fig, (ax,) = figure(1, height=3.2)
     finite = {k: np.asarray(v, dtype=float) * scale for k, v in series.items()}
     finite = {k: v[np.isfinite(v)] for k, v in finite.items()}
     allv = np.concatenate([v for v in finite.values() if v.size]) if any(
@@ -170,7 +177,7 @@ def plot_hist(series, path, title, xlabel, scale=1.0, log_x=False, bins=50):
     ax.set_title(title)
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=8)
-    return _save(fig, path)
+    return save(fig, path)
 
 
 def plot_sweep(rows, x_key, y_keys, path, title, group_key=None, labels=None):
@@ -180,7 +187,7 @@ def plot_sweep(rows, x_key, y_keys, path, title, group_key=None, labels=None):
     None / NaN values (e.g. 'never settles') are drawn as gaps and marked at the top.
     """
     labels = labels or {}
-    fig, axes = _figure(len(y_keys), width=7.0, height=2.4)
+    fig, axes = figure(len(y_keys), width=7.0, height=2.4)
     groups = {}
     for r in rows:
         groups.setdefault(r.get(group_key, '') if group_key else '', []).append(r)
@@ -200,7 +207,7 @@ def plot_sweep(rows, x_key, y_keys, path, title, group_key=None, labels=None):
     if group_key and len(groups) > 1:
         axes[0].legend(fontsize=7, title=labels.get(group_key, group_key), title_fontsize=7)
     axes[-1].set_xlabel(x_key)
-    return _save(fig, path)
+    return save(fig, path)
 
 
 def _num(v):

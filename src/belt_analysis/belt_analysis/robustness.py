@@ -269,7 +269,7 @@ def plot_boxes(out_dir, rows, controllers, study_name):
     from belt_analysis import plots
     names = []
     for m in METRICS:
-        fig, (ax,) = plots._figure(1, width=max(8.0, 1.1 * len(controllers)), height=3.6)
+        fig, (ax,) = plots.figure(1, width=max(8.0, 1.1 * len(controllers)), height=3.6)
         data, labels = [], []
         for c in controllers:
             v = np.array([np.nan if r.get(m) is None else r[m] for r in rows
@@ -284,7 +284,7 @@ def plot_boxes(out_dir, rows, controllers, study_name):
         ax.set_title(f'robustness ({study_name}): {METRIC_LABELS[m]}, whiskers 5-95 %')
         ax.grid(True, axis='y', alpha=0.3)
         name = f'box_{m}.png'
-        plots._save(fig, os.path.join(out_dir, name))
+        plots.save(fig, os.path.join(out_dir, name))
         names.append(name)
     return names
 

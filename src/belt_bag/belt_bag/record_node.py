@@ -332,6 +332,11 @@ class Recorder(GuardedNode, Node):
             pass
         return counts
 
+    @property
+    def failed(self):
+        """Whether writing the bag failed (the error is in the summary and the log)."""
+        return self._error is not None
+
     def finish(self):
         """Drain the queue, finish the bag, return the lines of the summary."""
         self._stop.set()
@@ -405,7 +410,7 @@ def main(args=None):
         lines = node.finish()
         sys.stdout.write('\n'.join(lines) + '\n')
         sys.stdout.flush()
-        if node._error is not None:
+        if node.failed:
             code = 1
         executor.shutdown(timeout_sec=1.0)
         node.destroy_node()

@@ -32,6 +32,7 @@ from belt_core import topics
 ARRANGEMENTS = ('nodes', 'composed', 'control')
 BOOLS = {'true': True, 'false': False}
 ACTIVE = kinds.ALL + (topics.OPEN_LOOP,)
+_FEEDBACK_NODES = ', '.join((topics.PLANT_NODE,) + tuple(kinds.node_of(c) for c in kinds.FEEDBACK))
 
 
 def _preset_arguments():
@@ -47,8 +48,8 @@ ARGUMENTS = (
     ('params_file', None, 'ROS 2 parameter YAML for every node.'),
     ('extra_params_file', '', 'A second parameter YAML loaded after params_file (e.g. '
      'config/wrist_belt_1khz.yaml); empty: none.'),
-    ('arrangement', 'nodes', 'nodes: belt_plant, belt_mpc, belt_smc as three processes; '
-     'composed: all three in one process (belt_composed); control: one controller-manager '
+    ('arrangement', 'nodes', f'nodes: {_FEEDBACK_NODES} as processes of their own; '
+     'composed: all of them in one process (belt_composed); control: one controller-manager '
      'process that owns the loop (belt_control, for 1 kHz; docs/nodes.md, Arrangements).'),
     ('namespace', '', 'Namespace of every node and topic (e.g. joint1: /joint1/belt/joint_state, '
      '/joint1/belt_plant); empty: the root namespace.'),

@@ -27,6 +27,7 @@ controllers are configured and activated here when their ``autostart`` is true, 
 import sys
 
 from belt_core import kinds
+from belt_core import topics
 from belt_plant_node.plant_node import PlantNode
 from belt_ros.runtime import autostart
 from belt_ros.runtime import run_nodes
@@ -68,9 +69,10 @@ def main(args=None):
 def usage():
     """``--help``: the three nodes' help texts under one usage line."""
     from belt_plant_node import plant_node
+    nodes = ', '.join((topics.PLANT_NODE,) + tuple(kinds.node_of(k) for k in kinds.DEFAULT_HOSTED))
     head = ('usage: belt_composed [-h] [--sources KIND,...] ' + ROS_ARGS_USAGE + '\n\n'
-            'belt_plant, belt_mpc and belt_smc in one process on one executor (the executor '
-            "is belt_plant's executor parameter).\nA -p NAME:=VALUE reaches all three nodes; "
+            f'{nodes} in one process on one executor (the executor '
+            "is belt_plant's executor parameter).\nA -p NAME:=VALUE reaches every node; "
             'give one node a value with -p NODE:NAME:=VALUE (e.g. -p belt_mpc:preset:='
             'recommended).\n--sources: the command sources hosted, of '
             + ', '.join(kinds.ALL) + ' (default: ' + ','.join(kinds.DEFAULT_HOSTED) + '; '

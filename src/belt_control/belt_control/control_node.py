@@ -420,11 +420,11 @@ def build_nodes(sources=kinds.DEFAULT_HOSTED, **kwargs):
 def usage():
     """``--help``: the loop's parameters, then those of the hosted nodes (belt_ros.usage)."""
     from belt_plant_node import plant_node
-    own = node_usage(CONTROL_NODE, 'belt_control: the joint and both controllers in one '
-                     'process, one loop thread at absolute deadlines; hosts belt_plant, belt_mpc '
-                     'and belt_smc (their parameters below; -p NODE:NAME:=VALUE for one of '
-                     'them).', [('Loop:', control_specs())],
-                     ['the topics and services of belt_plant, belt_mpc and belt_smc'],
+    nodes = ', '.join((topics.PLANT_NODE,) + tuple(kinds.node_of(k) for k in kinds.DEFAULT_HOSTED))
+    own = node_usage(CONTROL_NODE, 'belt_control: the joint and the controllers in one '
+                     f'process, one loop thread at absolute deadlines; hosts {nodes} (their '
+                     'parameters below; -p NODE:NAME:=VALUE for one of them).',
+                     [('Loop:', control_specs())], [f'the topics and services of {nodes}'],
                      notes=['--sources KIND,...: the command sources hosted, of '
                             + ', '.join(kinds.ALL) + ' (default: '
                             + ','.join(kinds.DEFAULT_HOSTED) + '; ' + ','.join(kinds.ALL)

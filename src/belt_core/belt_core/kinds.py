@@ -40,6 +40,9 @@ class Kind:
     node_class: str  # 'package.module:Class', resolved lazily by node_class()
     feedback: bool = True  # a feedback controller (lifecycle node, status topic, default host)
     launch_preset: bool = True  # launch argument <name>_preset
+    # The preset tuned for the paper set (faster than the paper's own): what the verification
+    # harness runs the kind with.
+    tuned_preset: str = 'default'
 
     @property
     def lifecycle(self):
@@ -59,9 +62,11 @@ class Kind:
 
 KINDS = {k.name: k for k in (
     Kind('mpc', 'MPC controller', 'belt_core.mpc', 'MpcController', 'MPC_PRESETS',
-         'belt_mpc', 'belt_mpc_node', 'belt_mpc', 'belt_mpc_node.mpc_node:MpcNode'),
+         'belt_mpc', 'belt_mpc_node', 'belt_mpc', 'belt_mpc_node.mpc_node:MpcNode',
+         tuned_preset='recommended'),
     Kind('smc', 'SMC controller', 'belt_core.smc', 'SmcController', 'SMC_PRESETS',
-         'belt_smc', 'belt_smc_node', 'belt_smc', 'belt_smc_node.smc_node:SmcNode'),
+         'belt_smc', 'belt_smc_node', 'belt_smc', 'belt_smc_node.smc_node:SmcNode',
+         tuned_preset='tuned'),
     Kind('excite', 'excitation source', 'belt_core.excitation', 'ExcitationController',
          'EXCITATION_PRESETS', 'belt_excitation', 'belt_excitation_node', 'belt_excitation',
          'belt_excitation_node.excitation_node:ExcitationNode', feedback=False,

@@ -166,16 +166,52 @@ class MpcController:
             return self._from_solution(t_start, sol, u0, u_prev)
         return self._fallback(t_start, xi0, u0, u_prev, sol)
 
-    def _native_steps(self, ref):
-        """For belt_core.simulate's native loop: (kernel, w) when its C loop may run this
-        controller's steps at the target ``ref`` (set here), else None: a fixed schedule on the
-        compiled DAQP step, no time limit (that needs the solver's time checked in Python).
-        The kernel is None until the first solve has set DAQP up (Python runs that step)."""
+    # -- what belt_core.simulate's native loop uses: it runs this controller's steps in C and
+    # hands the controller's state over before and after (bit-identical to compute()).
+
+    def native_steps(self, ref):
+        """(kernel, w) when the native loop may run this controller's steps at the target
+        ``ref`` (set here), else None: a fixed schedule on the compiled DAQP step, no time
+        limit (that needs the solver's time checked in Python). The kernel is None until the
+        first solve has set DAQP up (Python runs that step)."""
         if (self._sched is not None or not self._fused or self.params.time_limit > 0.0):
             return None
         self._set_reference(ref)
-        kern = self.qp._kern if self.qp._model is not None else None
-        return kern, disturbance_accel(self.plant, load_torque=ref.load_torque)
+        return self.qp.native_kernel(), disturbance_accel(self.plant, load_torque=ref.load_torque)
+
+    @property
+    def horizon(self):
+        """N, the prediction horizon (a fixed schedule)."""
+        return self._n_h
+
+    def native_state(self):
+        """(plan, plan_age, warm): the last good plan ((N+1, 3), None without one), its age in
+        steps, and whether the solver warm-starts the next step."""
+        return self._plan, self._plan_age, self.qp.warm
+
+    def set_native_state(self, plan, plan_age, warm, solution=None):
+        """Continue from the state the native loop left (``native_state``'s three) and, when
+        its last step solved, that step's ``QpSolution``."""
+        self._plan, self._plan_age = plan, int(plan_age)
+        self.qp.warm = warm
+        if solution is not None:
+            self.last_solution = solution
+
+    def finish_native_fallback(self, t_start, xi, u_prev, sol):
+        """A step whose QP the native loop could not solve (``sol``), finished as
+        ``compute`` finishes it (the shifted plan or the safe law): ``xi`` the augmented state
+        (alpha, alpha_dot, u0), ``u_prev`` the torque applied, ``t_start`` the step's start
+        (perf_counter s). Returns the ``ControlResult``."""
+        xi0 = self._xi0
+        xi0[:] = xi
+        return self._finish(t_start, xi0, float(xi0[2]), u_prev, sol)
+
+    def take_plan_from(self, other):
+        """Continue from ``other``'s plan (resized to this horizon), its age and its warm
+        start (the adaptive schedule's switch between its entries)."""
+        self._plan = _resize_plan(other._plan, self._n_h)
+        self._plan_age = other._plan_age
+        self.qp.take_warm_start(other.qp)
 
     def _from_solution(self, t_start, sol, u0, u_prev):
         du_max = self.params.du_max
@@ -333,10 +369,8 @@ class _Schedule:
     def _switch(self, to, rho):
         src = self.entries[self.active]
         dst = self.entries[to]
-        dst._plan = _resize_plan(src._plan, dst._n_h)
-        dst._plan_age = src._plan_age
-        dst.qp.take_warm_start(src.qp)
-        tag = (f'schedule: {self.active} -> {to} (N={dst._n_h}) at rho = {rho:.4g} rad')
+        dst.take_plan_from(src)
+        tag = (f'schedule: {self.active} -> {to} (N={dst.horizon}) at rho = {rho:.4g} rad')
         self.active = to
         self.switches += 1
         return tag

@@ -160,6 +160,19 @@ class DaqpCondensedQp:
                 self._a, self._bl, self._bu)
         self.step_impl = 'compiled' if self._kern is not None else 'reference'
 
+    @property
+    def warm(self):
+        """Whether the next solve warm-starts from the last one's active set."""
+        return self._warm
+
+    @warm.setter
+    def warm(self, value):
+        self._warm = bool(value)
+
+    def native_kernel(self):
+        """The compiled step's kernel once DAQP is set up (by the first solve), else None."""
+        return self._kern if self._model is not None else None
+
     def set_reference(self, xi_ref, w_term):
         """Target xi_ref (tiled over the horizon) and the terminal weight w_term (3x3)."""
         self._xr[:] = np.tile(xi_ref, self._n_h)

@@ -94,6 +94,11 @@ class PlantSim:
         self.ticks = 0
         self._t0 = float(t0)
 
+    @property
+    def t0(self):
+        """s, the time of tick 0 (since the last reset): t = t0 + ticks * dt."""
+        return self._t0
+
     def actuate(self, u):
         """The torque the actuator really applies for command u (saturated, finite)."""
         if not math.isfinite(u):

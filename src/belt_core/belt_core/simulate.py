@@ -229,14 +229,14 @@ def _native_loop(sc, controller, plant, m):
     mpc = None
     # The class's own method only: not a wrapper's delegation (belt_core.delay's compensator
     # forwards attributes to the MPC it wraps, whose steps it changes) nor a subclass's.
-    native_steps = type(controller).__dict__.get('_native_steps') if control else None
+    native_steps = type(controller).__dict__.get('native_steps') if control else None
     if native_steps is not None and not sc.feed_forward_load:
         mpc = controller if native_steps(controller, ref) is not None else None
     plans, p, slack_tol = (None, None), None, 0.0
     if mpc is not None:
         from belt_core.mpc_qp import QpSolution
         from belt_core.mpc_qp_daqp import SLACK_TOL as slack_tol
-        plans = (np.empty((mpc._n_h + 1, 3)), np.empty((mpc._n_h + 1, 3)))
+        plans = (np.empty((mpc.horizon + 1, 3)), np.empty((mpc.horizon + 1, 3)))
         p = mpc.params
     consts = [0.0, plant.dt, plant.params.u_max, mpc.plant.u_max if mpc else 0.0,
               p.du_max if mpc else 0.0, 0.0, slack_tol, m if control else 0,
@@ -246,29 +246,29 @@ def _native_loop(sc, controller, plant, m):
     while True:
         kern = None
         if mpc is not None:
-            kern, consts[5] = mpc._native_steps(ref)
+            kern, consts[5] = mpc.native_steps(ref)
             if kern is not None:  # the controller's state into the loop's
+                plan, plan_age, warm = mpc.native_state()
                 ist[_PLAN] = -1
-                if mpc._plan is not None:
-                    plans[0][:] = mpc._plan
+                if plan is not None:
+                    plans[0][:] = plan
                     ist[_PLAN] = 0
-                ist[_PLAN_AGE] = mpc._plan_age
-                ist[_WARM] = int(mpc.qp._warm)
+                ist[_PLAN_AGE] = plan_age
+                ist[_WARM] = int(warm)
                 ist[_LAST_C] = 0
         why = loop(kern, args, tuple(consts), st, ist, xs, us, cf, its, noise, *plans)
         if kern is not None:  # and back: what the C steps left
             plan = None if ist[_PLAN] < 0 else plans[ist[_PLAN]].copy()
-            mpc._plan, mpc._plan_age = plan, int(ist[_PLAN_AGE])
-            mpc.qp._warm = bool(ist[_WARM])
+            last = None
             if ist[_LAST_C]:
-                mpc.last_solution = QpSolution(STATUS_SOLVED, float(st[_DU0]), plan,
-                                               float(st[_SLACK]), float(st[_COST]),
-                                               int(ist[_ITS]), float(st[_OWN]), '')
+                last = QpSolution(STATUS_SOLVED, float(st[_DU0]), plan, float(st[_SLACK]),
+                                  float(st[_COST]), int(ist[_ITS]), float(st[_OWN]), '')
+            mpc.set_native_state(plan, ist[_PLAN_AGE], bool(ist[_WARM]), last)
         k = int(ist[_K])
         plant.x = st[_A:_V + 1].copy()
         plant.u = float(st[_U])
         plant.ticks = k
-        plant.t = plant._t0 + k * plant.dt
+        plant.t = plant.t0 + k * plant.dt
         if why == 0:
             break
         j = k // m
@@ -281,13 +281,11 @@ def _native_loop(sc, controller, plant, m):
             res = controller.compute(tk, y, plant.u, ref)
         else:  # the kernel's QP not solved: the controller's fallback, as compute() does
             t_start = time.perf_counter()
-            xi0 = mpc._xi0
-            xi0[:] = st[_XI:_XI + 3]
-            y = xi0[:2].copy()
+            y = st[_XI:_XI + 2].copy()
             sol = mpc.qp.solution_of((int(ist[_FLAG]), int(ist[_ITS]), float(st[_OWN]),
                                       math.nan, math.nan, math.nan), None)
-            res = mpc._finish(t_start - float(st[_OWN]), xi0, float(xi0[2]),
-                              float(st[_XI + 3]), sol)
+            res = mpc.finish_native_fallback(t_start - float(st[_OWN]), st[_XI:_XI + 3],
+                                             float(st[_XI + 3]), sol)
         cf[j] = (tk, y[0], y[1], res.u, res.du, res.solve_time, res.slack)
         its[j] = res.iterations
         labels[j] = (res.status, res.source)

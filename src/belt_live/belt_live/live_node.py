@@ -37,6 +37,7 @@ import os
 import threading
 import time
 
+from belt_core import kinds
 from belt_core import topics
 from belt_live import forward
 from belt_live import sdk_events
@@ -83,8 +84,9 @@ SPECS = (
     ParamSpec('decimations', [10, 100], 'Decimation factors (count): for each n, every topic '
               'also has a channel <topic>/decimated_<n> with every n-th message.', 2, 100000,
               read_only=True),
-    ParamSpec('nodes', [topics.PLANT_NODE, topics.MPC_NODE, topics.SMC_NODE], 'Nodes whose '
-              'parameters clients may read and set (names relative to the namespace).',
+    ParamSpec('nodes', [topics.PLANT_NODE] + [kinds.node_of(c) for c in topics.CONTROLLERS],
+              'Nodes whose parameters clients may read and set (names relative to the '
+              'namespace).',
               read_only=True),
     ParamSpec('request_timeout', 5.0, 'Longest wait (s) for a node to answer a forwarded '
               'parameter or reset request.', 0.1, 60.0, read_only=True),
@@ -178,7 +180,7 @@ class LiveNode(GuardedNode, Node):
         self.forwarder = forward.Forwarder(self, cfg['nodes'], cfg['request_timeout'])
         self.reset_client = self.create_client(Trigger, topics.RESET_SERVICE)
         self.counts = collections.Counter()
-        self._count_lock = threading.Lock()
+        self.count_lock = threading.Lock()
         self.subscriptions_now = 0
 
         self.fg_context = foxglove.Context()
@@ -298,7 +300,7 @@ class LiveNode(GuardedNode, Node):
 
     # -- parameters and services (called from the SDK's threads) ---------------------------
     def count(self, key, n=1):
-        with self._count_lock:
+        with self.count_lock:
             self.counts[key] += n
 
     def get_parameters(self, names):
@@ -356,7 +358,7 @@ class LiveNode(GuardedNode, Node):
         sdk = self.events.snapshot()
         out['clients'] = sdk['connections'] - sdk['disconnections']
         out.update({f'{k}_total': v for k, v in sdk.items()})
-        with self._count_lock:
+        with self.count_lock:
             out.update({f'{k}_total': v for k, v in sorted(self.counts.items())})
         out['ros_subscriptions'] = sum(s.sub is not None for s in self.sources)
         out['received_total'] = sum(s.received for s in self.sources)
@@ -424,12 +426,12 @@ class _Listener:
         self.node = node
 
     def on_subscribe(self, client, channel):
-        with self.node._count_lock:
+        with self.node.count_lock:
             self.node.subscriptions_now += 1
             self.node.counts['subscribes'] += 1
 
     def on_unsubscribe(self, client, channel):  # also for each subscription of a client gone
-        with self.node._count_lock:
+        with self.node.count_lock:
             self.node.subscriptions_now -= 1
 
     def on_get_parameters(self, client, param_names, request_id=None):

@@ -642,6 +642,12 @@ class _McapFile:
         else:
             yield from self._stream(channel_ids)
 
+    def metadata_records(self):
+        """The file's metadata records (mcap's MetadataRecord), from its summary's index."""
+        from mcap.reader import SeekingReader
+        self._f.seek(0)
+        return list(SeekingReader(self._f).iter_metadata())
+
     def _indexed(self, channel_ids):
         from mcap.exceptions import McapError
         from mcap.reader import SeekingReader
@@ -823,9 +829,7 @@ class BagReader:
         for f in self._files:
             if f.summary is None:
                 continue
-            from mcap.reader import SeekingReader
-            f._f.seek(0)
-            for rec in SeekingReader(f._f).iter_metadata():
+            for rec in f.metadata_records():
                 if rec.name == 'rosbag2':
                     out.append(yaml.safe_load(rec.metadata.get('serialized_metadata', '')))
         return out

@@ -51,7 +51,7 @@ class Result:
         return [what for what, ok in self.checks if not ok]
 
 
-def _ms(s):
+def ms_cell(s):
     return '' if s is None or not math.isfinite(s) else f'{s * 1e3:.0f} ms'
 
 
@@ -61,8 +61,8 @@ def table(results):
              'messages lost | checks |', '|---|---|---|---|---|---|---|---|']
     for i, r in enumerate(results, 1):
         checks = 'pass' if r.ok else 'FAIL: ' + '; '.join(r.failures())
-        cells = [str(i), r.fault, r.expected, r.happened, _ms(r.detect_s), _ms(r.recover_s),
-                 r.lost, checks]
+        cells = [str(i), r.fault, r.expected, r.happened, ms_cell(r.detect_s),
+                 ms_cell(r.recover_s), r.lost, checks]
         lines.append('| ' + ' | '.join(c.replace('|', '/').replace('\n', ' ')
                                        for c in cells) + ' |')
     return '\n'.join(lines)
@@ -146,9 +146,14 @@ def start_loop(procs, controller='smc', timeout='0.05', extra=()):
     """Plant with ``controller`` active plus that controller (fast-converging preset)."""
     plant = procs.start(['belt_plant', '--ros-args', '-p', f'active_controller:={controller}',
                          '-p', f'command_timeout:={timeout}', *extra])
-    preset = 'tuned' if controller == 'smc' else 'recommended'
-    ctrl = procs.start([f'belt_{controller}', '--ros-args', '-p', f'preset:={preset}'])
-    return plant, ctrl
+    return plant, start_controller(procs, controller)
+
+
+def start_controller(procs, kind, *ros_args):
+    """The node of ``kind`` (belt_core.kinds) on its tuned preset, ``ros_args`` after it."""
+    k = kinds.get(kind)
+    return procs.start([k.executable, '--ros-args', '-p', f'preset:={k.tuned_preset}',
+                        *ros_args])
 
 
 def safe_after(probe, wall):
@@ -229,7 +234,7 @@ def start_arrangement(env, arrangement):
     belt_smc; its own node belt_control is not in the map)."""
     if arrangement == 'nodes':
         plant, smc = start_loop(env.procs)
-        mpc = env.procs.start(['belt_mpc', '--ros-args', '-p', 'preset:=recommended'])
+        mpc = start_controller(env.procs, 'mpc')
         return {'belt_plant': plant, 'belt_smc': smc, 'belt_mpc': mpc}
     exe = {'composed': 'belt_composed', 'control': 'belt_control'}[arrangement]
     child = env.procs.start([exe, '--ros-args', '--params-file', composed_yaml(env.tmp)])

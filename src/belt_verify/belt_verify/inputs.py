@@ -28,6 +28,7 @@ from belt_verify.common import plant_kept_publishing
 from belt_verify.common import Result
 from belt_verify.common import SAFE_TORQUE
 from belt_verify.common import start_arrangement
+from belt_verify.common import start_controller
 from belt_verify.common import start_loop
 from belt_verify.common import state_rate
 from belt_verify.common import U_MAX
@@ -70,7 +71,7 @@ def _diag_int(probe, name, key, before=None, after=None):
 def case_bad_state(env, phase_s=0.6, good_s=0.4, rate_hz=200.0):
     """A test publisher replaces the plant: good states, then each bad kind, then good."""
     p = env.probe
-    for c in ('smc', 'mpc'):
+    for c in topics.CONTROLLERS:
         env.procs.start([kinds.get(c).executable, '--ros-args'])
     good = (0.1, 0.0, 0.0)
     marks = []  # (phase, kind, wall0, wall1, stamps)
@@ -97,7 +98,7 @@ def case_bad_state(env, phase_s=0.6, good_s=0.4, rate_hz=200.0):
     # Warm up until both controllers answer good states.
     deadline = time.monotonic() + 30.0
     while not all(any(s[1] in ('ok', 'solved') for s in p.status[c][-5:])
-                  for c in ('smc', 'mpc')):
+                  for c in topics.CONTROLLERS):
         if time.monotonic() > deadline:
             raise TimeoutError('controllers never answered the test states')
         run(0.2, good)
@@ -107,7 +108,7 @@ def case_bad_state(env, phase_s=0.6, good_s=0.4, rate_hz=200.0):
     run(good_s + 0.4, good, phase='final_good')
     p.spin_for(1.2)  # one more /diagnostics
     results = []
-    all_cmds = {c: p.commands[c] for c in ('smc', 'mpc')}
+    all_cmds = {c: p.commands[c] for c in topics.CONTROLLERS}
     for i, (phase, values, wall0, wall1, stamps) in enumerate(marks):
         if phase is None or phase == 'final_good':
             continue
@@ -122,7 +123,7 @@ def case_bad_state(env, phase_s=0.6, good_s=0.4, rate_hz=200.0):
                    'non-finite command; normal again when good states return')
         after = marks[i + 1]
         detects, recovers, notes = [], [], []
-        for c in ('smc', 'mpc'):
+        for c in topics.CONTROLLERS:
             st = p.status[c]
             bad = [s for s in st if wall0 <= s[4] <= wall1 + 0.05 and s[1] == want]
             first = bad[0] if bad else None
@@ -344,7 +345,7 @@ def case_future_state(env, ahead_s=5.0, seconds=1.5, rate_hz=50.0, alpha=2.0):
     p.wait_plant_heard(topics.CONTROLLERS)
     key = 'rejected_future_stamp_total'
     rows = []
-    for active in ('smc', 'mpc'):
+    for active in topics.CONTROLLERS:
         if active != 'smc':
             p.swap(active)
         p.reset_plant()
@@ -755,7 +756,7 @@ def case_fuzz(env, seconds=10.0, seed=None):
     rng = random.Random(seed)
     out = os.path.join(env.tmp, 'fuzz_bag')
     plant, smc = start_loop(env.procs)
-    mpc = env.procs.start(['belt_mpc', '--ros-args', '-p', 'preset:=recommended'])
+    mpc = start_controller(env.procs, 'mpc')
     rec = env.procs.start(['belt_record', '--ros-args', '-p', f'output:={out}'])
     p.wait_commands(topics.CONTROLLERS)
     p.spin_until(lambda: log_lines(rec, 'recording /belt/joint_state'), 30.0, 'the recorder')

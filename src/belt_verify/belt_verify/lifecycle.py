@@ -20,6 +20,7 @@ from belt_verify.common import Result
 from belt_verify.common import lifecycle_state
 from belt_verify.common import SAFE_TORQUE
 from belt_verify.common import start_arrangement
+from belt_verify.common import start_controller
 from belt_verify.common import start_loop
 from belt_verify.recorder import write_state_bag
 
@@ -41,7 +42,7 @@ def case_lifecycle(env):
     p = env.probe
     rows = []
     plant, smc = start_loop(env.procs)
-    env.procs.start(['belt_mpc', '--ros-args', '-p', 'preset:=recommended'])
+    start_controller(env.procs, 'mpc')
     p.wait_commands(topics.CONTROLLERS)
 
     r = Result('ChangeState by id: TRANSITION_ACTIVATE to an active controller (issue item 2)',
@@ -193,15 +194,20 @@ def case_lifecycle_bad_ids(env, arrangements=('nodes', 'composed', 'control')):
 # Cases: shutdown
 
 
-SHUTDOWN_EXES = ('belt_plant', 'belt_mpc', 'belt_smc', 'belt_record', 'belt_replay',
-                 'belt_composed', 'belt_control', 'belt_excitation')
+# Every executable that runs until stopped: the plant, every command source of the registry,
+# the recorder, the replayer and the two one-process arrangements.
+SHUTDOWN_EXES = ((topics.PLANT_NODE,) + tuple(k.executable for k in kinds.KINDS.values())
+                 + ('belt_record', 'belt_replay', 'belt_composed', 'belt_control'))
 
 
 def _start_shutdown_set(env, bag, k, tag):
     argv = {
         'belt_plant': ['belt_plant', '--ros-args', '-p', 'active_controller:=smc'],
-        'belt_mpc': ['belt_mpc', '--ros-args'],
-        'belt_smc': ['belt_smc', '--ros-args'],
+        # the feedback controllers beside this plant; any other source in a namespace of its
+        # own (it answers whichever plant it hears)
+        **{k.executable: [k.executable, '--ros-args'] + ([] if k.feedback else
+                                                         ['-r', f'__ns:=/{k.name}'])
+           for k in kinds.KINDS.values()},
         'belt_record': ['belt_record', '--ros-args', '-p',
                         f'output:={os.path.join(env.tmp, f"bag_{tag}_{k}")}',
                         '-p', "topics:=['/belt/joint_state']"],
@@ -209,17 +215,18 @@ def _start_shutdown_set(env, bag, k, tag):
                         '-p', "remap:=['/belt/joint_state:=/replay/joint_state']"],
         # its own namespace: a second plant and controllers beside the first set
         'belt_composed': ['belt_composed', '--ros-args', '-r', '__ns:=/composed'],
-        # the loop arrangement and the excitation source, each in a namespace of its own
+        # the loop arrangement in a namespace of its own
         'belt_control': ['belt_control', '--ros-args', '-r', '__ns:=/control'],
-        'belt_excitation': ['belt_excitation', '--ros-args', '-r', '__ns:=/excitation'],
     }
     return {exe: env.procs.start(a, name=f'{exe}_{tag}_{k}') for exe, a in argv.items()}
 
 
-UP_LINES = {'belt_plant': 'belt_plant:', 'belt_mpc': 'mpc active', 'belt_smc': 'smc active',
-            'belt_record': 'recording /belt/joint_state', 'belt_replay': 'replaying',
-            'belt_composed': 'in one process', 'belt_control': 'belt_control: loop at',
-            'belt_excitation': 'N*m over'}
+# The log line that says an executable is up: a feedback controller's activation, the
+# excitation source's schedule, the others' start-up lines.
+UP_LINES = {'belt_plant': 'belt_plant:', 'belt_record': 'recording /belt/joint_state',
+            'belt_replay': 'replaying', 'belt_composed': 'in one process',
+            'belt_control': 'belt_control: loop at', 'belt_excitation': 'N*m over',
+            **{kinds.get(c).executable: f'{c} active' for c in kinds.FEEDBACK}}
 
 
 def case_shutdown_signals(env, rounds=20):

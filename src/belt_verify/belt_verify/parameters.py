@@ -7,6 +7,7 @@ import time
 
 from belt_verify.probe import PLANT_LOOP
 from belt_core import kinds
+from belt_core import topics
 from belt_core.mpc_params import MpcParams
 from belt_verify.common import first_of
 from belt_verify.common import exit_times
@@ -235,10 +236,12 @@ def case_bad_params_service(env, control=False):
     return [r]
 
 
+# The plant's and every feedback controller's executable (a '/**' section reaches them all).
+EVERY_NODE_EXE = (topics.PLANT_NODE,) + tuple(kinds.get(c).executable for c in topics.CONTROLLERS)
 YAML_BAD = [
     # file name, node section, body, executables, words of the reason
     ('range', 'belt_plant', 'command_timeout: -1.0', ('belt_plant',), ('command_timeout',)),
-    ('type', '/**', 'mu: 2', ('belt_plant', 'belt_mpc', 'belt_smc'), ('mu',)),
+    ('type', '/**', 'mu: 2', EVERY_NODE_EXE, ('mu',)),
     ('choice', 'belt_plant', 'active_controller: pid', ('belt_plant',),
      ('active_controller', 'mpc')),
     ('int_range', 'belt_mpc', 'horizon: 0', ('belt_mpc',), ('horizon',)),

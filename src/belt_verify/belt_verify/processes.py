@@ -10,12 +10,13 @@ from belt_verify.common import controlled_after
 from belt_verify.common import first_of
 from belt_verify.common import log_lines
 from belt_verify.common import loop_name
-from belt_verify.common import _ms
+from belt_verify.common import ms_cell
 from belt_verify.common import safe_after
 from belt_verify.common import missing_ticks
 from belt_verify.common import plant_kept_publishing
 from belt_verify.common import Result
 from belt_verify.common import SAFE_TORQUE
+from belt_verify.common import start_controller
 from belt_verify.common import start_loop
 from belt_verify.common import U_MAX
 from belt_verify.common import watchdog_violations
@@ -52,7 +53,7 @@ def case_controller_killed(env, stall=1.0):
             p.diag[PLANT_LOOP][0] == 2 and 'watchdog' in p.diag[PLANT_LOOP][1])
     p.spin_for(stall)
     t_restart = time.time()
-    env.procs.start(['belt_smc', '--ros-args', '-p', 'preset:=tuned'])
+    start_controller(env.procs, 'smc')
     p.spin_until(lambda: controlled_after(p, 'smc', t_restart), 30.0,
                  'control after the restart')
     back = controlled_after(p, 'smc', t_restart)
@@ -71,7 +72,7 @@ def case_controller_killed(env, stall=1.0):
     miss, n = missing_ticks([s[0] for s in p.states], int(t_kill * 1e9) - 10**8,
                             back[0] + 10**8)
     r.check('plant kept publishing', plant_kept_publishing(p, t_kill, back[4]))
-    r.happened = (f'first safe state {_ms(r.detect_s)} after the kill, watchdog ERROR on '
+    r.happened = (f'first safe state {ms_cell(r.detect_s)} after the kill, watchdog ERROR on '
                   f'/diagnostics after {diag_s:.1f} s; restarted SMC in control after '
                   f'{r.recover_s:.1f} s (includes process start)')
     r.lost = f'states: {miss} of {n}; commands: none sent while dead'
@@ -118,8 +119,8 @@ def case_controller_hung(env, stall=1.0):
     r.check('plant kept publishing', plant_kept_publishing(p, t_stop, back[4]))
     p.spin_for(2.0)
     r.check('alpha converges again', abs(p.states[-1][1]) < 0.05)
-    r.happened = (f'safe torque {_ms(r.detect_s)} after SIGSTOP, 1 watchdog trip on '
-                  f'/diagnostics; SMC commands applied again {_ms(r.recover_s)} after '
+    r.happened = (f'safe torque {ms_cell(r.detect_s)} after SIGSTOP, 1 watchdog trip on '
+                  f'/diagnostics; SMC commands applied again {ms_cell(r.recover_s)} after '
                   'SIGCONT, no restart')
     r.lost = f'states: {miss} of {n}'
     return [r]
@@ -178,7 +179,8 @@ def case_controller_slowed(env, bursts=5, stop_s=0.15, run_s=0.35):
     miss, n = missing_ticks([s[0] for s in p.states if s[4] >= t_begin])
     r.check('plant kept publishing', plant_kept_publishing(p, t_begin, time.time()))
     r.happened = (f'{len(detects)}/{bursts} bursts went to safe torque (worst '
-                  f'{_ms(r.detect_s)}), control back after each (worst {_ms(r.recover_s)}); '
+                  f'{ms_cell(r.detect_s)}), control back after each (worst '
+                  f'{ms_cell(r.recover_s)}); '
                   f'{trips} watchdog trips on /diagnostics, {len(lines)} watchdog log lines')
     r.lost = f'states: {miss} of {n}'
     return [r]
@@ -240,7 +242,7 @@ def case_duplicate_plant(env, overlap_s=2.5, detect_timeout_s=30.0):
                'ERROR on /diagnostics of both controllers and the plant, logged; back to '
                'normal when it leaves')
     start_loop(env.procs)
-    mpc = env.procs.start(['belt_mpc', '--ros-args', '-p', 'preset:=recommended'])
+    mpc = start_controller(env.procs, 'mpc')
     p.wait_commands(topics.CONTROLLERS)
     second = env.procs.start(['belt_plant', '--ros-args', '-p', 'active_controller:=none'],
                              name='belt_plant_second')

@@ -59,6 +59,7 @@ from belt_verify.probe import Probe
 from belt_core import kinds
 from belt_core import floor
 from belt_core import realtime
+from belt_core import topics
 from belt_verify.common import PLANT_DT_NS
 
 REPO_CONFIG = os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(os.path.dirname(
@@ -270,7 +271,8 @@ def soak(args, files):
                 steal.append((now, steal_seconds()))
             if el >= next_swap:
                 next_swap += args.swap_period
-                new = 'smc' if active == 'mpc' else 'mpc'
+                ring = topics.CONTROLLERS  # the next controller, round the registry's list
+                new = ring[(ring.index(active) + 1) % len(ring)]
                 (res,) = probe.set_params('belt_plant', active_controller=new)
                 if res.successful:
                     active = new
