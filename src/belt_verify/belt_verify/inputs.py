@@ -345,9 +345,11 @@ def case_future_state(env, ahead_s=5.0, seconds=1.5, rate_hz=50.0, alpha=2.0):
     p.wait_plant_heard(topics.CONTROLLERS)
     key = 'rejected_future_stamp_total'
     rows = []
+    current = 'smc'  # the controller start_arrangement makes active
     for active in topics.CONTROLLERS:
-        if active != 'smc':
+        if active != current:
             p.swap(active)
+            current = active
         p.reset_plant()
         p.spin_for(0.5)
         node = f'belt_{active}'
