@@ -279,3 +279,47 @@ def test_plant_resync_after_a_stall_keeps_the_stamps_on_the_grid(rclpy_context):
         assert 0 <= now - after < dt + 50_000_000  # the check's own run time on a slow day
     finally:
         node.destroy_node()
+
+
+def test_a_change_is_built_once_and_applied_as_validated(rclpy_context):
+    """ParameterBridge builds the config of a change once: _on_set's validation build is the
+    one applied (a storm of requests cost the executor two builds each). A change another
+    callback refuses after the bridge accepted it is not applied, and the next one is built
+    from the values in force."""
+    from belt_ros.params import ParameterBridge
+    from belt_ros.params import ParamSpec
+    from rcl_interfaces.msg import SetParametersResult
+    node = Node('bridge_probe', context=rclpy_context)
+    builds = []
+
+    def build(values):
+        if values['gain'] > 10.0:
+            raise ParameterError('gain', values['gain'], '<= 10')
+        builds.append(dict(values))
+        return ('cfg', values['gain'], values['offset'])
+
+    try:
+        # rclpy calls the newest callback first: the bridge's, then this veto.
+        veto = {'on': False}
+        node.add_on_set_parameters_callback(
+            lambda params: SetParametersResult(successful=not veto['on'], reason='vetoed'))
+        bridge = ParameterBridge(node, [ParamSpec('gain', 1.0, 'A gain, 1.'),
+                                        ParamSpec('offset', 0.0, 'An offset, m.')], build)
+        builds.clear()
+        (res,) = node.set_parameters([Parameter('gain', value=2.0)])
+        assert res.successful and len(builds) == 1
+        assert bridge.take() == ('cfg', 2.0, 0.0) and bridge.take() is None
+        (res,) = node.set_parameters([Parameter('gain', value=20.0)])
+        assert not res.successful and 'gain' in res.reason and len(builds) == 1
+        veto['on'] = True  # the bridge accepts, another callback refuses: nothing applied
+        (res,) = node.set_parameters([Parameter('offset', value=3.0)])
+        assert not res.successful and bridge.take() is None
+        assert node.get_parameter('offset').value == 0.0 and bridge.config[2] == 0.0
+        veto['on'] = False
+        (res,) = node.set_parameters([Parameter('gain', value=4.0)])
+        assert res.successful and bridge.take() == ('cfg', 4.0, 0.0)  # offset still 0.0
+        (res,) = node.set_parameters([Parameter('offset', value=3.0)])
+        assert res.successful and bridge.take() == ('cfg', 4.0, 3.0)
+        assert len(builds) == 4  # one per change the bridge accepted (2, 3 vetoed, 4, 3)
+    finally:
+        node.destroy_node()

@@ -388,7 +388,10 @@ class ControllerNode(GuardedNode, LifecycleNode):
              f'ros2 lifecycle set /{name} deactivate)'])
 
     def _build_config(self, values):
-        check_choices(values, [s for s in self._specs() if s.choices])
+        choice_specs = getattr(self, '_choice_specs', None)
+        if choice_specs is None:  # the specs are fixed once built: their choices once
+            choice_specs = self._choice_specs = [s for s in self._specs() if s.choices]
+        check_choices(values, choice_specs)
         plant = build_plant_params(values)
         rate = check_positive('rate_hz', values['rate_hz'])
         check_positive('state_timeout', values['state_timeout'])

@@ -228,6 +228,10 @@ class ParameterBridge:
         self.config = None
         self._pending = False
         self.version = 0
+        # The config _on_set built to validate a change, for _post_set to apply without
+        # building it again (one build per request: a storm of requests holds the executor,
+        # and the GIL with it, half as long). Keyed by the change and the values it applied to.
+        self._validated = None
         node.add_on_set_parameters_callback(self._on_set)
         node.add_post_set_parameters_callback(self._post_set)
         if expand is not None:
@@ -269,23 +273,37 @@ class ParameterBridge:
         if not any(p.name in self._names for p in params):
             return SetParametersResult(successful=True)
         try:
-            self.candidate(params)
+            cfg = self.candidate(params)
         except ValueError as exc:
+            self._validated = None
             return SetParametersResult(successful=False, reason=str(exc))
+        self._validated = (self._change_key(params), cfg)
         return SetParametersResult(successful=True)
+
+    def _change_key(self, params):
+        """What identifies a change: this bridge's values before it and its own parameters
+        (repr: values may be lists)."""
+        return (self.version, tuple((p.name, repr(p.value)) for p in params
+                                    if p.name in self._names))
 
     def _post_set(self, params):
         mine = [p for p in params if p.name in self._names]
         if not mine or self._declaring:
             return
+        validated, self._validated = self._validated, None
+        key = self._change_key(params)
         for p in mine:
             self.values[p.name] = p.value
-        try:
-            self.config = self._build(dict(self.values))
+        if validated is not None and validated[0] == key:
+            self.config = validated[1]  # what _on_set built from the same values
             self.problem = ''
-        except ValueError as exc:  # cannot happen after _on_set accepted it; keep the old one
-            self.problem = str(exc)
-            return
+        else:
+            try:
+                self.config = self._build(dict(self.values))
+                self.problem = ''
+            except ValueError as exc:  # cannot happen after _on_set accepted it; keep the old
+                self.problem = str(exc)
+                return
         self.version += 1
         self._pending = True
 
