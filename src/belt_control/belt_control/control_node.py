@@ -319,11 +319,7 @@ class ControlNode(GuardedNode, Node):
         # This node publishes the joint state: a second publisher of it is the plant node's
         # finding here too (one graph query per snapshot, in this receiving thread; the loop
         # runs in its own process). The commands are the loop's own: no topic to count.
-        publishers = self.other_publishers(topics.JOINT_STATE)
-        if publishers > 1:
-            self.guard.log('duplicate_state', 'error',
-                           f'{publishers} publishers on {topics.JOINT_STATE}: another plant '
-                           'or a stray publisher; readers mix the streams')
+        publishers = self.state_publishers('readers mix the streams')
         values['state_publishers'] = publishers
         # Rejections of this node and of the hosted belt_plant (its parameters, reset service).
         values.update(self.guard.values(self.plant_host.guard))

@@ -521,13 +521,9 @@ class PlantNode(GuardedNode, Node):
 
     def _publish_diagnostics(self):
         cfg = self.cfg
-        publishers = self.other_publishers(topics.JOINT_STATE)
+        publishers = self.state_publishers('controllers mix the streams')
         cmd_publishers = {c: self.other_publishers(topics.torque_cmd(c))
                           for c in topics.CONTROLLERS}
-        if publishers > 1:
-            self.guard.log('duplicate_state', 'error',
-                           f'{publishers} publishers on {topics.JOINT_STATE}: another plant '
-                           '(same name?) or a stray publisher; controllers mix the streams')
         waiting = None
         if cfg.lockstep and self._waiting_since is not None:
             waiting = (f'lockstep: waiting {time.monotonic() - self._waiting_since:.1f} s for '

@@ -246,6 +246,7 @@ class ControllerNode(GuardedNode, LifecycleNode):
         self.safe_commands = 0
         self.rebuilds = 0
         self._tuning_specs = self._make_tuning_specs()
+        self._choice_specs = [s for s in self._specs() if s.choices]  # fixed once built
         self.bridge = ParameterBridge(self, self._specs(), self._build_config,
                                       strict_declare=False, expand=self._expand_preset)
         self.autostart = self.get_parameter('autostart').value
@@ -388,10 +389,7 @@ class ControllerNode(GuardedNode, LifecycleNode):
              f'ros2 lifecycle set /{name} deactivate)'])
 
     def _build_config(self, values):
-        choice_specs = getattr(self, '_choice_specs', None)
-        if choice_specs is None:  # the specs are fixed once built: their choices once
-            choice_specs = self._choice_specs = [s for s in self._specs() if s.choices]
-        check_choices(values, choice_specs)
+        check_choices(values, self._choice_specs)
         plant = build_plant_params(values)
         rate = check_positive('rate_hz', values['rate_hz'])
         check_positive('state_timeout', values['state_timeout'])
@@ -834,11 +832,7 @@ class ControllerNode(GuardedNode, LifecycleNode):
         publishers = None
         if not self.hosted_by:
             values.update(self.stats.report())
-            publishers = self.other_publishers(topics.JOINT_STATE)
-            if publishers > 1:
-                self.guard.log('duplicate_state', 'error',
-                               f'{publishers} publishers on {topics.JOINT_STATE}: a second plant '
-                               'or a stray publisher; states from all of them are mixed')
+            publishers = self.state_publishers('states from all of them are mixed')
         values['lifecycle_state'] = label
         values.update(steps)
         if publishers is not None:

@@ -288,3 +288,16 @@ class GuardedNode:
             return max(0, self.count_publishers(topic) - expected)
         except Exception:  # noqa: B902 - graph queries fail during shutdown
             return 0
+
+    def state_publishers(self, effect):
+        """Publishers on the joint state topic (``other_publishers``); more than one (a second
+        plant, a stray publisher) is logged as an error, throttled, saying ``effect``: what
+        mixing the streams does to this node's readers. One rule for the plant, the
+        controllers and belt_control."""
+        from belt_core import topics
+        n = self.other_publishers(topics.JOINT_STATE)
+        if n > 1:
+            self.guard.log('duplicate_state', 'error',
+                           f'{n} publishers on {topics.JOINT_STATE}: another plant or a stray '
+                           f'publisher; {effect}')
+        return n
