@@ -147,6 +147,20 @@ class FakeClock:
         self.now += s
 
 
+def test_grid_floor_is_the_latest_grid_instant_not_after_now():
+    from belt_core.control_loop import grid_floor
+    period = 1_000_000
+    for on_grid in (0, 685_168, 10**18 + 3, -2_500_001):
+        for now in (on_grid, on_grid + 1, on_grid + period - 1, on_grid + period,
+                    on_grid - 1, on_grid - 7 * period - 5, on_grid + 123 * period + 999_999):
+            g = grid_floor(now, on_grid, period)
+            # independent truth: the grid instants near now, listed
+            near = [on_grid + k * period for k in range((now - on_grid) // period - 2,
+                                                        (now - on_grid) // period + 3)]
+            assert g == max(x for x in near if x <= now)
+            assert g <= now < g + period and (g - on_grid) % period == 0
+
+
 def test_pacer_hits_absolute_deadlines_and_stats_count_overruns():
     clock = FakeClock()
     pacer = Pacer(0.001, spin=0.0, clock=clock, sleep=clock.sleep)

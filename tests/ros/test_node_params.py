@@ -260,15 +260,31 @@ def test_mpc_solver_parameter_is_validated_and_live(rclpy_context):
         node.destroy_node()
 
 
-def test_plant_resync_after_a_stall_keeps_the_stamps_on_the_grid(rclpy_context):
-    # A stall of 0.2 s (200 ticks, beyond MAX_CATCH_UP): one tick is stepped, the stamps jump
-    # by a whole number of ticks, and the new sample is at most one tick behind wall time.
+def test_plant_stamps_are_on_its_timers_phase_and_a_resync_keeps_the_grid(rclpy_context):
+    # The first wake-up puts the tick grid on the timer's own phase: the sample it steps is
+    # stamped with the instant the timer was due (rcl keeps a timer's calls on start +
+    # k*period), at most one tick before now. A stall of 0.2 s (200 ticks, beyond
+    # MAX_CATCH_UP): one tick is stepped, the stamps jump by a whole number of ticks and stay
+    # on the timer's phase, the new sample again at most one tick behind wall time.
     node = PlantNode(context=rclpy_context)
     try:
         dt = node.dt_ns
+
+        def timer_phase():
+            now = node.get_clock().now().nanoseconds
+            return (now + node.timer.time_until_next_call()) % dt
+
         node._on_timer()
-        # The stall: wall time ran on 0.2 s (the pacing's and the stamps' origins move back)
-        node._start_mono -= 0.2
+        assert node.ticks == 1
+        # the timer's phase is read as now + time until its next call: two clock reads some us
+        # apart (50 us: 10x what they take here)
+        assert abs((node.stamp_ns() - timer_phase() + dt // 2) % dt - dt // 2) < 50_000
+        assert 0 <= node.get_clock().now().nanoseconds - node.stamp_ns() < dt + 50_000_000
+        for _ in range(3):  # woken again at once (a test, not the timer): a sample is never
+            node._on_timer()  # stepped before its instant
+            assert node.stamp_ns() <= node.get_clock().now().nanoseconds
+        # The stall: wall time ran on 0.2 s (the grid's and the stamps' origins move back)
+        node._grid0_ns -= 200_000_000
         node.origin_ns -= 200_000_000
         before = node.stamp_ns()
         ticks = node.ticks
@@ -276,6 +292,7 @@ def test_plant_resync_after_a_stall_keeps_the_stamps_on_the_grid(rclpy_context):
         after, now = node.stamp_ns(), node.get_clock().now().nanoseconds
         assert node.ticks == ticks + 1  # resynced: stepped once, not 200 times
         assert (after - before) % dt == 0 and after - before >= 150 * dt
+        assert abs((after - timer_phase() + dt // 2) % dt - dt // 2) < 50_000
         assert 0 <= now - after < dt + 50_000_000  # the check's own run time on a slow day
     finally:
         node.destroy_node()

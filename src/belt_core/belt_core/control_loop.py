@@ -338,6 +338,12 @@ class ControlLoop:
             self.skipped_ticks += 1
 
 
+def grid_floor(now, on_grid, period):
+    """The latest instant ``on_grid + k*period`` (k any integer) at or before ``now``; integers
+    (ns) stay exact."""
+    return on_grid + (now - on_grid) // period * period
+
+
 class Pacer:
     """Absolute deadlines start + k*period: sleep, then a short spin to the deadline."""
 

@@ -15,10 +15,13 @@ Thin shell around ``belt_core.plant.PlantSim`` (the class ``belt_core.simulate``
   is replaced by SAFE_TORQUE; /diagnostics says so; fresh commands restore control by
   themselves.
 
-Time base: without sim time the stamps are ``origin + k*dt`` on the node clock (origin = the
-node clock at start) and the plant catches up missed timer ticks so it stays locked to wall
-time. With ``publish_clock`` the plant is the time source: stamps are the simulation time
-k*dt and /clock carries it.
+Time base: without sim time the stamps are ``origin + k*dt`` on the node clock, on the phase of
+the plant's own timer: a sample is stamped with the instant its timer was due (the grid is
+taken from the timer at its first wake-up, and again after a resync), so a state is published
+a callback's run time after its stamp, and the count of ticks due at a wake-up does not flicker
+with wake-up jitter. The plant catches up missed timer ticks so it stays locked to wall time.
+With ``publish_clock`` the plant is the time source: stamps are the simulation time k*dt and
+/clock carries it.
 
 Lockstep (``lockstep: true``, implies publish_clock): no wall timer paces the plant. It runs
 tick after tick as fast as it can and, at each control instant (every rate_hz/control_rate_hz
@@ -49,6 +52,7 @@ from belt_core.cdr import read_wrench_stamped
 from belt_core.stats import LatencyWindow
 from belt_core.stats import LoopStats
 from belt_core.control_loop import Sections
+from belt_core.control_loop import grid_floor
 from belt_core.control_loop import joint_values
 from belt_core.control_loop import Watchdog
 from belt_core.controller import SAFE_TORQUE
@@ -316,10 +320,11 @@ class PlantNode(GuardedNode, Node):
             self._last_republish = 0.0
             self.timer = self.create_timer(0.001, self._lockstep_poll)
         else:
-            self._start_mono = time.monotonic()
-            self._ticks_at_start = self.ticks
             if not cfg.publish_clock:  # stamps = wall-clock sample instants from now on
                 self.origin_ns = self.get_clock().now().nanoseconds - self.ticks * self.dt_ns
+            # Node-clock instant of tick 0 on the timer's grid: set at the first wake-up and at
+            # a resync (_anchor); the ticks due at a wake-up are counted on it.
+            self._grid0_ns = None
             self.timer = self.create_timer(cfg.dt, self._on_timer)
 
     # -- time -----------------------------------------------------------------------------
@@ -424,33 +429,46 @@ class PlantNode(GuardedNode, Node):
 
     # -- real time ------------------------------------------------------------------------
 
+    def _anchor(self, now_ns):
+        """Put the tick grid on the timer's phase at its first wake-up: the tick this wake-up
+        steps is sampled at the latest instant the timer was due (to the few us between two
+        clock reads)."""
+        until = self.timer.time_until_next_call()
+        due_ns = now_ns if until is None else grid_floor(now_ns, now_ns + until, self.dt_ns)
+        self._set_grid(due_ns - (self.ticks + 1) * self.dt_ns)
+
+    def _resync(self, now_ns):
+        """After a stall: the next tick is the latest one due on the same grid (rcl keeps a
+        timer's calls on start + k*period), so the stamps move by whole ticks."""
+        self._set_grid(grid_floor(now_ns, self._grid0_ns, self.dt_ns)
+                       - (self.ticks + 1) * self.dt_ns)
+
+    def _set_grid(self, grid0_ns):
+        self._grid0_ns = grid0_ns
+        if not self.cfg.publish_clock:  # wall-clock stamps: the sample instants themselves
+            self.origin_ns = grid0_ns
+
     def _on_timer(self):
         start = self.stats.tick_start()
         self._apply_pending()
-        due = self._ticks_at_start + int((time.monotonic() - self._start_mono) / self.cfg.dt)
-        n = due - self.ticks
-        if n < -1:  # the timer ran early: the plant is ahead of wall time already
+        now_ns = self.get_clock().now().nanoseconds
+        if self._grid0_ns is None:
+            self._anchor(now_ns)
+        n = (now_ns - self._grid0_ns) // self.dt_ns - self.ticks
+        if n < 1:  # woken before the next tick is due: nothing to step
             self.stats.tick_end(start)
             return
         if n > MAX_CATCH_UP:
             self.get_logger().warn(f'plant fell {n} ticks behind wall time; resyncing',
                                    throttle_duration_sec=1.0)
+            self._resync(now_ns)
             n = 1
-            self._start_mono = time.monotonic()
-            self._ticks_at_start = self.ticks + 1
-            if not self.cfg.publish_clock:
-                # The origin moves by whole ticks, so the stamps stay on this plant's grid
-                # (origin + k * dt; a reader may check it) and the next one is at most one
-                # tick behind wall time, never ahead.
-                behind = (self.get_clock().now().nanoseconds - (self.ticks + 1) * self.dt_ns
-                          - self.origin_ns)
-                self.origin_ns += behind // self.dt_ns * self.dt_ns
         # Every tick's sample is published, the caught-up ones too: a late timer must not
         # leave gaps in the state stream (a recorder keeps them all; depth-1 readers see the
         # newest).
         pc = time.thread_time_ns
         sec = self.sections
-        for _ in range(max(1, n)):
+        for _ in range(n):
             t0 = pc()
             u, self.source = self._select(self.stamp_ns())
             self.sim.step(u)
