@@ -270,15 +270,22 @@ def test_plant_stamps_are_on_its_timers_phase_and_a_resync_keeps_the_grid(rclpy_
     try:
         dt = node.dt_ns
 
-        def timer_phase():
-            now = node.get_clock().now().nanoseconds
-            return (now + node.timer.time_until_next_call()) % dt
+        def timer_phase():  # now + the timer's time until its next call, modulo dt, read
+            for _ in range(20):  # between two clock reads less than 20 us apart
+                before = node.get_clock().now().nanoseconds
+                until = node.timer.time_until_next_call()
+                if node.get_clock().now().nanoseconds - before < 20_000:
+                    return (before + until) % dt
+            raise AssertionError('no clock reads within 20 us of each other in 20 tries')
 
+        def off(stamp):  # |stamp - the timer's phase|, modulo dt, ns
+            return abs((stamp - timer_phase() + dt // 2) % dt - dt // 2)
+
+        time.sleep(0.0004)  # so a grid put on the wake-up's own clock would be >= 0.4 ms off
         node._on_timer()
         assert node.ticks == 1
-        # the timer's phase is read as now + time until its next call: two clock reads some us
-        # apart (50 us: 10x what they take here)
-        assert abs((node.stamp_ns() - timer_phase() + dt // 2) % dt - dt // 2) < 50_000
+        # the plant and the check each read the phase to 20 us
+        assert off(node.stamp_ns()) < 40_000
         assert 0 <= node.get_clock().now().nanoseconds - node.stamp_ns() < dt + 50_000_000
         for _ in range(3):  # woken again at once (a test, not the timer): a sample is never
             node._on_timer()  # stepped before its instant
@@ -292,7 +299,7 @@ def test_plant_stamps_are_on_its_timers_phase_and_a_resync_keeps_the_grid(rclpy_
         after, now = node.stamp_ns(), node.get_clock().now().nanoseconds
         assert node.ticks == ticks + 1  # resynced: stepped once, not 200 times
         assert (after - before) % dt == 0 and after - before >= 150 * dt
-        assert abs((after - timer_phase() + dt // 2) % dt - dt // 2) < 50_000
+        assert off(after) < 40_000
         assert 0 <= now - after < dt + 50_000_000  # the check's own run time on a slow day
     finally:
         node.destroy_node()

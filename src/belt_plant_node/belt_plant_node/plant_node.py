@@ -429,13 +429,25 @@ class PlantNode(GuardedNode, Node):
 
     # -- real time ------------------------------------------------------------------------
 
-    def _anchor(self, now_ns):
+    def _anchor(self):
         """Put the tick grid on the timer's phase at its first wake-up: the tick this wake-up
-        steps is sampled at the latest instant the timer was due (to the few us between two
-        clock reads)."""
-        until = self.timer.time_until_next_call()
-        due_ns = now_ns if until is None else grid_floor(now_ns, now_ns + until, self.dt_ns)
-        self._set_grid(due_ns - (self.ticks + 1) * self.dt_ns)
+        steps is sampled at the latest instant the timer was due."""
+        self._set_grid(self._timer_due_ns() - (self.ticks + 1) * self.dt_ns)
+
+    def _timer_due_ns(self):
+        """The latest instant the timer was due (node clock, ns): now plus its time until the
+        next call, read between two clock reads; a pair more than 20 us apart (the thread was
+        preempted between them) is read again, so the phase is right to 20 us."""
+        clock = self.get_clock()
+        for _ in range(5):
+            before = clock.now().nanoseconds
+            until = self.timer.time_until_next_call()
+            after = clock.now().nanoseconds
+            if until is None:
+                return after
+            if after - before < 20_000:
+                break
+        return grid_floor(after, before + until, self.dt_ns)
 
     def _resync(self, now_ns):
         """After a stall: the next tick is the latest one due on the same grid (rcl keeps a
@@ -453,7 +465,7 @@ class PlantNode(GuardedNode, Node):
         self._apply_pending()
         now_ns = self.get_clock().now().nanoseconds
         if self._grid0_ns is None:
-            self._anchor(now_ns)
+            self._anchor()
         n = (now_ns - self._grid0_ns) // self.dt_ns - self.ticks
         if n < 1:  # woken before the next tick is due: nothing to step
             self.stats.tick_end(start)
