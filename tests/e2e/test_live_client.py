@@ -12,6 +12,7 @@ Node.js 20 and npm are on the developers' machines and on CI.
 """
 
 import bisect
+import fcntl
 import hashlib
 import json
 import os
@@ -54,14 +55,20 @@ def node_client():
     assert major >= 18, f'node {version}: @foxglove/ws-protocol needs Node.js 18 or newer'
     with open(os.path.join(CLIENT_DIR, 'package-lock.json'), 'rb') as f:
         want = hashlib.sha256(f.read()).hexdigest()
-    have = open(STAMP).read().strip() if os.path.isfile(STAMP) else ''
-    if have != want:
-        proc = subprocess.run([npm, 'ci', '--no-audit', '--no-fund', '--ignore-scripts',
-                               '--loglevel=error'], cwd=CLIENT_DIR, capture_output=True,
-                              text=True, timeout=600)
-        assert proc.returncode == 0, f'npm ci failed:\n{proc.stdout[-2000:]}{proc.stderr[-3000:]}'
-        with open(STAMP, 'w') as f:
-            f.write(want + '\n')
+    # tools/test runs the platforms side by side and `npm ci` starts by deleting node_modules:
+    # one session installs while the other waits on the lock, then finds the stamp.
+    os.makedirs(harness.DOMAIN_LOCK_DIR, exist_ok=True)
+    with open(os.path.join(harness.DOMAIN_LOCK_DIR, 'live_client_npm.lock'), 'w') as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        have = open(STAMP).read().strip() if os.path.isfile(STAMP) else ''
+        if have != want:
+            proc = subprocess.run([npm, 'ci', '--no-audit', '--no-fund', '--ignore-scripts',
+                                   '--loglevel=error'], cwd=CLIENT_DIR, capture_output=True,
+                                  text=True, timeout=600)
+            assert proc.returncode == 0, (
+                f'npm ci failed:\n{proc.stdout[-2000:]}{proc.stderr[-3000:]}')
+            with open(STAMP, 'w') as f:
+                f.write(want + '\n')
     return node
 
 
