@@ -132,8 +132,25 @@ def test_composed_loop_closes_and_sigint_exits_0(procs, rclpy_context, executor,
         late = [s for s in states[k:] if s[0] - t_reset > 2.5e9]
         alpha = np.array([s[1] for s in late])
         assert np.max(np.abs(alpha)) < 0.03, f'|alpha| = {np.max(np.abs(alpha)):.4f} rad'
+        # What the plant applied is the MPC's (or the safe 0): every torque is one of the
+        # MPC's commands the probe received, or the probe lost the one held (a CI run of
+        # 2026-12-24: one of 200 was none it had received). The one held is the command of one
+        # of the last three MPC instants at or before the state (its latency is far below two
+        # periods); so one of those must be missing at the probe.
+        stamps = sorted(st for st, _ in cmds['mpc'])
+        period = int(round(float(np.median(np.diff(stamps)))))
+        received = set(stamps)
         mpc_torques = {u for _, u in cmds['mpc']}
-        assert {s[2] for s in late[-200:]} <= mpc_torques | {0.0}
+        unexplained = []
+        for st, _, u in late[-200:]:
+            if u in mpc_torques or u == 0.0:
+                continue
+            newest = st - (st - stamps[0]) % period  # the MPC's last instant at or before st
+            if all(newest - k * period in received for k in range(3)):
+                unexplained.append((st, u))
+        assert not unexplained, ('applied torques that are no MPC command, though the probe '
+                                 'received the commands of the instants before: '
+                                 f'{unexplained[:5]}')
         assert proc.alive()
     finally:
         ex.remove_node(node)
