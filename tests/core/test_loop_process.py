@@ -174,6 +174,30 @@ def test_mailbox_swaps_resets_and_rebuilds_and_a_bad_recipe_keeps_the_old_contro
     assert h.alive()
 
 
+def test_rebuilds_from_recorded_recipes_solve_nothing_in_the_child(hosts):
+    """A rebuild's Riccati solve holds the child's lock, the loop's (2-3 ms for wrist_belt): a
+    recipe recorded on this side carries it; one without its solutions solves there."""
+    plant = SC.plant
+
+    def recipe(r_du, recorded=True):
+        r = controllers.Recipe('mpc', 'paper', plant, {'r_du': r_du, 'terminal': 'riccati'})
+        return r.build_recorded()[0] if recorded else r
+    spec = spec_for(kinds=(('mpc', 'paper'),), active='mpc')
+    spec.recipes = {'mpc': recipe(0.05)}
+    assert spec.recipes['mpc'].solved  # the terminal weight is a Riccati solution
+    h = start(hosts, spec)
+    assert wait_for(lambda: h.snapshot is not None)
+    assert h.snapshot['memo_solves_total'] == 0  # the start-up build learned its solution
+    for r_du in (0.1, 0.2, 0.1, 0.3):
+        h.send('controller', 'mpc', recipe(r_du))
+    assert wait_for(lambda: h.snapshot['rebuilds_total'] == 4)
+    assert h.snapshot['memo_solves_total'] == 0
+    h.send('controller', 'mpc', recipe(0.4, recorded=False))
+    assert wait_for(lambda: h.snapshot['rebuilds_total'] == 5)
+    assert h.snapshot['memo_solves_total'] == 1
+    assert h.alive()
+
+
 def test_child_ignores_sigint_stops_quietly_on_sigterm_and_when_its_parent_goes(hosts):
     h = start(hosts, spec_for())
     assert wait_for(lambda: h.snapshot is not None)

@@ -142,7 +142,7 @@ class ControlNode(GuardedNode, Node):
         spec = loop_process.LoopSpec(
             plant=cfg.plant, x0=tuple(cfg.x0), dt=cfg.dt, substeps=cfg.substeps,
             disturbance=cfg.disturbance, noise=cfg.noise, noise_seed=cfg.noise_seed,
-            recipes={kind: host.recipe() for kind, host in hosts.items()},
+            recipes={kind: host.recipe_built for kind, host in hosts.items()},
             control_ticks=ticks, active=cfg.active_controller,
             command_timeout=cfg.command_timeout, keep_hot=self.opts['keep_hot'],
             lockstep=cfg.lockstep, lockstep_duration=cfg.lockstep_duration,
@@ -212,7 +212,9 @@ class ControlNode(GuardedNode, Node):
             host.apply_pending()  # builds here, in the executor thread, to validate it
             if host.controller is not None and host.controller is not self._controllers[kind]:
                 self._controllers[kind] = host.controller
-                self.loop.send('controller', kind, host.recipe())  # the loop builds its own
+                # The loop builds its own, solving nothing: the recipe carries what this
+                # build solved (belt_core.memo; a Riccati solve there stalled the loop).
+                self.loop.send('controller', kind, host.recipe_built)
 
     def _take_changes(self):
         """Accepted belt_plant parameters, to the loop's mailbox (the drain thread, per
@@ -358,7 +360,7 @@ LOOP_KEYS = ('cycles_total', 'overruns_total', 'overrun_worst_ms', 'overrun_last
              'overrun_last_tick', 'skipped_ticks_total', 'overruns', 'cycles', 'memory_locked',
              'late_p50_ms', 'late_p99_ms', 'late_max_ms', 'late_worst_ms', 'work_p50_ms',
              'work_p99_ms', 'work_max_ms', 'scheduling', 'keep_hot', 'switch_interval_s',
-             'handoff_dropped_total', 'handoff_slots')
+             'handoff_dropped_total', 'handoff_slots', 'rebuilds_total', 'memo_solves_total')
 
 
 def _msg_time(ns):

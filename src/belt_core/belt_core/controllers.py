@@ -9,8 +9,11 @@ headless comparison's and the sweeps' kinds).
 """
 
 from dataclasses import dataclass
+from dataclasses import field
+from dataclasses import replace
 
 from belt_core import kinds
+from belt_core import memo
 from belt_core.delay import compensated_for
 
 CONTROLLER_KINDS = kinds.FEEDBACK
@@ -58,7 +61,10 @@ class Recipe:
     """Everything a controller node's controller is built from (picklable: belt_control sends it
     to its loop process, which builds its own copy): ``make_controller(kind, preset, plant,
     **params)``, compensating an input delay of ``delay`` s (``belt_core.delay``) at control
-    period ``ts`` when ``delay`` > 0."""
+    period ``ts`` when ``delay`` > 0.
+
+    ``solved`` are the memo entries a build of it looked up (``belt_core.memo``), carried so
+    that a build elsewhere solves nothing: see ``build_recorded``."""
 
     kind: str
     preset: str
@@ -66,11 +72,19 @@ class Recipe:
     params: dict  # field values of the preset's params
     delay: float = 0.0  # s
     ts: float = 0.0  # s
+    solved: tuple = field(default=(), compare=False, repr=False)
 
     def build(self):
+        memo.learn(self.solved)
         ctrl = make_controller(self.kind, self.preset, self.plant, **self.params)
         return compensated_for(ctrl, self.plant, self.delay, self.ts) if self.delay > 0.0 \
             else ctrl
+
+    def build_recorded(self):
+        """(this recipe carrying the memo entries its build looked up, the controller built)."""
+        with memo.recording() as seen:
+            ctrl = self.build()
+        return replace(self, solved=tuple(seen)), ctrl
 
 
 def parse_controller_list(text, allow_open=False):

@@ -55,6 +55,7 @@ import traceback
 from multiprocessing.connection import Connection
 
 from belt_core import gcpause
+from belt_core import memo
 from belt_core import realtime
 from belt_core.control_loop import ControlLoop
 from belt_core.control_loop import CycleStats
@@ -275,6 +276,7 @@ class Runner:
         self.gc = gcpause.GcPauses()
         self.origin_ns = 0
         self.resets = 0
+        self.rebuilds = 0  # controllers built from the ROS side's recipes (mailbox thread)
         self.started = threading.Event()  # lockstep: the ROS side has a reader
         self.stop = stop if stop is not None else threading.Event()
         self.mailbox = {}  # latest value of each kind of change; the loop pops them
@@ -321,7 +323,10 @@ class Runner:
             elif what == 'controller':
                 name, recipe = msg[1], msg[2]
                 try:
+                    # Holds this process's lock (the loop's) while it runs: the recipe
+                    # carries its solutions (belt_core.memo), so this only looks them up.
                     self.mailbox['controller:' + name] = recipe.build()
+                    self.rebuilds += 1
                 except Exception as exc:  # noqa: B902 - the old controller runs on
                     self._send(('log', 'error', f'{name}: rebuild failed in the loop '
                                 f'process, running the previous controller: {exc}'))
@@ -391,6 +396,7 @@ class Runner:
             'late_worst_ms': s.late_worst * 1e3, 'scheduling': self.policy,
             'memory_locked': self.memory_locked, 'keep_hot': loop.keep_hot,
             'switch_interval_s': sys.getswitchinterval(),
+            'rebuilds_total': self.rebuilds, 'memo_solves_total': memo.solves(),
             'handoff_dropped_total': self.ring.dropped, 'handoff_slots': self.ring.slots,
             'loop_pid': os.getpid(), 'loop_rclpy_loaded': 'rclpy' in sys.modules,
             'cycle_window': s.take_window(), 'plant_window': self.plant_stats.take_window(),

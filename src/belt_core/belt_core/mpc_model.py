@@ -5,13 +5,13 @@ terminal cost and the safe law), the steady input that holds a reference, and th
 schedule's operating condition rho and admissible radius rho_adm.
 """
 
-import functools
 import math
 
 import numpy as np
 from scipy.linalg import solve_discrete_are
 
 from belt_core import controller as ctl
+from belt_core import memo
 from belt_core.linearize import discretize
 from belt_core.linearize import linearize
 from belt_core.model import ALPHA
@@ -38,18 +38,19 @@ def lqr_delta_u(plant, params, alpha_ref=0.0):
     Stage cost |y - y_ref|_Q^2 + r_du du^2 (Q = diag(q_alpha, q_alpha_dot) on y = C xi). Returns
     (P_inf 3x3, K 1x3) of the discrete algebraic Riccati equation; du = -K (xi - xi_ref).
 
-    Memoised on everything it depends on (fresh copies returned): scipy's DARE solve took
-    2-10 ms of every controller rebuild, and a node retuned live rebuilds often (a storm of
-    parameter requests rebuilt the MPC 20 times a second, all in the executor thread).
+    Memoised on everything it depends on (``belt_core.memo``, fresh copies returned): scipy's
+    DARE solve took 2-10 ms of every controller rebuild, and a node retuned live rebuilds often
+    (a storm of parameter requests rebuilt the MPC 20 times a second, all in the executor
+    thread). The solve holds the interpreter's lock throughout (LAPACK), which is why
+    belt_control's loop process learns it from the ROS side's build (``memo``'s docstring).
     """
-    p_inf, k = _lqr_cached(plant, float(params.ts), params.discretization,
-                           float(params.q_alpha), float(params.q_alpha_dot), float(params.r_du),
-                           float(alpha_ref))
+    p_inf, k = _RICCATI.get((plant, float(params.ts), params.discretization,
+                             float(params.q_alpha), float(params.q_alpha_dot),
+                             float(params.r_du), float(alpha_ref)), _solve_lqr)
     return p_inf.copy(), k.copy()
 
 
-@functools.lru_cache(maxsize=256)
-def _lqr_cached(plant, ts, discretization, q_alpha, q_alpha_dot, r_du, alpha_ref):
+def _solve_lqr(plant, ts, discretization, q_alpha, q_alpha_dot, r_du, alpha_ref):
     abar, bbar, _ = augmented_model(plant, ts, np.array([alpha_ref, 0.0]),
                                     method=discretization)
     qbar = np.diag([q_alpha, q_alpha_dot, 0.0])
@@ -59,6 +60,9 @@ def _lqr_cached(plant, ts, discretization, q_alpha, q_alpha_dot, r_du, alpha_ref
     p_inf = 0.5 * (p_inf + p_inf.T)
     k = np.linalg.solve(r + b.T @ p_inf @ b, b.T @ p_inf @ abar)
     return p_inf, k
+
+
+_RICCATI = memo.Table('mpc_model.riccati')
 
 
 def reference_input(plant, alpha_ref, load_torque):

@@ -18,7 +18,7 @@ deserialize, has an invalid stamp, or is stamped before the first one is rejecte
 Every arrangement hosts it: its own executable ``belt_excitation``; ``belt_composed --sources
 mpc,smc,excite`` (this class, unchanged); ``belt_control --sources mpc,smc,excite``
 (``ExcitationNode.hosted('belt_control')``: the parameters and the publisher here, the schedule
-computed in belt_control's loop from ``recipe()``, its time origin the loop's first cycle,
+computed in belt_control's loop from ``recipe_built``, its time origin the loop's first cycle,
 pacing left to the loop).
 """
 
@@ -132,7 +132,8 @@ class ExcitationNode(GuardedNode, Node):
         super().__init__(self.node_name, **kwargs)
         self.bridge = ParameterBridge(self, excite_specs(), build_excite_config)
         cfg = self.cfg = self.bridge.config
-        self.controller = self.recipe().build()
+        # recipe_built: what a host's loop process builds its own copy from (controller_node's)
+        self.recipe_built, self.controller = self.recipe().build_recorded()
         self.period_ns = int(round(cfg.excitation.ts * 1e9))
         self.t0_ns = None
         self.t0_wall = None

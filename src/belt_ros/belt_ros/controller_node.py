@@ -223,6 +223,7 @@ class ControllerNode(GuardedNode, LifecycleNode):
     def __init__(self, **kwargs):
         super().__init__(self.node_name, **kwargs)
         self.controller = None
+        self.recipe_built = None  # the controller's recipe, with what its build solved
         self.state = None
         self._raw_state = None  # newest serialized JointState not decoded yet
         self.timer = None
@@ -429,7 +430,7 @@ class ControllerNode(GuardedNode, LifecycleNode):
         cfg = self.bridge.config
         self.bridge.take()
         try:
-            self.controller = self._make_controller(cfg)
+            self.recipe_built, self.controller = self._make_controller(cfg)
         except Exception as exc:  # any build failure is a FAILURE, not a crash
             self.get_logger().error(f'configure failed: cannot build the {self.kind} '
                                     f'controller: {exc}')
@@ -479,11 +480,13 @@ class ControllerNode(GuardedNode, LifecycleNode):
                                   0.0 if cfg.lockstep else cfg.delay_compensation, cfg.ts)
 
     def _make_controller(self, cfg):
-        ctrl = self.recipe(cfg).build()
+        """(the recipe carrying what its build solved, the controller reset to the applied
+        torque). The recipe is what belt_control's loop process builds its own copy from."""
+        recipe, ctrl = self.recipe(cfg).build_recorded()
         self._take_raw_state()
         u0 = self.state.effort if self.state is not None else SAFE_TORQUE
         ctrl.reset(u0 if math.isfinite(u0) else SAFE_TORQUE)
-        return ctrl
+        return recipe, ctrl
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
         super().on_activate(state)
@@ -556,6 +559,7 @@ class ControllerNode(GuardedNode, LifecycleNode):
         self.cmd_pub = None
         self.status_pub = None
         self.controller = None
+        self.recipe_built = None
 
     # -- the loop -------------------------------------------------------------------------
 
@@ -666,7 +670,7 @@ class ControllerNode(GuardedNode, LifecycleNode):
         if cfg is None:
             return
         try:
-            ctrl = self._make_controller(cfg)
+            recipe, ctrl = self._make_controller(cfg)
         except Exception as exc:  # noqa: B902 - any failure keeps the running controller
             # The parameters were accepted but cannot be built: say so on /diagnostics too
             # (ERROR until a later set builds), and keep running the old controller.
@@ -674,7 +678,7 @@ class ControllerNode(GuardedNode, LifecycleNode):
             self.get_logger().error(self.bridge.problem)
             return
         self.bridge.problem = ''
-        self.controller = ctrl
+        self.controller, self.recipe_built = ctrl, recipe
         if cfg.status_steps != self.status_window.steps:
             self.flush_status()
             self.status_window = status_doc.StatusWindow(cfg.status_steps)
