@@ -24,7 +24,10 @@ subscribes to both command topics (deep queue) and to /diagnostics; it does not 
 1 kHz state, to keep its own CPU small. After start-up (commands from both controllers) and a
 warm-up, it measures for ``--seconds``:
 
-- rate, period jitter p50/p99, deadline misses: the nodes' own /diagnostics windows (1 s;
+- rate, period jitter p50/p99, deadline misses: the nodes' own /diagnostics windows (picked
+  by the arrays' stamps; totals from the last window published before the interval to the
+  first published after it, so a miss near its start counts however late its window
+  arrives; 1 s;
   ``belt_core.stats.LoopStats``); rate = ticks/window, jitter = median over the windows of
   each window's p50 and p99; misses = increase of ``deadline_misses_total`` / ticks;
 - state-to-command latency p50/p99: arrival of a command at the probe (wall clock) minus its
@@ -32,6 +35,9 @@ warm-up, it measures for ``--seconds``:
 - lost commands: control instants with no command, from the stamps: the distinct stamps of
   a controller's commands should step by one control period; a step of k periods (rounded)
   counts k - 1 lost instants (a skipped tick, or two ticks on the same state);
+- with ``--recorder``, the same count in the recorder's bag over the stamps the probe's window
+  spans (the state's too): a second observer in a process of its own, so an instant missing
+  at only one of them is that observer's own loss;
 - CPU: utime+stime from /proc/<pid>/stat over the window, in % of one core (a process and
   its children: belt_control's loop process counts in belt_control's figure).
 
@@ -138,24 +144,25 @@ def params_file(path, rate, mpc_preset, plant_set='paper', horizon=None):
 
 
 def node_windows(probe, node):
-    """(arrival wall s, values) of every /diagnostics window of ``node`` the probe received."""
-    return [(wall, values) for wall, name, _level, _msg, values in probe.diag_log
+    """(stamp s, values) of every /diagnostics window of ``node`` the probe received, by the
+    array's header stamp (when the node published it: under a parameter storm a window
+    arrived late enough to fall outside the interval it covers, and its skipped ticks with
+    it)."""
+    return [(stamp, values) for _wall, name, _level, _msg, values, stamp in probe.diag_log
             if name.split(':')[0] == node]
 
 
-def loop_numbers(windows, t0, t1):
-    """Rate, jitter, misses of a node from its /diagnostics windows received in [t0, t1]."""
-    inside = [v for t, v in windows if t0 <= t <= t1]
-    before = [v for t, v in windows if t < t0]
-    if len(inside) < 1 or 'ticks_total' not in inside[-1]:
+def loop_numbers(windows, w0, w1):
+    """Rate, jitter, misses of a node over [w0, w1] from its /diagnostics windows."""
+    inside, first, last = window_values(windows, w0, w1)
+    if not inside or 'ticks_total' not in last:
         return None  # a controller hosted by belt_control has no timer loop of its own
 
     def col(key):
         return np.array([float(v[key]) for v in inside])
 
-    first = before[-1] if before else inside[0]
-    misses = float(inside[-1]['deadline_misses_total']) - float(first['deadline_misses_total'])
-    ticks = float(inside[-1]['ticks_total']) - float(first['ticks_total'])
+    misses = float(last['deadline_misses_total']) - float(first['deadline_misses_total'])
+    ticks = float(last['ticks_total']) - float(first['ticks_total'])
     return {
         'rate': float(np.median(col('rate_achieved_hz'))),
         'j50': float(np.median(col('jitter_p50_ms'))),
@@ -164,16 +171,24 @@ def loop_numbers(windows, t0, t1):
     }
 
 
-def window_values(windows, t0, t1):
-    """The /diagnostics windows of one status received in [t0, t1] and the last one before."""
-    inside = [v for t, v in windows if t0 <= t <= t1]
-    before = [v for t, v in windows if t < t0]
-    return inside, (before[-1] if before else (inside[0] if inside else None))
+def window_values(windows, w0, w1):
+    """(inside, first, last): the windows of one status for the measured interval [w0, w1]
+    (wall s), by their stamps. ``inside``: published from a whole window after w0 to one
+    after w1 (their statistics are of the interval); ``first``: the last one published at or
+    before w0 (the totals before the interval); ``last``: the first one published at or after
+    w1 (the totals after it). The totals' difference covers the whole interval, and at most a
+    window more on each side."""
+    inside = [v for t, v in windows if w0 + DIAG_PERIOD <= t <= w1 + DIAG_PERIOD + 0.1]
+    before = [v for t, v in windows if t <= w0]
+    after = [v for t, v in windows if t >= w1]
+    if not inside:
+        return [], None, None
+    return inside, (before[-1] if before else inside[0]), (after[0] if after else inside[-1])
 
 
-def sections_of(windows, t0, t1):
+def sections_of(windows, w0, w1):
     """{section: median over the windows of its mean us per tick} of one status."""
-    inside, _ = window_values(windows, t0, t1)
+    inside, _, _ = window_values(windows, w0, w1)
     out = {}
     if inside and 'section_cycles' in inside[-1]:  # ticks per s, as the loop really ran
         out['cycles_per_s'] = float(np.median([float(w['section_cycles']) for w in inside
@@ -186,18 +201,17 @@ def sections_of(windows, t0, t1):
     return out
 
 
-def control_numbers(windows, t0, t1):
-    """belt_control's loop over [t0, t1]: cycles, overruns, skipped ticks, lateness, work.
+def control_numbers(windows, w0, w1):
+    """belt_control's loop over [w0, w1]: cycles, overruns, skipped ticks, lateness, work.
 
     missed = overruns (cycles that ended past their period) + skipped ticks (deadlines that
     passed meanwhile and got no cycle), in % of the deadlines (cycles + skipped). Lateness and
     work: the windows' p50/p99, median (and max) over the windows; worst: the largest single
     value of any window.
     """
-    inside, first = window_values(windows, t0, t1)
+    inside, first, last = window_values(windows, w0, w1)
     if not inside:
         return None
-    last = inside[-1]
 
     def delta(key):
         return float(last[key]) - float(first[key])
@@ -223,13 +237,13 @@ def control_numbers(windows, t0, t1):
     }
 
 
-def plant_latency(windows, t0, t1):
-    """{controller: latency at the plant} over [t0, t1] from its /diagnostics windows: the
+def plant_latency(windows, w0, w1):
+    """{controller: latency at the plant} over [w0, w1] from its /diagnostics windows: the
     arrival of each accepted command at belt_plant minus its stamp (belt_core.stats
     LatencyWindow), p50 and p99 as the median (and max) over the windows, the largest single
     value, and the commands counted. None where the plant reported none (belt_control's
     hosted loop, lockstep)."""
-    inside, _ = window_values(windows, t0, t1)
+    inside, _, _ = window_values(windows, w0, w1)
     out = {}
     for c in CONTROLLERS:
         ws = [w for w in inside if f'command_latency_{c}_p99_ms' in w]
@@ -272,13 +286,51 @@ def command_numbers(cmds, rate):
                 'n': 0}
     a = np.array(cmds, dtype=np.int64)
     lat = (a[:, 1] - a[:, 0]) * 1e-6
-    period = 1e9 / rate
-    stamps = np.unique(a[:, 0])
-    steps = np.rint(np.diff(stamps) / period).astype(np.int64)
-    lost = int(np.sum(np.maximum(steps - 1, 0)))
-    instants = max(1, int(np.sum(np.maximum(steps, 1))))
+    lost, instants = lost_instants(a[:, 0], 1e9 / rate)
     return {'lat50': stats.percentile(lat, 50), 'lat99': stats.percentile(lat, 99),
-            'lost': lost, 'lost_pct': 100.0 * lost / instants, 'n': int(a.shape[0])}
+            'lost': lost, 'lost_pct': 100.0 * lost / instants, 'n': int(a.shape[0]),
+            'span': (int(a[:, 0].min()), int(a[:, 0].max()))}
+
+
+def lost_instants(stamps_ns, period_ns):
+    """(lost, instants) of a stream's stamps: the distinct stamps in order step by one period;
+    a step of k periods (rounded) is k - 1 lost instants."""
+    steps = np.rint(np.diff(np.unique(np.asarray(stamps_ns, dtype=np.int64))) / period_ns)
+    steps = steps.astype(np.int64)
+    return int(np.sum(np.maximum(steps - 1, 0))), max(1, int(np.sum(np.maximum(steps, 1))))
+
+
+def bag_lost(path, cmd, rate, plant_rate=1000.0):
+    """Lost instants in the recorder's bag over the stamps the probe's window spans: each
+    command topic's, and the state's (its period the plant's). The probe and the recorder are
+    two observers in processes of their own: an instant missing at one only is that one's
+    loss (its process stalled: 90-170 ms once in a few parameter storms), one missing at both
+    is the graph's. None when the bag cannot be read."""
+    from belt_core import topics
+    from belt_mcap import bagio
+    want = {'/' + topics.torque_cmd(c): c for c in CONTROLLERS}  # the bag's names are absolute
+    want['/' + topics.JOINT_STATE] = 'state'
+    stamps = {name: [] for name in want.values()}
+    try:
+        with bagio.BagReader(path) as bag:
+            for m in bag.messages(topics=set(want)):
+                ns = bagio.header_stamp_ns(m.data)
+                if ns is not None:
+                    stamps[want[m.topic]].append(ns)
+    except (bagio.BagError, OSError) as exc:
+        print(f'bench_nodes: {path}: {exc}', file=sys.stderr)
+        return None
+    spans = [cmd[c]['span'] for c in CONTROLLERS if cmd[c].get('span')]
+    if not spans:
+        return None
+    lo, hi = min(a for a, _ in spans), max(b for _, b in spans)
+    out = {}
+    for name, values in stamps.items():
+        v = np.array(values, dtype=np.int64)
+        v = v[(v >= lo) & (v <= hi)]
+        period = 1e9 / (plant_rate if name == 'state' else rate)
+        out[name] = lost_instants(v, period)[0] if v.size > 1 else math.nan
+    return out
 
 
 def parse_variant(text):
@@ -467,13 +519,12 @@ def run_one(arrangement, executor, rate, seconds, warmup, mpc_preset, log_root,
         out['cpu']['probe'] = 100.0 * (own1 - own0) / wall
         if viewer is not None:
             out['live'] = (viewer.channels, viewer.messages)
-        t0, t1 = w0 + DIAG_PERIOD, w1 + DIAG_PERIOD + 0.1
-        out['loop'] = {n: loop_numbers(node_windows(probe, n), t0, t1) for n in NODES}
-        out['sections'] = {n: sections_of(node_windows(probe, n), t0, t1) for n in nodes}
+        out['loop'] = {n: loop_numbers(node_windows(probe, n), w0, w1) for n in NODES}
+        out['sections'] = {n: sections_of(node_windows(probe, n), w0, w1) for n in nodes}
         if arrangement == 'control':
-            out['control'] = control_numbers(node_windows(probe, CONTROL), t0, t1)
+            out['control'] = control_numbers(node_windows(probe, CONTROL), w0, w1)
         else:
-            out['plant_latency'] = plant_latency(node_windows(probe, 'belt_plant'), t0, t1)
+            out['plant_latency'] = plant_latency(node_windows(probe, 'belt_plant'), w0, w1)
         out['cmd'] = {c: command_numbers(
             [(stamp, int(wall_s * 1e9)) for stamp, _u, wall_s in probe.commands[c][i0[c]:i1[c]]],
             rate) for c in CONTROLLERS}
@@ -493,6 +544,9 @@ def run_one(arrangement, executor, rate, seconds, warmup, mpc_preset, log_root,
         if recorder:
             out['recorder'] = recorder_numbers([os.path.join(log_dir, f'record.{ext}')
                                                 for ext in ('err', 'out')])
+            if out.get('cmd'):
+                out['bag_lost'] = bag_lost(os.path.join(log_dir, 'bench.mcap'), out['cmd'],
+                                           rate)
 
 
 def fmt(x, digits=2):
@@ -561,6 +615,20 @@ def print_tables(results, baseline=('separate', 'single_threaded')):
               f"{ratio(m['lat99'], bm)} | {m['lost']} ({fmt(m['lost_pct'])}) | "
               f"{vs_floor(m['lost_pct'], r)} | {fmt(s['lat50'])} / {fmt(s['lat99'])} | "
               f"{ratio(s['lat99'], bs)} | {s['lost']} ({fmt(s['lost_pct'])}) |")
+
+    bagged = [r for r in results if r['ok'] and r.get('bag_lost')]
+    if bagged:
+        print("\n### Lost instants at the probe and in the recorder's bag (the same stamps)\n")
+        print("Over the stamps the probe's window spans. Two observers in their own processes: "
+              "an instant missing in one only is that observer's loss (its process stalled; "
+              "the recorder counts its own in 'dropped', in the CPU table), one missing in "
+              "both is the graph's.\n")
+        print(HEAD + ' mpc at probe | mpc in bag | smc at probe | smc in bag | states in bag |')
+        print(RULE + '---|---|---|---|---|')
+        for r in bagged:
+            g, m, s = r['bag_lost'], r['cmd']['mpc'], r['cmd']['smc']
+            print(f"| {label(r)} | {m['lost']} | {fmt(g.get('mpc'), 0)} | {s['lost']} | "
+                  f"{fmt(g.get('smc'), 0)} | {fmt(g.get('state'), 0)} |")
 
     at_plant = [r for r in results if r['ok'] and r.get('plant_latency')]
     if at_plant:

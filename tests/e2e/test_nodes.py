@@ -112,7 +112,7 @@ def _newest_age(probe, controller):
 def _watchdog_trip_stamps(probe):
     """Stamps (ns) of every watchdog trip the plant logged in /diagnostics so far."""
     from belt_core.control_loop import parse_trips
-    return [stamp for _, name, _, _, values in probe.diag_log if name == PLANT_LOOP
+    return [stamp for _, name, _, _, values, _ in probe.diag_log if name == PLANT_LOOP
             for stamp, _ in parse_trips(values.get('watchdog_recent_trips', ''))]
 
 

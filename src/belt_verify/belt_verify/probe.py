@@ -10,7 +10,8 @@ Records (tuples, so a long run stays cheap):
 - ``states``: (stamp_ns, alpha, alpha_dot, effort, wall_s); a malformed sample gives NaN fields;
 - ``commands[c]``: (stamp_ns, u, wall_s); ``status[c]``: (stamp_ns, status, u, message, wall_s);
 - ``diag``: status name -> (level, message, values) of the newest array; ``diag_log``: every
-  status as (wall_s, name, level, message, values).
+  status as (wall_s, name, level, message, values, stamp_s): arrival, and the array's header
+  stamp (when its node published it; under load an array can arrive much later).
 
 The probe is hostile-input proof itself: it subscribes to raw bytes and decodes them, counting
 what does not deserialize in ``malformed`` (a fuzz run sends garbage on the topics it watches).
@@ -158,11 +159,12 @@ class Probe:
 
     def _on_diag(self, m):
         now = time.time()
+        stamp = m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec
         for st in m.status:
             values = {kv.key: kv.value for kv in st.values}
             level = st.level[0] if isinstance(st.level, (bytes, bytearray)) else int(st.level)
             self.diag[st.name] = (level, st.message, values)
-            self.diag_log.append((now, st.name, level, st.message, values))
+            self.diag_log.append((now, st.name, level, st.message, values, stamp))
 
     def diag_value(self, name, key, default=None):
         """The newest value of ``key`` in the diagnostics status ``name``."""
