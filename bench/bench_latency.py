@@ -12,10 +12,19 @@ handling (pre-serialized messages from ``belt_ros.cdr``, stamps read from the by
 this is theirs to answer for. Each
 rate runs on a ROS_DOMAIN_ID of its own (a random one, localhost discovery only).
 
-    tools/bench latency --rates 250,1000 --seconds 15 [--priority 50]
+    tools/bench latency --rates 250,1000 --seconds 15 [--priority 50] [--graph]
 
 Prints one Markdown row per rate: commands, p50 / p99 / max latency (ms), and the p99 of the
 0.5 s windows (median and worst), the way bench_nodes reads belt_plant's figures.
+
+``--graph`` runs the separate arrangement's whole shape with the recorder on, still with no
+law and nothing else of beltdrive: the plant, two controllers (each its own process and
+command topic, both answered by the plant) and an observer that subscribes to the three
+topics as belt_record does (reliable, depth 1000, raw bytes kept, normal scheduling). It
+prints each controller's latency at the plant, the instants the observer lacks per topic over
+the plant's window (the stamps step by one period; a step of k periods is k - 1 lost) and
+each process's CPU over the window (% of one core, utime + stime from /proc): what the
+machine allows for that work, beside ``tools/bench nodes --arrangements separate --recorder``.
 """
 
 import argparse
@@ -46,7 +55,7 @@ def _node_setup(name, priority):
     return rclpy, node, ex
 
 
-def plant(seconds, priority, out):
+def plant(seconds, priority, out, controllers=1, readers=1):
     from belt_ros.qos import COMMAND_QOS
     from belt_ros.qos import STATE_QOS
     from belt_core.cdr import header_stamp
@@ -55,32 +64,36 @@ def plant(seconds, priority, out):
     from sensor_msgs.msg import JointState
     rclpy, node, ex = _node_setup('floor_plant', priority)
     pub = node.create_publisher(JointState, 'floor/joint_state', STATE_QOS)
-    lat = []  # (arrival ns, latency ns)
+    lat = []  # (arrival ns, latency ns, controller)
     t_end = [None]
 
-    def on_cmd(data):  # the stamp from the bytes, as belt_plant reads a command
+    def on_cmd(data, k):  # the stamp from the bytes, as belt_plant reads a command
         now = time.time_ns()
         sec, nsec = header_stamp(data)
         if t_end[0] is not None:
-            lat.append((now, now - (sec * 1_000_000_000 + nsec)))
+            lat.append((now, now - (sec * 1_000_000_000 + nsec), k))
 
-    node.create_subscription(WrenchStamped, 'floor/torque_cmd', on_cmd, COMMAND_QOS, raw=True)
+    for k in range(controllers):
+        node.create_subscription(WrenchStamped, command_topic(k, controllers),
+                                 lambda data, k=k: on_cmd(data, k), COMMAND_QOS, raw=True)
     state = joint_state_patcher('alpha')  # pre-serialized, as belt_plant publishes
 
     def tick():
         now = time.time_ns()
         sec, nsec = divmod(now, 1_000_000_000)
         pub.publish(state.bytes_for(sec, nsec, 0.0, 0.0, 0.0))
-        if t_end[0] is None and pub.get_subscription_count() > 0:
+        if t_end[0] is None and pub.get_subscription_count() >= readers:  # all matched
             t_end[0] = time.monotonic() + 2.0 + seconds  # 2 s to settle, then the window
             lat.clear()
+            with open(out + '.started', 'w') as f:  # for the CPU window of measure()
+                f.write(str(time.monotonic()))
 
     node.create_timer(1.0 / PLANT_HZ, tick)
     try:
         while t_end[0] is None or time.monotonic() < t_end[0]:
             ex.spin_once(timeout_sec=0.1)
     finally:
-        arr = np.array(lat, dtype=np.int64).reshape(-1, 2)
+        arr = np.array(lat, dtype=np.int64).reshape(-1, 3)
         t0 = arr[0, 0] + 2_000_000_000 if len(arr) else 0
         np.save(out, arr[arr[:, 0] >= t0])
         ex.shutdown()
@@ -88,7 +101,12 @@ def plant(seconds, priority, out):
         rclpy.try_shutdown()
 
 
-def controller(rate, priority):
+def command_topic(k, controllers):
+    """The k-th controller's command topic (one controller: the plain name)."""
+    return 'floor/torque_cmd' if controllers == 1 else f'floor/c{k}/torque_cmd'
+
+
+def controller(rate, priority, topic):
     from belt_core.cdr import header_stamp
     from belt_ros.cdr import wrench_torque_z_patcher
     from belt_ros.qos import COMMAND_QOS
@@ -98,7 +116,7 @@ def controller(rate, priority):
     from rclpy.executors import ExternalShutdownException
     from sensor_msgs.msg import JointState
     rclpy, node, ex = _node_setup('floor_controller', priority)
-    pub = node.create_publisher(WrenchStamped, 'floor/torque_cmd', COMMAND_QOS)
+    pub = node.create_publisher(WrenchStamped, topic, COMMAND_QOS)
     period_ns = int(round(1e9 / rate))
     last = [None]
     cmd = wrench_torque_z_patcher('alpha')
@@ -121,12 +139,123 @@ def controller(rate, priority):
         rclpy.try_shutdown()
 
 
+def observer(topic_list, out):
+    """Subscribe to every topic as belt_record does (reliable, depth 1000, raw bytes kept,
+    normal scheduling, the EventsExecutor); at SIGINT save the stamps seen per topic."""
+    from belt_core.cdr import header_stamp
+    from belt_ros.runtime import spin_executor
+    from geometry_msgs.msg import WrenchStamped
+    from rclpy.executors import ExternalShutdownException
+    from rclpy.qos import HistoryPolicy
+    from rclpy.qos import QoSProfile
+    from rclpy.qos import ReliabilityPolicy
+    from sensor_msgs.msg import JointState
+    rclpy, node, ex = _node_setup('floor_observer', 0)
+    qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
+                     reliability=ReliabilityPolicy.RELIABLE)
+    kept = {t: [] for t in topic_list}
+
+    def keep(data, seen):
+        sec, nsec = header_stamp(data)
+        seen.append((sec * 1_000_000_000 + nsec, bytes(data)))  # a recorder keeps the bytes
+
+    for t in topic_list:
+        kind = JointState if t.endswith('joint_state') else WrenchStamped
+        node.create_subscription(kind, t, lambda data, seen=kept[t]: keep(data, seen), qos,
+                                 raw=True)
+    try:
+        spin_executor(ex)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        np.savez(out, **{t.replace('/', '_'): np.array([st for st, _ in v], dtype=np.int64)
+                         for t, v in kept.items()})
+        ex.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+
+def cpu_seconds(pid):
+    """utime + stime of a process, s (None once it is gone)."""
+    try:
+        with open(f'/proc/{pid}/stat') as f:
+            fields = f.read().rsplit(')', 1)[1].split()
+    except OSError:
+        return None
+    return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
+
+
+def lost_instants(stamps, period_ns):
+    """Instants missing between the distinct stamps (a step of k periods is k - 1 lost)."""
+    steps = np.rint(np.diff(np.unique(stamps)) / period_ns).astype(np.int64)
+    return int(np.sum(np.maximum(steps - 1, 0))), max(1, int(np.sum(np.maximum(steps, 1))))
+
+
+def measure_graph(rate, seconds, priority, tmp):
+    """The separate arrangement's shape (see the module text): per-controller latency at the
+    plant, the observer's lost instants per topic, and each process's CPU over the window."""
+    env = dict(os.environ, ROS_DOMAIN_ID=str(1 + int.from_bytes(os.urandom(1), 'little') % 100),
+               ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
+    out = os.path.join(tmp, f'lat_{int(rate)}_graph.npy')
+    seen = os.path.join(tmp, f'seen_{int(rate)}.npz')
+    cmds = [command_topic(k, 2) for k in range(2)]
+    me = [sys.executable, __file__, '--priority', str(priority)]
+    procs = {f'controller {k}': subprocess.Popen(
+        me + ['--role', 'controller', '--rates', str(rate), '--topic', t], env=env)
+        for k, t in enumerate(cmds)}
+    procs['observer'] = subprocess.Popen(me + ['--role', 'observer', '--out', seen, '--topic',
+                                               ','.join(['floor/joint_state'] + cmds)], env=env)
+    plant_p = procs['plant'] = subprocess.Popen(me + ['--role', 'plant', '--seconds', str(seconds),
+                                                      '--out', out, '--controllers', '2',
+                                                      '--readers', '3'],
+                                                env=env)
+    cpu = {}
+    try:
+        deadline = time.monotonic() + 60.0
+        while not os.path.exists(out + '.started') and time.monotonic() < deadline:
+            time.sleep(0.05)
+        time.sleep(2.0)  # the plant's settling time: its window starts now
+        c0 = {n: cpu_seconds(p.pid) for n, p in procs.items()}
+        w0 = time.monotonic()
+        time.sleep(seconds)
+        c1 = {n: cpu_seconds(p.pid) for n, p in procs.items()}
+        w1 = time.monotonic()
+        cpu = {n: (100.0 * (c1[n] - c0[n]) / (w1 - w0) if c0[n] is not None
+                   and c1[n] is not None else float('nan')) for n in procs}
+        plant_p.wait(timeout=60)
+    finally:
+        for n, p in procs.items():
+            if p.poll() is None:
+                p.send_signal(2)
+        for p in procs.values():
+            try:
+                p.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+    arr = np.load(out)
+    if len(arr) < 10:
+        raise SystemExit(f'bench_latency: {len(arr)} commands at {rate:g} Hz: no round trip')
+    stamps = arr[:, 0] - arr[:, 1]  # of the states the window's commands answered
+    lo, hi = stamps.min(), stamps.max()
+    lats = [stats.summary(arr[arr[:, 2] == k, 1] * 1e-6)[:2] for k in range(2)]
+    got = np.load(seen)
+    lost = {}
+    for t, period in (('floor/joint_state', 1e9 / PLANT_HZ), (cmds[0], 1e9 / rate),
+                      (cmds[1], 1e9 / rate)):
+        v = got[t.replace('/', '_')]
+        v = v[(v >= lo) & (v <= hi)]
+        lost[t] = lost_instants(v, period) if v.size > 1 else (0, 0)
+    return lats, lost, cpu
+
+
 def measure(rate, seconds, priority, tmp):
     env = dict(os.environ, ROS_DOMAIN_ID=str(1 + int.from_bytes(os.urandom(1), 'little') % 100),
                ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
     out = os.path.join(tmp, f'lat_{int(rate)}.npy')
     ctl = subprocess.Popen([sys.executable, __file__, '--role', 'controller', '--rates',
-                            str(rate), '--priority', str(priority)], env=env)
+                            str(rate), '--priority', str(priority), '--topic',
+                            command_topic(0, 1)], env=env)
     try:
         subprocess.run([sys.executable, __file__, '--role', 'plant', '--seconds', str(seconds),
                         '--priority', str(priority), '--out', out], env=env, check=True,
@@ -154,14 +283,24 @@ def main(argv=None):
     ap.add_argument('--seconds', type=float, default=15.0, help='measured window per rate, s')
     ap.add_argument('--priority', type=int, default=50,
                     help='SCHED_FIFO priority of both executor threads (0: SCHED_OTHER)')
-    ap.add_argument('--role', choices=('plant', 'controller'), help=argparse.SUPPRESS)
+    ap.add_argument('--graph', action='store_true',
+                    help='two controllers and an observer recording every topic (see above)')
+    ap.add_argument('--role', choices=('plant', 'controller', 'observer'),
+                    help=argparse.SUPPRESS)
     ap.add_argument('--out', help=argparse.SUPPRESS)
+    ap.add_argument('--topic', help=argparse.SUPPRESS)
+    ap.add_argument('--controllers', type=int, default=1, help=argparse.SUPPRESS)
+    ap.add_argument('--readers', type=int, default=1, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.role == 'plant':
-        return plant(args.seconds, args.priority, args.out)
+        return plant(args.seconds, args.priority, args.out, args.controllers, args.readers)
     if args.role == 'controller':
-        return controller(float(args.rates), args.priority)
+        return controller(float(args.rates), args.priority, args.topic)
+    if args.role == 'observer':
+        return observer(args.topic.split(','), args.out)
     import tempfile
+    if args.graph:
+        return main_graph(args)
     print(f'latency floor: plant {PLANT_HZ:g} Hz, {args.seconds:g} s per rate, '
           f'SCHED_FIFO priority {args.priority} (0: SCHED_OTHER)')
     print('\n| ctrl Hz | commands | latency p50 / p99 / max ms | 0.5 s windows p99 median '
@@ -171,6 +310,26 @@ def main(argv=None):
             n, p50, p99, mx, wp99, wmax = measure(rate, args.seconds, args.priority, tmp)
             print(f'| {rate:g} | {n} | {p50:.3f} / {p99:.3f} / {mx:.2f} | {wp99:.3f} '
                   f'({wmax:.3f}) |', flush=True)
+    return 0
+
+
+def main_graph(args):
+    import tempfile
+    print(f"the separate arrangement's shape with no law: plant {PLANT_HZ:g} Hz, two "
+          f'controllers, an observer recording the three topics; {args.seconds:g} s per rate, '
+          f'SCHED_FIFO priority {args.priority} for the plant and controllers (0: SCHED_OTHER), '
+          'the observer SCHED_OTHER')
+    print('\n| ctrl Hz | latency at the plant p50 / p99 ms, controller 0 ; 1 | lost at the '
+          'observer: states ; commands 0 ; 1 | CPU % plant ; controllers ; observer |'
+          '\n|---|---|---|---|')
+    with tempfile.TemporaryDirectory() as tmp:
+        for rate in (float(r) for r in args.rates.split(',')):
+            lats, lost, cpu = measure_graph(rate, args.seconds, args.priority, tmp)
+            lat = ' ; '.join(f'{a:.3f} / {b:.3f}' for a, b in lats)
+            gone = ' ; '.join(f'{n} ({100.0 * n / d:.2f} %)' for n, d in lost.values())
+            print(f'| {rate:g} | {lat} | {gone} | {cpu["plant"]:.0f} ; '
+                  f'{cpu["controller 0"]:.0f} + {cpu["controller 1"]:.0f} ; '
+                  f'{cpu["observer"]:.0f} |', flush=True)
     return 0
 
 
