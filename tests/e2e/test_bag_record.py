@@ -124,6 +124,8 @@ def test_round_trip_two_readers(procs, rclpy_context, tmp_path):
     assert 'Traceback' not in stderr
     for topic in Peer.TOPICS:
         assert f'{topic}: {N} recorded, 0 dropped' in stdout, stdout
+    # The default EventsExecutor gives no publication sequence numbers: not counted, said so.
+    assert 'sequence gaps n/a' in stdout and 'counted with executor:=single_threaded' in stdout
     got, problems, complete = read_by_topic(out)
     assert complete and not problems
     assert set(got) == set(t.wire), got.keys()

@@ -361,10 +361,19 @@ class Recorder(GuardedNode, Node):
                 unwritten = max(0, s.received - s.dropped - kept)
             drops = s.dropped + s.lost + s.gaps + unwritten
             total_drop += drops
+            gaps = s.gaps if self._with_info else 'n/a'
             lines.append(f'  {topic}: {kept} recorded, {drops} dropped '
-                         f'(backlog {s.dropped}, lost {s.lost}, sequence gaps {s.gaps}, '
+                         f'(backlog {s.dropped}, lost {s.lost}, sequence gaps {gaps}, '
                          f'unwritten {unwritten})')
         lines.append(f'dropped total: {total_drop}')
+        if not self._with_info:
+            # The EventsExecutor gives a callback no message info (rclpy 7.1: a two-argument
+            # raw callback raises in spin_once), so no publication sequence numbers. 'lost'
+            # is then only what DDS reported: at 1 kHz on a full machine a bag lacked 1,534
+            # states where 476 were reported (docs/benchmarks_nodes.md, 2026-12-25).
+            lines.append('sequence gaps are counted with executor:=single_threaded only; '
+                         "'lost' here is what DDS reported, and a sample a depth-1 publisher "
+                         'overwrote before this reader had it may be missing from both')
         return lines
 
 
