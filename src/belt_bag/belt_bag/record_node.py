@@ -370,7 +370,8 @@ class Recorder(GuardedNode, Node):
             # The EventsExecutor gives a callback no message info (rclpy 7.1: a two-argument
             # raw callback raises in spin_once), so no publication sequence numbers. 'lost'
             # is then only what DDS reported: at 1 kHz on a full machine a bag lacked 1,534
-            # states where 476 were reported (docs/benchmarks_nodes.md, 2026-12-25).
+            # states in a 15 s window, the summary 476 over the whole run (docs/
+            # benchmarks_nodes.md, 2026-12-25).
             lines.append('sequence gaps are counted with executor:=single_threaded only; '
                          "'lost' here is what DDS reported, and a sample a depth-1 publisher "
                          'overwrote before this reader had it may be missing from both')
