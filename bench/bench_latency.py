@@ -191,11 +191,37 @@ def lost_instants(stamps, period_ns):
     return int(np.sum(np.maximum(steps - 1, 0))), max(1, int(np.sum(np.maximum(steps, 1))))
 
 
+def _env():
+    """A run's environment: a random ROS_DOMAIN_ID of its own, localhost discovery only."""
+    return dict(os.environ, ROS_DOMAIN_ID=str(1 + int.from_bytes(os.urandom(1), 'little') % 100),
+                ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
+
+
+def _stop(procs):
+    """SIGINT to each process still running, then wait for it (SIGKILL after 10 s)."""
+    for p in procs:
+        if p.poll() is None:
+            p.send_signal(2)
+    for p in procs:
+        try:
+            p.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
+
+
+def _round_trips(out, rate):
+    """The plant's (arrival ns, latency ns, controller) rows; exit when there are none."""
+    arr = np.load(out)
+    if len(arr) < 10:
+        raise SystemExit(f'bench_latency: {len(arr)} commands at {rate:g} Hz: no round trip')
+    return arr
+
+
 def measure_graph(rate, seconds, priority, tmp):
     """The separate arrangement's shape (see the module text): per-controller latency at the
     plant, the observer's lost instants per topic, and each process's CPU over the window."""
-    env = dict(os.environ, ROS_DOMAIN_ID=str(1 + int.from_bytes(os.urandom(1), 'little') % 100),
-               ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
+    env = _env()
     out = os.path.join(tmp, f'lat_{int(rate)}_graph.npy')
     seen = os.path.join(tmp, f'seen_{int(rate)}.npz')
     cmds = [command_topic(k, 2) for k in range(2)]
@@ -224,18 +250,8 @@ def measure_graph(rate, seconds, priority, tmp):
                    and c1[n] is not None else float('nan')) for n in procs}
         plant_p.wait(timeout=60)
     finally:
-        for n, p in procs.items():
-            if p.poll() is None:
-                p.send_signal(2)
-        for p in procs.values():
-            try:
-                p.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait()
-    arr = np.load(out)
-    if len(arr) < 10:
-        raise SystemExit(f'bench_latency: {len(arr)} commands at {rate:g} Hz: no round trip')
+        _stop(list(procs.values()))
+    arr = _round_trips(out, rate)
     stamps = arr[:, 0] - arr[:, 1]  # of the states the window's commands answered
     lo, hi = stamps.min(), stamps.max()
     lats = [stats.summary(arr[arr[:, 2] == k, 1] * 1e-6)[:2] for k in range(2)]
@@ -250,8 +266,7 @@ def measure_graph(rate, seconds, priority, tmp):
 
 
 def measure(rate, seconds, priority, tmp):
-    env = dict(os.environ, ROS_DOMAIN_ID=str(1 + int.from_bytes(os.urandom(1), 'little') % 100),
-               ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
+    env = _env()
     out = os.path.join(tmp, f'lat_{int(rate)}.npy')
     ctl = subprocess.Popen([sys.executable, __file__, '--role', 'controller', '--rates',
                             str(rate), '--priority', str(priority), '--topic',
@@ -261,15 +276,8 @@ def measure(rate, seconds, priority, tmp):
                         '--priority', str(priority), '--out', out], env=env, check=True,
                        timeout=seconds + 60)
     finally:
-        ctl.send_signal(2)
-        try:
-            ctl.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            ctl.kill()
-            ctl.wait()
-    arr = np.load(out)
-    if len(arr) < 10:
-        raise SystemExit(f'bench_latency: {len(arr)} commands at {rate:g} Hz: no round trip')
+        _stop([ctl])
+    arr = _round_trips(out, rate)
     ms = arr[:, 1] * 1e-6
     win = (arr[:, 0] - arr[0, 0]) // int(WINDOW_S * 1e9)
     p99s = [stats.percentile(ms[win == w], 99) for w in np.unique(win) if np.sum(win == w) >= 10]
