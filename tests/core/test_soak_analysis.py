@@ -22,12 +22,13 @@ T0 = 1_700_000_000 * NS
 
 def make_run(minutes=12, miss_rate=lambda t: 60.0, gaps=(), trips=(), faults=(),
              rss_slope_kb_min=0.0, soak_stalls=(), behind=(), latency_ms=2.0):
-    """A run of ``minutes``: states every ms with ``gaps`` [(t_s, missing ticks, arrival
-    delay s)], controller misses per minute ``miss_rate(t_min)``, diagnostics every s."""
+    """A run of ``minutes``: states every ms with ``gaps`` [(t_s, missing ticks, delivery
+    stall s)], controller misses per minute ``miss_rate(t_min)``, diagnostics every s. A
+    delivery stall holds every state stamped in it until its end (delivery keeps the order)."""
     t1 = T0 + int(minutes * 60 * NS)
     states, skip = [], {int(t * 1000): (m, d) for t, m, d in gaps}
     k = 0
-    delay = 0
+    held_until = 0
     while True:
         stamp = T0 + k * MS
         if stamp > t1:
@@ -35,10 +36,12 @@ def make_run(minutes=12, miss_rate=lambda t: 60.0, gaps=(), trips=(), faults=(),
         if k in skip:
             m, d = skip[k]
             k += m  # the plant resynced: m ticks never published
-            delay = int(d * NS)
             stamp = T0 + k * MS
-        states.append((stamp, stamp + 200_000 + delay))
-        delay = 0
+            held_until, k_held = stamp + int(d * NS), k
+        log = stamp + 200_000
+        if stamp < held_until:
+            log = held_until + (k - k_held) * 1000  # the burst, 1 us apart, in order
+        states.append((stamp, log))
         k += 1
     misses, total = [], 0.0
     for s in range(int(minutes * 60) + 1):
@@ -127,7 +130,9 @@ def test_trips_outside_are_judged_by_the_floor_probe_beside_the_graph():
     assert len(rep.trips_outside) == 2
     causes = {stamp: cause for stamp, _, cause in rep.trips_outside}
     assert 'floor probe woke 70 ms late within 1 s (machine)' in causes[T0 + 100 * NS]
-    assert 'floor probe' not in causes[T0 + 140 * NS]  # 20 ms < the 50 ms command timeout
+    # 20 ms < the 50 ms command timeout: told, not taken as the cause
+    assert 'floor probe woke at most 20 ms late within 1 s' in causes[T0 + 140 * NS]
+    assert '(machine)' not in causes[T0 + 140 * NS]
     assert rep.failures == ['1 watchdog trips outside the fault windows with no stall of the '
                             'floor probe in the same second (1 more had one)']
     run.floor_stalls = floor + [(T0 + 140 * NS + 900 * MS, 0.060)]  # within the second
@@ -212,3 +217,57 @@ def test_a_trend_under_varying_steal_is_a_drift():
     d = drift('m', misses, LIMITS, 5.0, steal)
     assert d.drifting
     assert d.trend_per_h == pytest.approx(30.0 * 60.0, rel=1e-6)  # 60 s windows: 60 per hour
+
+
+def _hide_loop_gap(run, t_s, skipped, stall_s):
+    """The hour's trip (2026-12-25): the loop did not run for ``skipped`` ticks from 10 ms
+    after ``t_s``, inside a delivery stall of the recorder of ``stall_s`` from ``t_s``: every
+    state stamped in the stall arrives in one burst after it, so the stamps' gap lies between
+    two states that arrived together and the arrival gap has contiguous stamps at its edges."""
+    a, b = T0 + int(t_s * NS), T0 + int(t_s * NS) + int(stall_s * NS)
+    gap0, gap1 = a + 10 * MS, a + (11 + skipped) * MS  # stamps gap0 < s < gap1 never published
+    states = []
+    for stamp, log in run.states:
+        if gap0 < stamp < gap1:
+            continue
+        if a <= stamp < b:
+            log = b + (stamp - a) // 1000  # the burst: 1 us apart
+        states.append((stamp, log))
+    run.states = states
+
+
+def test_a_loop_gap_hidden_in_a_delivery_stall_is_counted_and_named():
+    run = make_run(minutes=3, trips=[(T0 + 100 * NS + 70 * MS, 'command 0.051 s old')])
+    run.arrangement = 'control'
+    _hide_loop_gap(run, 100.0, 51, 0.119)
+    rep = analyse(run, LIMITS)
+    assert [(s['missing'], round(s['length_ms'])) for s in rep.stalls] == [(51, 120)]
+    assert rep.stalls[0]['source'].startswith('belt_control (stamps skip 51 ticks')
+    assert sum(r['missing ticks'] for r in rep.windows) == 51
+    (_, _, cause), = rep.trips_outside
+    assert 'stall of 120 ms from belt_control (stamps skip 51 ticks' in cause, cause
+
+
+def test_a_trip_names_the_loop_gap_before_it_and_the_floor_probes_worst():
+    # A 52 ms gap of the loop's stamps, no delivery stall (the arrival gap is 52 ms < 100):
+    # no stall of the stream, but the trip 8 ms after it says the loop did not run, and what
+    # the floor probe saw in the same second (35 ms late: less than the 40 ms that can trip).
+    run = make_run(minutes=3, gaps=[(100.0, 51, 0.0)],
+                   trips=[(T0 + 100 * NS + 60 * MS, 'command 0.051 s old')])
+    run.arrangement = 'control'
+    run.control_period_s = 0.01
+    run.floor_stalls = [(T0 + 100 * NS + 10 * MS, 0.035)]
+    rep = analyse(run, LIMITS)
+    assert rep.stalls == []
+    (_, _, cause), = rep.trips_outside
+    assert 'the floor probe woke at most 35 ms late within 1 s' in cause, cause
+    assert ('the state stamps skip 51 ticks within 1 s before it (longest gap 52 ms: '
+            'belt_control did not run)') in cause, cause
+    assert rep.failures == ['1 watchdog trips outside the fault windows with no stall of the '
+                            'floor probe in the same second (0 more had one)']
+    # A gap shorter than what can trip (30 ms) is not named.
+    run = make_run(minutes=3, gaps=[(100.0, 29, 0.0)],
+                   trips=[(T0 + 100 * NS + 60 * MS, 'command 0.051 s old')])
+    run.control_period_s = 0.01
+    (_, _, cause), = analyse(run, LIMITS).trips_outside
+    assert 'stamps skip' not in cause, cause

@@ -177,12 +177,28 @@ def overlaps_fault(t0, t1, faults, margin=FAULT_AFTER_NS):
 
 
 def state_gaps(states, dt_ns):
-    """[(prev_log_ns, log_ns, prev_stamp, stamp, missing ticks)] for consecutive states."""
+    """[(prev_log_ns, log_ns, prev_stamp, stamp, missing ticks)] for states consecutive in
+    their stamps: the gaps of the producer (the plant's tick did not run)."""
     s = sorted(states)
     out = []
     for (a, la), (b, lb) in zip(s, s[1:]):
         out.append((la, lb, a, b, max(0, round((b - a) / dt_ns) - 1)))
     return out
+
+
+def arrival_gaps(states, longer_than_ns):
+    """[(prev_log_ns, log_ns)] of the states consecutive in their arrival at the recorder that
+    arrived more than ``longer_than_ns`` apart: the stalls of delivery. A stall of the
+    producer shows here too, but a delivery stall can also hide one: the states after it
+    arrive in a burst, so the stamps' gap lies between two states that arrived together."""
+    logs = sorted(lg for _, lg in states)
+    return [(a, b) for a, b in zip(logs, logs[1:]) if b - a > longer_than_ns]
+
+
+def skipped_in(gaps, t0, t1, dt_ns):
+    """(missing ticks, longest stamp gap ns) of the producer's gaps overlapping t0..t1."""
+    inside = [(b - a, m) for _, _, a, b, m in gaps if m > 0 and a < t1 and b > t0]
+    return sum(m for _, m in inside), max((g for g, _ in inside), default=0)
 
 
 def attribute_stall(run, g0, g1, missing):
@@ -241,13 +257,26 @@ def analyse(run, limits=Limits()):
     faults_tripped = sum(1 for a, b in run.faults
                          if any(a - FAULT_BEFORE_NS <= s <= b + FAULT_AFTER_NS
                                 for s, _ in run.trips))
-    # Stalls of the state stream over stall_ms, outside the fault windows, attributed.
+    # Stalls of the state stream over stall_ms, outside the fault windows, attributed: the
+    # delivery's (arrival gaps, with the producer's gaps inside them: a stall of the plant
+    # that a longer delivery stall hides) and the producer's own (stamp gaps) outside those.
+    stall_ns = limits.stall_ms * 1e6
     stalls = []
-    for la, lb, a, b, missing in gaps:
-        if (lb - la) > limits.stall_ms * 1e6 and run.t0_ns <= lb <= run.t1_ns \
-                and not overlaps_fault(la, lb, run.faults, 0):
+    for la, lb in arrival_gaps(run.states, stall_ns):
+        if run.t0_ns <= lb <= run.t1_ns and not overlaps_fault(la, lb, run.faults, 0):
+            # The states stamped during the stall arrive after it: their stamps lie in
+            # la - (one stall of latency) .. lb.
+            missing, _ = skipped_in(gaps, la - stall_ns, lb, run.plant_dt_ns)
             stalls.append({'start_ns': la, 'length_ms': (lb - la) / 1e6, 'missing': missing,
                            'source': attribute_stall(run, la, lb, missing)})
+    for la, lb, a, b, missing in gaps:
+        if (b - a) > stall_ns and run.t0_ns <= b <= run.t1_ns \
+                and not overlaps_fault(a, b, run.faults, 0) \
+                and not any(s['start_ns'] - stall_ns < b and a < s['start_ns']
+                            + s['length_ms'] * 1e6 for s in stalls):
+            stalls.append({'start_ns': a, 'length_ms': (b - a) / 1e6, 'missing': missing,
+                           'source': attribute_stall(run, a, b, missing)})
+    stalls.sort(key=lambda s: s['start_ns'])
     trips_outside = []
     trips_floor = 0  # of those, the ones the floor probe explains
     for stamp, why in trips_out:
@@ -258,15 +287,28 @@ def analyse(run, limits=Limits()):
         soak = [d for s, d in run.soak_stalls if abs(s - stamp) < NS]
         # A floor probe saw the machine stall long enough to trip the watchdog within the
         # same second: the trip is the machine's, not the graph's.
-        floor = [late for t, late in (run.floor_stalls or ())
-                 if abs(t - stamp) < NS and late >= run.tripping_stall_s()]
+        floor_near = [late for t, late in (run.floor_stalls or ()) if abs(t - stamp) < NS]
+        floor = [late for late in floor_near if late >= run.tripping_stall_s()]
         if floor:
             trips_floor += 1
+        # The producer's own gap before the trip: in the control arrangement the plant's
+        # stamps are the loop's ticks, so a gap there is the loop not running.
+        skipped, longest = skipped_in(gaps, stamp - NS, stamp + run.plant_dt_ns,
+                                      run.plant_dt_ns)
+        plant = 'belt_control' if run.arrangement == 'control' else 'belt_plant'
         cause = '; '.join(
             ([f'the floor probe woke {max(floor) * 1e3:.0f} ms late within 1 s (machine)']
-             if floor else [])
+             if floor else
+             [f'the floor probe woke at most {max(floor_near) * 1e3:.0f} ms late within 1 s']
+             if floor_near else [])
             + ([f'stall of {near[0]["length_ms"]:.0f} ms from {near[0]["source"]}']
                if near else [])
+            + ([f'the state stamps skip {skipped} ticks within 1 s before it (longest gap '
+                f'{longest / 1e6:.0f} ms: {plant} did not run)'] if longest
+               >= run.tripping_stall_s() * NS and not near else [])
+            + ([f'machine steal {steal_between(run.steal, stamp - NS, stamp + NS) * 1e3:.0f}'
+                ' ms of CPU within 1 s'] if steal_between(run.steal, stamp - NS, stamp + NS)
+               > 0.01 and not near else [])
             + ([f'the soak process stalled {max(soak) * 1e3:.0f} ms within 1 s'] if soak else [])
             + ev) or 'no stall or event next to it: a late command'
         trips_outside.append((stamp, why, cause))
