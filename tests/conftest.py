@@ -65,6 +65,7 @@ _quarantined = {}    # nodeid -> reason
 _reruns = []         # [nodeid], one entry per rerun
 _final = {}          # nodeid -> 'passed' | 'failed' | 'skipped' (the last attempt)
 _durations = {}      # nodeid -> seconds, setup + call + teardown of every attempt
+_rerun_reports = []  # [(nodeid, phase, the failed attempt's report text)], one per rerun
 
 
 def pytest_collection_modifyitems(config, items):
@@ -85,7 +86,9 @@ def pytest_runtest_logreport(report):
     nodeid = report.nodeid
     _durations[nodeid] = _durations.get(nodeid, 0.0) + report.duration
     if report.outcome == 'rerun':
+        # pytest prints nothing of an attempt that a rerun passes: keep why it failed.
         _reruns.append(nodeid)
+        _rerun_reports.append((nodeid, report.when, report.longreprtext or ''))
         _final.pop(nodeid, None)
     elif report.failed:
         _final[nodeid] = 'failed'
@@ -99,6 +102,15 @@ def _unquarantined_reruns():
     return sorted({n for n in _reruns if n not in _quarantined})
 
 
+def why_failed(text, lines=3):
+    """The gist of a failure report: its last ``E`` lines (the exception and its message), or
+    its last line when it has none."""
+    rows = [r.strip() for r in text.splitlines() if r.strip()]
+    errors = [r[1:].strip() for r in rows if r.startswith('E ')]
+    gist = errors[-lines:] if errors else rows[-1:]
+    return ' / '.join(gist)[:400]
+
+
 def pytest_terminal_summary(terminalreporter):
     tr = terminalreporter
     ran = [n for n in _quarantined if n in _final]
@@ -107,6 +119,12 @@ def pytest_terminal_summary(terminalreporter):
         for n in ran:
             tr.write_line(f'{_final[n].upper()} {n}: {_reruns.count(n)} rerun; '
                           f'{_quarantined[n]}')
+    if _rerun_reports:
+        tr.write_sep('=', 'why each rerun was needed: the failed attempts (tests/conftest.py)',
+                     yellow=True)
+        for n, phase, text in _rerun_reports:
+            tr.write_sep('_', f'{n} ({phase}), the attempt before its rerun')
+            tr.write_line(text)
     bad = _unquarantined_reruns()
     if bad:
         tr.write_sep('=', 'RERUN OF A TEST THAT IS NOT QUARANTINED: the session fails', red=True)
@@ -121,8 +139,10 @@ def pytest_sessionfinish(session, exitstatus):
     path = os.environ.get('BELT_TEST_OUTCOMES')
     if path:
         with open(path, 'w') as f:
-            json.dump({'reruns': _reruns, 'quarantined': {
-                n: {'reason': r, 'outcome': _final.get(n, 'not run')}
-                for n, r in _quarantined.items()},
+            json.dump({
+                'reruns': _reruns,
+                'rerun_why': [[n, phase, why_failed(text)] for n, phase, text in _rerun_reports],
+                'quarantined': {n: {'reason': r, 'outcome': _final.get(n, 'not run')}
+                                for n, r in _quarantined.items()},
                 'unquarantined_reruns': _unquarantined_reruns(),
                 'durations': _durations}, f, indent=1)
