@@ -66,9 +66,9 @@ def hosts():
 
 
 def start(hosts, spec, process=True):
-    msgs = []
-    h = lp.LoopHost(spec, process=process, on_message=msgs.append)
-    h.msgs = msgs
+    msgs, snaps = [], []
+    h = lp.LoopHost(spec, process=process, on_message=msgs.append, on_snapshot=snaps.append)
+    h.msgs, h.snaps = msgs, snaps  # every snapshot: windowed values are per snapshot
     h.start()
     hosts.append(h)
     return h
@@ -285,7 +285,9 @@ def test_controller_blocking_past_the_timeout_trips_the_watchdog_to_the_safe_tor
     snap, recs = run_slow(hosts, 0.08)
     assert snap['watchdog_trips_total'] >= 2
     assert snap['skipped_ticks_total'] >= 50
-    trips = [t for t in snap['watchdog_recent_trips'].split(';') if t]
+    # The trip log is drained by each snapshot (every 0.1 s here): the trips are those of all
+    # of them (the last one alone held none on a loaded machine).
+    trips = [t for s in hosts[-1].snaps for t in s['watchdog_recent_trips'].split(';') if t]
     assert trips and all('old' in t for t in trips), trips  # "command 0.0xx s old"
     assert recs and all(r.source in ('smc', 'safe') for r in recs)
     assert all(r.u == SAFE_TORQUE for r in recs if r.source == 'safe')

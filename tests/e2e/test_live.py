@@ -123,18 +123,30 @@ def test_live_listens_on_loopback_only(graph):
     assert listening == ['0100007F'], listening  # 127.0.0.1, little-endian hex
 
 
+def stamp_ns(payload):
+    """The header stamp of a serialized JointState, ns."""
+    stamp = deserialize_message(bytes(payload), JointState).header.stamp
+    return stamp.sec * 10 ** 9 + stamp.nanosec
+
+
 def test_cdr_passed_through_unchanged(graph):
     """Every joint-state payload a client gets is a CDR message DDS delivered, byte for byte
     (nothing deserialized and re-serialized): the test's own raw subscriber saw the same bytes."""
     wire = {}
     qos = QoSProfile(depth=5000, reliability=ReliabilityPolicy.RELIABLE)
 
+    newest = [0]  # the stamp of the newest state the raw subscriber got, ns
+
     def on_raw(data):
         wire[bytes(data[4:12])] = bytes(data)  # keyed by the header stamp
+        newest[0] = max(newest[0], stamp_ns(data))
     sub = graph.probe.node.create_subscription(JointState, '/' + topics.JOINT_STATE, on_raw,
                                                qos, raw=True)
     try:
-        graph.probe.spin_for(1.0)
+        # Created is not yet matched: on a loaded machine (the two platforms' suites side by
+        # side) the subscriber matched the plant's writer after the client's 200 messages, and
+        # held none of them. The client starts once the subscriber receives.
+        graph.probe.spin_until(lambda: len(wire) > 10, 30.0, 'the raw subscriber receiving')
         c = graph.client()
         chans = channels_of(c)
         assert chans['/belt/joint_state']['encoding'] == 'cdr'
@@ -143,11 +155,19 @@ def test_cdr_passed_through_unchanged(graph):
         subscribe(c, chans, ['/belt/joint_state'])
         got = messages(c, 200)
         c.close()
-        graph.probe.spin_for(1.0)
-        matched = [p for _, _, p in got if wire.get(p[4:12]) == p]
-        # DDS may lose a best-effort sample to belt_live (then the next one is sent) but never
-        # alters one: every payload is one the raw subscriber received, unchanged.
-        assert len(matched) == len(got), f'{len(got) - len(matched)} payloads differ'
+        # Until the subscriber is past the client's last state (its 5,000-sample history holds
+        # 5 s of states: the client's 200 take well under that).
+        last = max(stamp_ns(p) for _, _, p in got)
+        graph.probe.spin_until(lambda: newest[0] >= last, 30.0,
+                               "the raw subscriber reaching the client's last state")
+        # The plant's writer keeps its newest sample only (KEEP_LAST 1), so on a loaded machine
+        # either subscriber may miss a state the other got (the raw one missed 94 of the
+        # client's 200 beside two busy loops). DDS never alters a sample, nor may belt_live:
+        # every state both have is the same bytes.
+        both = [p for _, _, p in got if bytes(p[4:12]) in wire]
+        assert len(both) >= 20, f"only {len(both)} of the client's {len(got)} states seen raw"
+        differ = [p for p in both if wire[bytes(p[4:12])] != p]
+        assert not differ, f'{len(differ)} of {len(both)} payloads differ'
         msg = deserialize_message(got[-1][2], JointState)
         assert msg.name == [topics.JOINT_NAME]
     finally:

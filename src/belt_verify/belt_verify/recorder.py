@@ -49,6 +49,16 @@ def _bag_stamps(path):
         return stamps, list(r.problems)
 
 
+def _bag_states(path):
+    """States a reader finds in a bag being written (0 while it has none or no file yet)."""
+    from belt_mcap import bagio
+    try:
+        with bagio.BagReader(path) as r:
+            return sum(1 for _ in r.messages(topics=['/belt/joint_state']))
+    except (bagio.BagError, OSError):
+        return 0
+
+
 def _bag_count(path):
     """Messages of every topic a reader finds in the bag (None when it cannot be read)."""
     from belt_mcap import bagio
@@ -77,6 +87,14 @@ def case_recorder_faults(env, run_s=3.0):
     rec = procs.start(['belt_record', '--ros-args', '-p', f'output:={out}', *rec_args])
     p.spin_until(lambda: 'recording /belt/joint_state' in rec.output()[1], 30.0,
                  'the recorder subscribed')
+    # Subscribed is not yet receiving: on a loaded machine discovery matched the plant's
+    # writer more than 2 s after the 'recording' line (a run with the two platforms' suites
+    # side by side: 0 states in the bag). The run starts when a first chunk is on disk.
+    end = time.monotonic() + 30.0
+    while _bag_states(out) == 0:
+        if time.monotonic() > end:
+            raise TimeoutError("timed out after 30.0 s waiting for the recorder's first chunk")
+        p.spin_for(0.2)
     p.spin_for(run_s)
     t_kill = time.time()
     rate_before = state_rate(p, t_kill - 1.0, t_kill)
