@@ -8,17 +8,18 @@
 #              differs from the first lock (numpy's line and what follows from it)
 #
 # The first platform is the default of tools/bootstrap and tools/env.sh; tools/test runs all.
-# tools/test runs the whole suite on the first platform and, on the others, all but the tests
-# marked `long` (whole-system runs of 30 s or more: the README's main job, the short soaks, the
-# excitation pipeline). Those exercise on a second Python nothing the other end-to-end tests do
-# not, and would take CI past its 30 minutes; `tools/test --platform NAME` runs everything.
+# tools/test runs the whole suite on every platform, side by side. One after the other
+# (BELT_TEST_SERIAL=1, or a 1-CPU machine) the platforms after the first skip the tests marked
+# `long` (whole-system runs of 30 s or more: the README's main job, the short soaks, the
+# excitation pipeline), which would take CI past its 30 minutes that way; `tools/test
+# --platform NAME` runs everything.
 
 BELT_PLATFORMS=(py311-np2 py312-np1)
 
 # belt_platform NAME: set plat_name, plat_python (X.Y), plat_lock, plat_venv (relative to the
 # repository root) and plat_constraints (a file, or empty); return 1 for an unknown name.
 # BELT_SECONDARY_PYTEST: what tools/test gives pytest (before the caller's arguments) on every
-# platform but the first, when it runs them all.
+# platform but the first, when it runs them all one after the other.
 BELT_SECONDARY_PYTEST=(-m 'not long')
 belt_platform() {
   plat_name="$1"
