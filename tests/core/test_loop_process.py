@@ -14,6 +14,7 @@ import pytest
 
 from belt_core import controllers
 from belt_core import loop_process as lp
+from belt_core import stalls
 from belt_core.controller import ControlResult
 from belt_core.controller import SAFE_TORQUE
 from belt_core.controller import SOURCE_QP
@@ -225,15 +226,20 @@ def test_a_loop_that_cannot_start_says_why_and_exits_1(hosts):
 class Slow:
     """A controller that blocks ``delay`` s in every step (an injected overrun)."""
 
-    def __init__(self, inner, delay):
-        self.inner, self.delay = inner, delay
+    def __init__(self, inner, delay, busy=False):
+        self.inner, self.delay, self.busy = inner, delay, busy
         self.name, self.params = inner.name, inner.params
 
     def reset(self, u_applied=0.0):
         self.inner.reset(u_applied)
 
     def compute(self, t, x, u_prev, ref):
-        time.sleep(self.delay)
+        if self.busy:  # on its CPU all along
+            end = time.thread_time() + self.delay
+            while time.thread_time() < end:
+                pass
+        else:
+            time.sleep(self.delay)
         return self.inner.compute(t, x, u_prev, ref)
 
 
@@ -241,14 +247,15 @@ class Slow:
 class SlowRecipe:
     inner: controllers.Recipe
     delay: float
+    busy: bool = False
 
     def build(self):
-        return Slow(self.inner.build(), self.delay)
+        return Slow(self.inner.build(), self.delay, self.busy)
 
 
-def run_slow(hosts, delay, seconds=1.5):
+def run_slow(hosts, delay, seconds=1.5, busy=False):
     spec = spec_for(kinds=(('smc', 'paper'),), snapshot_period=0.1)
-    spec.recipes = {'smc': SlowRecipe(spec.recipes['smc'], delay)}
+    spec.recipes = {'smc': SlowRecipe(spec.recipes['smc'], delay, busy)}
     h = start(hosts, spec, process=False)
     recs = []
     end = time.monotonic() + seconds
@@ -291,3 +298,41 @@ def test_controller_blocking_past_the_timeout_trips_the_watchdog_to_the_safe_tor
     assert trips and all('old' in t for t in trips), trips  # "command 0.0xx s old"
     assert recs and all(r.source in ('smc', 'safe') for r in recs)
     assert all(r.u == SAFE_TORQUE for r in recs if r.source == 'safe')
+
+
+def _stalls(h):
+    """Every stall the loop logged, over all snapshots (each drains the log)."""
+    return [x for snap in h.snaps for x in stalls.parse(snap['loop_recent_stalls'])]
+
+
+def test_stalls_say_what_the_loop_was_doing(hosts):
+    # An 80 ms step asleep (a blocking call) and a 40 ms step on the CPU: each is a stall of
+    # the loop (over 10 ms), told apart by the thread's own CPU time.
+    run_slow(hosts, 0.08)
+    asleep = _stalls(hosts[-1])
+    assert asleep and hosts[-1].snapshot['loop_stalls_total'] >= len(asleep)
+    assert all(x[1] >= 80.0 for x in asleep), asleep
+    assert {x[5] for x in asleep} <= {'neither', 'stolen'}, asleep  # never on its CPU
+    run_slow(hosts, 0.04, busy=True)
+    burnt = _stalls(hosts[-1])
+    assert burnt and all(x[1] >= 40.0 for x in burnt), burnt
+    # On its CPU for the whole step, less what a loaded machine took from it meanwhile.
+    assert sum(x[5] == 'on CPU' for x in burnt) >= len(burnt) // 2, burnt
+
+
+def test_a_stopped_loop_process_logs_one_stall_of_the_stop(hosts):
+    # SIGSTOP of the loop's process for 0.3 s (the soak's injected fault): one stall of at
+    # least 300 ms, in which the loop neither ran nor waited to run.
+    h = start(hosts, spec_for())
+    assert wait_for(lambda: h.snapshot is not None and h.snapshot['cycles_total'] > 200)
+    pid = h.snapshot['loop_pid']
+    assert pid != os.getpid()
+    os.kill(pid, signal.SIGSTOP)
+    try:
+        time.sleep(0.3)
+    finally:
+        os.kill(pid, signal.SIGCONT)
+    assert wait_for(lambda: any(x[1] >= 300.0 for x in _stalls(h)))
+    (x,) = [x for x in _stalls(h) if x[1] >= 300.0]
+    assert x[2] < 0.5 * x[1] and x[3] < 0.5 * x[1], x  # neither on its CPU nor waiting
+    assert x[5] in ('neither', 'stolen'), x

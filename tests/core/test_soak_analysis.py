@@ -271,3 +271,26 @@ def test_a_trip_names_the_loop_gap_before_it_and_the_floor_probes_worst():
     run.control_period_s = 0.01
     (_, _, cause), = analyse(run, LIMITS).trips_outside
     assert 'stamps skip' not in cause, cause
+
+
+def test_a_trip_names_the_loops_own_stall_and_the_report_counts_them_by_verdict():
+    faults = [(T0 + 30 * NS, T0 + 30 * NS + 200 * MS)]
+    trip = T0 + 100 * NS + 60 * MS
+    run = make_run(minutes=3, faults=faults, trips=[(T0 + 30 * NS + 60 * MS, 'command 0.051 s '
+                                                     'old'), (trip, 'command 0.051 s old')])
+    run.arrangement = 'control'
+    run.control_period_s = 0.01
+    run.loop_stalls = [(T0 + 30 * NS + 201 * MS, 201.0, 0.0, 0.1, 0.0, 'neither'),  # the fault
+                       (trip, 52.0, 0.3, 0.2, 41.0, 'stolen'),
+                       (T0 + 150 * NS, 12.0, 11.5, 0.0, 0.0, 'on CPU')]
+    rep = analyse(run, LIMITS)
+    (_, _, cause), = rep.trips_outside
+    assert ('the loop stalled 52 ms before it (stolen: on its CPU 0.3 ms, waiting for a CPU '
+            '0.2 ms, steal 41.0 ms of all CPUs)') in cause, cause
+    line, = [x for x in rep.lines if x.startswith("The loop's own stalls")]
+    assert ': 3, by what it was doing: 1 neither, 1 on CPU, 1 stolen; 1 of the 1 injected ' \
+           'faults among them; longest outside the faults: 52 ms' in line, line
+    # A stall shorter than what can trip (40 ms here) is not the trip's cause.
+    run.loop_stalls = [(trip, 30.0, 0.3, 0.2, 25.0, 'stolen')]
+    (_, _, cause), = analyse(run, LIMITS).trips_outside
+    assert 'the loop stalled' not in cause, cause

@@ -5,9 +5,12 @@ Lockstep equals ``belt_core.simulate`` bit for bit; a live swap through ``belt_p
 are the loop's own bookkeeping: tests/core/test_loop_process.py.)
 """
 
+import os
+import signal
 import time
 
 from belt_verify.probe import Probe
+from belt_core import stalls
 from belt_core import topics
 from belt_core.controllers import make_controller
 from belt_core.excitation import ExcitationController
@@ -166,6 +169,26 @@ def test_live_swap_is_bumpless_and_both_controllers_publish(procs, probe, tmp_pa
     assert probe.diag_value('belt_plant: loop', 'active_controller') == 'mpc'
     probe.spin_for(2.0)
     assert abs(probe.states[-1][1]) < 0.05  # the MPC settled the reset transient (1.1 s)
+    # The loop tells its own stalls and what it did meanwhile (belt_core.stalls): its process
+    # stopped for 0.2 s (SIGSTOP, by the PID /diagnostics gives) is one stall of 200 ms and
+    # more in which it neither ran nor waited to run.
+    pid = int(probe.diag_value('belt_control: loop', 'loop_pid'))
+    n0 = len(probe.diag_log)
+    os.kill(pid, signal.SIGSTOP)
+    try:
+        time.sleep(0.2)
+    finally:
+        os.kill(pid, signal.SIGCONT)
+
+    def logged():
+        return [x for _, name, _, _, values, _ in probe.diag_log[n0:]
+                if name == 'belt_control: loop'
+                for x in stalls.parse(values.get('loop_recent_stalls', ''))]
+    probe.spin_until(lambda: any(x[1] >= 200.0 for x in logged()), 10.0,
+                     "the stop in the loop's stall log")
+    (x,) = [x for x in logged() if x[1] >= 200.0]
+    assert x[5] in ('neither', 'stolen') and x[2] < 100.0, x
+    assert int(probe.diag_value('belt_control: loop', 'loop_stalls_total')) >= 1
 
 
 def test_phase_locked_controller_computes_once_per_control_instant(procs, probe):

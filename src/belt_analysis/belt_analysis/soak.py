@@ -60,6 +60,10 @@ class Run:
     # when no probe ran (then a trip outside a fault is a failure whatever its cause).
     floor_stalls: Optional[list] = None
     command_timeout_s: float = 0.05
+    # belt_control's loop: its own stalls over 10 ms, [(stamp ns of the cycle that ended it,
+    # stall ms, on CPU ms, waiting for a CPU ms, steal ms of all CPUs, verdict)]
+    # (belt_core.stalls); empty in the nodes arrangement.
+    loop_stalls: list = field(default_factory=list)
     # s, the longest control period of the controllers: a command is up to one period old when
     # a stall begins, so a stall of (command_timeout_s - control_period_s) can trip the watchdog.
     control_period_s: float = 0.0
@@ -296,7 +300,14 @@ def analyse(run, limits=Limits()):
         skipped, longest = skipped_in(gaps, stamp - NS, stamp + run.plant_dt_ns,
                                       run.plant_dt_ns)
         plant = 'belt_control' if run.arrangement == 'control' else 'belt_plant'
+        # The loop's own account of a stall that could trip it: what it was doing.
+        own = [x for x in run.loop_stalls if stamp - NS <= x[0] <= stamp + run.plant_dt_ns
+               and x[1] >= run.tripping_stall_s() * 1e3]
+        own = max(own, key=lambda x: x[1]) if own else None
         cause = '; '.join(
+            ([f'the loop stalled {own[1]:.0f} ms before it ({own[5]}: on its CPU '
+              f'{own[2]:.1f} ms, waiting for a CPU {own[3]:.1f} ms, steal {own[4]:.1f} ms of '
+              'all CPUs)'] if own else []) +
             ([f'the floor probe woke {max(floor) * 1e3:.0f} ms late within 1 s (machine)']
              if floor else
              [f'the floor probe woke at most {max(floor_near) * 1e3:.0f} ms late within 1 s']
@@ -419,6 +430,19 @@ def analyse(run, limits=Limits()):
     for s in stalls:
         lines.append(f'- at {(s["start_ns"] - run.t0_ns) / NS:.1f} s: {s["length_ms"]:.0f} ms, '
                      f'{s["missing"]} ticks missing; source: {s["source"]}')
+    if run.loop_stalls:
+        verdicts = {}
+        for x in run.loop_stalls:
+            verdicts[x[5]] = verdicts.get(x[5], 0) + 1
+        at_faults = sum(1 for a, b in run.faults
+                        if any(a <= x[0] <= b + FAULT_AFTER_NS for x in run.loop_stalls))
+        lines += ['', f"The loop's own stalls over 10 ms (belt_core.stalls): "
+                  f'{len(run.loop_stalls)}, by what it was doing: '
+                  + ', '.join(f'{n} {v}' for v, n in sorted(verdicts.items()))
+                  + f'; {at_faults} of the {len(run.faults)} injected faults among them; '
+                  f'longest outside the faults: ' + (_fmt(max(
+                      (x[1] for x in run.loop_stalls if not in_fault(x[0], run.faults)),
+                      default=None), 0) + ' ms')]
     if run.soak_stalls:
         lines.append(f'- the soak process itself stalled over 50 ms {len(run.soak_stalls)} '
                      f'times (longest {max(d for _, d in run.soak_stalls) * 1e3:.0f} ms)')

@@ -360,7 +360,8 @@ LOOP_KEYS = ('cycles_total', 'overruns_total', 'overrun_worst_ms', 'overrun_last
              'overrun_last_tick', 'skipped_ticks_total', 'overruns', 'cycles', 'memory_locked',
              'late_p50_ms', 'late_p99_ms', 'late_max_ms', 'late_worst_ms', 'work_p50_ms',
              'work_p99_ms', 'work_max_ms', 'scheduling', 'keep_hot', 'switch_interval_s',
-             'handoff_dropped_total', 'handoff_slots', 'rebuilds_total', 'memo_solves_total')
+             'handoff_dropped_total', 'handoff_slots', 'rebuilds_total', 'memo_solves_total',
+             'loop_stalls_total', 'loop_recent_stalls')
 
 
 def _msg_time(ns):

@@ -57,6 +57,7 @@ from multiprocessing.connection import Connection
 from belt_core import gcpause
 from belt_core import memo
 from belt_core import realtime
+from belt_core import stalls
 from belt_core.control_loop import ControlLoop
 from belt_core.control_loop import CycleStats
 from belt_core.control_loop import joint_values
@@ -81,6 +82,7 @@ import numpy as np
 RING_SLOTS = 4096  # records: 4 s at 1 kHz before a stalled reader costs a record
 MESSAGE_BYTES = 120  # of a controller's message (UTF-8, cut at a character boundary)
 LOCKSTEP_REPUBLISH = 0.1  # s (wall): the final state of a finished lockstep run, again
+STALL_PERIODS, STALL_MIN_S = 10, 0.01  # a stall: this many periods, and this long at least
 REC_CYCLE, REC_FINAL = 0, 1  # record types: a cycle; the final state of a lockstep run
 RESULT_SOURCES = (SOURCE_LAW, SOURCE_QP, SOURCE_SHIFTED_PLAN, SOURCE_SAFE_LAW,
                   SOURCE_SAFE_TORQUE)
@@ -274,6 +276,7 @@ class Runner:
         self.sections = Sections(('changes',) + self.loop.section_names() + ('handoff',))
         self.loop.sections = self.sections
         self.gc = gcpause.GcPauses()
+        self.stalls = None  # belt_core.stalls.StallWatch of the loop thread (real time only)
         self.origin_ns = 0
         self.resets = 0
         self.rebuilds = 0  # controllers built from the ROS side's recipes (mailbox thread)
@@ -365,11 +368,13 @@ class Runner:
             loop.joint.reset(x0)
             self.resets += 1
 
-    def _cycle(self, wait=0.0):
+    def _cycle(self, wait=0.0, tick=None, start=None):
         sec = self.sections
         pc = time.thread_time_ns
         began = self.plant_stats.tick_start()
         t0 = pc()
+        if start is not None:  # real time: was the time since the last cycle a stall?
+            self.stalls.cycle(int(start * 1e9), t0, tick)
         if self.mailbox:
             self._take_changes()
         t1 = pc()
@@ -386,7 +391,12 @@ class Runner:
         """The counts and the raw windows, taken in the loop thread at O(1) cost: the maths
         (percentiles of a window, 0.9 ms for 500 cycles) is ``complete``'s, on the ROS side."""
         loop, s, sim = self.loop, self.stats, self.sim
-        trips = loop.watchdog.take_trips(lambda tick: self.origin_ns + tick * self.dt_ns)
+        trips = loop.watchdog.take_trips(self._stamp_of)
+        stalled = {'loop_stalls_total': 0, 'loop_recent_stalls': ''}
+        if self.stalls is not None:  # the stalls since the last snapshot, then new baselines
+            stalled = {'loop_stalls_total': self.stalls.total,
+                       'loop_recent_stalls': self.stalls.take(self._stamp_of)}
+            self.stalls.sample()
         return {
             **joint_values(loop.active, loop.source, sim, loop.watchdog, trips,
                            loop.command_timeout, loop.swaps, self.resets),
@@ -400,8 +410,12 @@ class Runner:
             'handoff_dropped_total': self.ring.dropped, 'handoff_slots': self.ring.slots,
             'loop_pid': os.getpid(), 'loop_rclpy_loaded': 'rclpy' in sys.modules,
             'cycle_window': s.take_window(), 'plant_window': self.plant_stats.take_window(),
-            'sections': self.sections.take(), **self.gc.report(),
+            'sections': self.sections.take(), **self.gc.report(), **stalled,
         }
+
+    def _stamp_of(self, tick):
+        """The stamp of a tick, ns (the plant's wall-clock based stamps)."""
+        return self.origin_ns + tick * self.dt_ns
 
     def _publish_snapshot(self):
         self.outbox = self._snapshot()
@@ -442,6 +456,8 @@ class Runner:
             self.stop.set()
             self._publish_snapshot()  # the run's last counts
             self.send_snapshots_once()
+            if self.stalls is not None:
+                self.stalls.close()
             for th in threads:
                 th.join(timeout=1.0)
 
@@ -454,6 +470,9 @@ class Runner:
         spec = self.spec
         pacer = Pacer(spec.dt, spin=spec.spin_margin)
         self.origin_ns = 0 if spec.publish_clock else time.time_ns()
+        # Stalls of this thread of STALL_PERIODS periods and more (10 ms at 1 kHz), with what
+        # it was doing meanwhile (belt_core.stalls); made here: it watches this thread.
+        self.stalls = stalls.StallWatch(max(STALL_MIN_S, STALL_PERIODS * spec.dt))
         pacer.begin()
         every = max(1, int(round(spec.snapshot_period / spec.dt)))
         next_snap = every
@@ -462,7 +481,7 @@ class Runner:
         while not self.stop.is_set():
             late = pacer.wait(k)
             start = time.monotonic()
-            self._cycle()
+            self._cycle(tick=k, start=start)
             stats.add(k, late, time.monotonic() - start)
             k += 1
             due = pacer.due()

@@ -320,7 +320,9 @@ def read_run(args, bag, t0_ns, t1_ns, fault_windows, events, samples, steal, soa
     from belt_mcap import bagio
     from belt_core import gcpause
     from belt_core.control_loop import parse_trips
+    from belt_core import stalls as loop_stalls
     states, commands, misses, trips = [], {c: [] for c in topics.CONTROLLERS}, {}, []
+    stalled = []  # belt_control's loop: its own stalls with what it did (belt_core.stalls)
     rates = set()  # Hz, the controllers' nominal rates (their /diagnostics)
     totals = []  # (log_ns, the plant's watchdog_trips_total, trips logged with it)
     collector = {}  # diagnostics status -> its newest garbage-collector values (gcpause)
@@ -353,6 +355,7 @@ def read_run(args, bag, t0_ns, t1_ns, fault_windows, events, samples, steal, soa
                     misses.setdefault('belt_control', []).append(
                         (m.log_time, int(v['overruns_total'])
                          + int(v.get('skipped_ticks_total', 0))))
+                    stalled += loop_stalls.parse(v.get('loop_recent_stalls', ''))
     if not complete:
         raise RuntimeError(f'the bag {bag} is not complete (no summary): the recorder did not '
                            'close it')
@@ -361,12 +364,14 @@ def read_run(args, bag, t0_ns, t1_ns, fault_windows, events, samples, steal, soa
     # Trips the bounded log lost: the count's increase against the entries logged with it.
     lost = sum(max(0, b[1] - a[1] - b[2]) for a, b in zip(totals, totals[1:]))
     trips_total = len(trips) + lost
-    return Run(arrangement=args.arrangement, t0_ns=t0_ns, t1_ns=t1_ns,
-               plant_dt_ns=PLANT_DT_NS, faults=fault_windows, events=events,
-               states=states, commands=commands, misses=misses, trips=trips,
-               trips_total=trips_total, procs=samples, steal=steal,
-               soak_stalls=soak_stalls, behind=behind, cpus=os.cpu_count() or 1,
-               control_period_s=1.0 / min(rates) if rates else 0.0), collector
+    run = Run(arrangement=args.arrangement, t0_ns=t0_ns, t1_ns=t1_ns,
+              plant_dt_ns=PLANT_DT_NS, faults=fault_windows, events=events,
+              states=states, commands=commands, misses=misses, trips=trips,
+              trips_total=trips_total, procs=samples, steal=steal,
+              soak_stalls=soak_stalls, behind=behind, cpus=os.cpu_count() or 1,
+              control_period_s=1.0 / min(rates) if rates else 0.0)
+    run.loop_stalls = [x for x in stalled if t0_ns <= x[0] <= t1_ns]
+    return run, collector
 
 
 def report(args, run, collector, alive, rc):
