@@ -60,7 +60,7 @@ class Run:
     # when no probe ran (then a trip outside a fault is a failure whatever its cause).
     floor_stalls: Optional[list] = None
     command_timeout_s: float = 0.05
-    # belt_control's loop: its own stalls over 10 ms, [(stamp ns of the cycle that ended it,
+    # belt_control's loop: its own stalls over 10 ms, [(stamp ns of the tick it ended at,
     # stall ms, on CPU ms, waiting for a CPU ms, steal ms of all CPUs, verdict)]
     # (belt_core.stalls); empty in the nodes arrangement.
     loop_stalls: list = field(default_factory=list)
@@ -301,8 +301,8 @@ def analyse(run, limits=Limits()):
                                       run.plant_dt_ns)
         plant = 'belt_control' if run.arrangement == 'control' else 'belt_plant'
         # The loop's own account of a stall that could trip it: what it was doing.
-        own = [x for x in run.loop_stalls if stamp - NS <= x[0] <= stamp + run.plant_dt_ns
-               and x[1] >= run.tripping_stall_s() * 1e3]
+        own = [x for x in run.loop_stalls if stamp - NS <= x[0] and x[0] - x[1] * 1e6
+               <= stamp + NS and x[1] >= run.tripping_stall_s() * 1e3]
         own = max(own, key=lambda x: x[1]) if own else None
         cause = '; '.join(
             ([f'the loop stalled {own[1]:.0f} ms before it ({own[5]}: on its CPU '
@@ -434,7 +434,7 @@ def analyse(run, limits=Limits()):
         verdicts = {}
         for x in run.loop_stalls:
             verdicts[x[5]] = verdicts.get(x[5], 0) + 1
-        at_faults = sum(1 for a, b in run.faults
+        at_faults = sum(1 for a, b in run.faults  # a stall that ends after the stop began
                         if any(a <= x[0] <= b + FAULT_AFTER_NS for x in run.loop_stalls))
         lines += ['', f"The loop's own stalls over 10 ms (belt_core.stalls): "
                   f'{len(run.loop_stalls)}, by what it was doing: '

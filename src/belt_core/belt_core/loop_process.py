@@ -481,7 +481,8 @@ class Runner:
         while not self.stop.is_set():
             late = pacer.wait(k)
             start = time.monotonic()
-            self._cycle(tick=k, start=start)
+            # A stall is keyed by the deadline it ends at (where this wake-up is).
+            self._cycle(tick=k + int(late / spec.dt), start=start)
             stats.add(k, late, time.monotonic() - start)
             k += 1
             due = pacer.due()

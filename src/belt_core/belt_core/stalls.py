@@ -94,8 +94,8 @@ class StallWatch:
 
     def cycle(self, start_ns, cpu_ns, key):
         """A cycle starts at wall ``start_ns`` with the thread's CPU clock at ``cpu_ns``;
-        ``key`` names it in the log (the tick). True when the time since the previous cycle's
-        start was a stall (longer than ``over_s``)."""
+        ``key`` names it in the log (the tick of the deadline the stall ends at). True when the
+        time since the previous cycle's start was a stall (longer than ``over_s``)."""
         prev, prev_cpu = self._last_start, self._last_cpu
         self._last_start, self._last_cpu = start_ns, cpu_ns
         if prev is None or start_ns - prev <= self.over_ns:
