@@ -22,14 +22,9 @@ import time
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.join(HERE, '..', 'tests'))
 
+from belt_core import procstat  # noqa: E402
 from belt_core import topics  # noqa: E402
 import harness  # noqa: E402
-
-
-def cpu_seconds(pid):
-    with open(f'/proc/{pid}/stat') as f:
-        fields = f.read().rsplit(')', 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
 
 
 def publish(scale, seconds, env):
@@ -94,11 +89,11 @@ def run_record(scale, seconds, compression, tmp, executor='events'):
         env=env, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
         start_new_session=True)
     time.sleep(1.5)
-    cpu0 = cpu_seconds(rec.pid)
+    cpu0 = procstat.cpu_seconds(rec.pid)
     child = subprocess.run(
         [sys.executable, __file__, '--publish', str(scale), '--seconds', str(seconds)],
         env=env, capture_output=True, text=True, timeout=seconds + 60)
-    cpu1 = cpu_seconds(rec.pid)
+    cpu1 = procstat.cpu_seconds(rec.pid)
     sent, wall = (float(v) for v in child.stdout.split())
     os.kill(rec.pid, signal.SIGINT)
     stdout, _ = rec.communicate(timeout=30)

@@ -33,6 +33,7 @@ import subprocess
 import sys
 import time
 
+from belt_core import procstat
 from belt_core import stats
 import numpy as np
 
@@ -175,22 +176,6 @@ def observer(topic_list, out):
         rclpy.try_shutdown()
 
 
-def cpu_seconds(pid):
-    """utime + stime of a process, s (None once it is gone)."""
-    try:
-        with open(f'/proc/{pid}/stat') as f:
-            fields = f.read().rsplit(')', 1)[1].split()
-    except OSError:
-        return None
-    return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
-
-
-def lost_instants(stamps, period_ns):
-    """Instants missing between the distinct stamps (a step of k periods is k - 1 lost)."""
-    steps = np.rint(np.diff(np.unique(stamps)) / period_ns).astype(np.int64)
-    return int(np.sum(np.maximum(steps - 1, 0))), max(1, int(np.sum(np.maximum(steps, 1))))
-
-
 def _env():
     """A run's environment: a random ROS_DOMAIN_ID of its own, localhost discovery only."""
     return dict(os.environ, ROS_DOMAIN_ID=str(1 + int.from_bytes(os.urandom(1), 'little') % 100),
@@ -241,10 +226,10 @@ def measure_graph(rate, seconds, priority, tmp):
         while not os.path.exists(out + '.started') and time.monotonic() < deadline:
             time.sleep(0.05)
         time.sleep(2.0)  # the plant's settling time: its window starts now
-        c0 = {n: cpu_seconds(p.pid) for n, p in procs.items()}
+        c0 = {n: procstat.cpu_seconds(p.pid) for n, p in procs.items()}
         w0 = time.monotonic()
         time.sleep(seconds)
-        c1 = {n: cpu_seconds(p.pid) for n, p in procs.items()}
+        c1 = {n: procstat.cpu_seconds(p.pid) for n, p in procs.items()}
         w1 = time.monotonic()
         cpu = {n: (100.0 * (c1[n] - c0[n]) / (w1 - w0) if c0[n] is not None
                    and c1[n] is not None else float('nan')) for n in procs}
@@ -261,7 +246,7 @@ def measure_graph(rate, seconds, priority, tmp):
                       (cmds[1], 1e9 / rate)):
         v = got[t.replace('/', '_')]
         v = v[(v >= lo) & (v <= hi)]
-        lost[t] = lost_instants(v, period) if v.size > 1 else (0, 0)
+        lost[t] = stats.lost_instants(v, period) if v.size > 1 else (0, 0)
     return lats, lost, cpu
 
 

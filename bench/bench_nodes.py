@@ -70,6 +70,7 @@ from belt_verify.launcher import Supervisor
 from belt_verify.probe import Probe
 from belt_core import kinds
 from belt_core import floor as floor_probe
+from belt_core import procstat
 from belt_core import realtime
 from belt_core import stats
 import numpy as np
@@ -87,7 +88,6 @@ CONTROLLERS = kinds.FEEDBACK
 NODES = ('belt_plant',) + tuple(kinds.node_of(c) for c in CONTROLLERS)
 CONTROL = 'belt_control'
 LOADAVG = 'load average {:.2f} / {:.2f} / {:.2f} (1/5/15 min)'
-CLK_TCK = os.sysconf('SC_CLK_TCK')
 DIAG_PERIOD = 0.5  # s, /diagnostics window of every node during a run
 _domains = itertools.count(int.from_bytes(os.urandom(1), 'little') % 50)
 
@@ -99,32 +99,6 @@ def loadavg():
 def next_domain():
     """A domain id for one run (1..100, a random start so parallel sessions rarely collide)."""
     return 1 + (50 + next(_domains)) % 100
-
-
-def child_pids(pid):
-    """The direct children of a process (belt_control's loop process), from /proc."""
-    out = []
-    try:
-        for tid in os.listdir(f'/proc/{pid}/task'):
-            with open(f'/proc/{pid}/task/{tid}/children') as f:
-                out += [int(c) for c in f.read().split()]
-    except OSError:
-        pass
-    return out
-
-
-def cpu_seconds(pid, children=True):
-    """utime + stime of a process (all its threads) and, with ``children``, of its running
-    children (belt_control's loop process), s; None once it is gone."""
-    try:
-        with open(f'/proc/{pid}/stat') as f:
-            fields = f.read().rsplit(')', 1)[1].split()
-    except OSError:
-        return None
-    own = (int(fields[11]) + int(fields[12])) / CLK_TCK  # fields 14, 15 of stat(5)
-    if children:
-        own += sum(c for c in (cpu_seconds(k, False) for k in child_pids(pid)) if c)
-    return own
 
 
 def params_file(path, rate, mpc_preset, plant_set='paper', horizon=None):
@@ -286,18 +260,10 @@ def command_numbers(cmds, rate):
                 'n': 0}
     a = np.array(cmds, dtype=np.int64)
     lat = (a[:, 1] - a[:, 0]) * 1e-6
-    lost, instants = lost_instants(a[:, 0], 1e9 / rate)
+    lost, instants = stats.lost_instants(a[:, 0], 1e9 / rate)
     return {'lat50': stats.percentile(lat, 50), 'lat99': stats.percentile(lat, 99),
             'lost': lost, 'lost_pct': 100.0 * lost / instants, 'n': int(a.shape[0]),
             'span': (int(a[:, 0].min()), int(a[:, 0].max()))}
-
-
-def lost_instants(stamps_ns, period_ns):
-    """(lost, instants) of a stream's stamps: the distinct stamps in order step by one period;
-    a step of k periods (rounded) is k - 1 lost instants."""
-    steps = np.rint(np.diff(np.unique(np.asarray(stamps_ns, dtype=np.int64))) / period_ns)
-    steps = steps.astype(np.int64)
-    return int(np.sum(np.maximum(steps - 1, 0))), max(1, int(np.sum(np.maximum(steps, 1))))
 
 
 def bag_lost(path, cmd, rate, plant_rate=1000.0):
@@ -329,7 +295,7 @@ def bag_lost(path, cmd, rate, plant_rate=1000.0):
         v = np.array(values, dtype=np.int64)
         v = v[(v >= lo) & (v <= hi)]
         period = 1e9 / (plant_rate if name == 'state' else rate)
-        out[name] = lost_instants(v, period)[0] if v.size > 1 else math.nan
+        out[name] = stats.lost_instants(v, period)[0] if v.size > 1 else math.nan
     return out
 
 
@@ -495,7 +461,7 @@ def run_one(arrangement, executor, rate, seconds, warmup, mpc_preset, log_root,
             probe.spin_for(1.0)  # the subscriptions reach the graph
         cyc = floor_probe.start_beside(1000.0, seconds, run_priority(variant)) \
             if floor else None
-        cpu0 = {k: cpu_seconds(p) for k, p in pids.items()}
+        cpu0 = {k: procstat.cpu_seconds(p, children=True) for k, p in pids.items()}
         own0 = time.process_time()
         w0 = time.time()
         i0 = {c: len(probe.commands[c]) for c in CONTROLLERS}
@@ -505,7 +471,7 @@ def run_one(arrangement, executor, rate, seconds, warmup, mpc_preset, log_root,
             probe.spin_for(seconds)
         i1 = {c: len(probe.commands[c]) for c in CONTROLLERS}
         w1 = time.time()
-        cpu1 = {k: cpu_seconds(p) for k, p in pids.items()}
+        cpu1 = {k: procstat.cpu_seconds(p, children=True) for k, p in pids.items()}
         own1 = time.process_time()
         probe.spin_for(DIAG_PERIOD + 0.2)  # the diagnostics window that ends inside the run
         beside = floor_probe.finish_beside(cyc)

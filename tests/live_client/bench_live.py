@@ -30,6 +30,7 @@ REPO = os.path.dirname(os.path.dirname(HERE))
 sys.path.insert(0, HERE)
 sys.path.insert(1, os.path.dirname(HERE))  # tests/: harness
 
+from belt_core import procstat  # noqa: E402
 from belt_verify.launcher import ros_environ  # noqa: E402
 from belt_verify.launcher import Supervisor  # noqa: E402
 from belt_verify.probe import Probe  # noqa: E402
@@ -38,19 +39,6 @@ from rawws import OP_MESSAGE_DATA  # noqa: E402
 from rawws import RawWS  # noqa: E402
 
 CONFIG = os.path.join(REPO, 'config')
-TICK = os.sysconf('SC_CLK_TCK')
-
-
-def cpu_seconds(pid):
-    with open(f'/proc/{pid}/stat') as f:
-        fields = f.read().rsplit(')', 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / TICK
-
-
-def steal_seconds():
-    with open('/proc/stat') as f:
-        cpu = f.readline().split()
-    return int(cpu[8]) / TICK if len(cpu) > 8 else 0.0
 
 
 class Viewer:
@@ -98,12 +86,12 @@ def wait_port(child, timeout=30.0):
 
 def window(seconds, pids):
     """{name: % of one core} of ``pids`` ({name: pid}) and the steal, over ``seconds``."""
-    c0 = {n: cpu_seconds(p) for n, p in pids.items()}
-    s0, t0 = steal_seconds(), time.monotonic()
+    c0 = {n: procstat.cpu_seconds(p) for n, p in pids.items()}
+    s0, t0 = procstat.steal_seconds(), time.monotonic()
     time.sleep(seconds)
     dt = time.monotonic() - t0
-    out = {n: 100.0 * (cpu_seconds(p) - c0[n]) / dt for n, p in pids.items()}
-    out['steal'] = 100.0 * (steal_seconds() - s0) / dt
+    out = {n: 100.0 * (procstat.cpu_seconds(p) - c0[n]) / dt for n, p in pids.items()}
+    out['steal'] = 100.0 * (procstat.steal_seconds() - s0) / dt
     return out, dt
 
 
@@ -159,12 +147,12 @@ def control(seconds, tmp, domain, rounds):
             pids = {'belt_control': ctl.pid}
             if live is not None:
                 pids['belt_live'] = live.pid
-            c0 = {n: cpu_seconds(p) for n, p in pids.items()}
-            s0, t0 = steal_seconds(), time.monotonic()
+            c0 = {n: procstat.cpu_seconds(p) for n, p in pids.items()}
+            s0, t0 = procstat.steal_seconds(), time.monotonic()
             probe.spin_for(seconds)
             dt = time.monotonic() - t0
-            cpu = {n: 100.0 * (cpu_seconds(p) - c0[n]) / dt for n, p in pids.items()}
-            steal = 100.0 * (steal_seconds() - s0) / dt
+            cpu = {n: 100.0 * (procstat.cpu_seconds(p) - c0[n]) / dt for n, p in pids.items()}
+            steal = 100.0 * (procstat.steal_seconds() - s0) / dt
             b = snap()
             d = {k: b[k] - a[k] for k in a}
             deadlines = d['cycles_total'] + d['skipped_ticks_total']

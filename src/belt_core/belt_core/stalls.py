@@ -24,6 +24,8 @@ the run-queue delay and the steal of a stall are those of the interval since the
 import collections
 import os
 
+from belt_core import procstat
+
 STALL_LOG_LENGTH = 16  # stalls kept between two drains (the diagnostics period's)
 
 
@@ -38,15 +40,9 @@ def read_schedstat(fd):
         return None
 
 
-def read_steal_ns(path='/proc/stat'):
+def read_steal_ns():
     """The machine's steal time over all CPUs, ns (0 where the kernel does not count it)."""
-    try:
-        with open(path, 'rb') as f:
-            fields = f.readline().split()
-        hz = os.sysconf('SC_CLK_TCK')
-        return int(fields[8]) * 1_000_000_000 // hz if len(fields) > 8 else 0
-    except (OSError, ValueError):
-        return 0
+    return int(round(procstat.steal_seconds() * 1e9))
 
 
 def classify(stall_ns, cpu_ns, runq_ns, steal_ns):

@@ -156,3 +156,12 @@ class LatencyWindow:
             self._samples[name] = []
             self._counts[name] = 0
         return out
+
+
+def lost_instants(stamps_ns, period_ns):
+    """(lost, instants) of a stream's stamps: the distinct stamps in order step by one period;
+    a step of k periods (rounded) is k - 1 lost instants. What an observer lacks of a stream
+    on a grid (the benches' probe and the recorder's bag)."""
+    steps = np.rint(np.diff(np.unique(np.asarray(stamps_ns, dtype=np.int64))) / period_ns)
+    steps = steps.astype(np.int64)
+    return int(np.sum(np.maximum(steps - 1, 0))), max(1, int(np.sum(np.maximum(steps, 1))))

@@ -58,13 +58,13 @@ from belt_verify.probe import PLANT_LOOP
 from belt_verify.probe import Probe
 from belt_core import kinds
 from belt_core import floor
+from belt_core import procstat
 from belt_core import realtime
 from belt_core import topics
 from belt_verify.common import PLANT_DT_NS
 
 REPO_CONFIG = os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(os.path.dirname(
     os.path.abspath(__file__))))), 'config')
-CLK_TCK = os.sysconf('SC_CLK_TCK')
 SOAK_STALL_S = 0.05  # a stall of the soak process over this is recorded
 BEHIND = re.compile(r'\[(\d+\.\d+)\] \[[^\]]*\]: plant fell (\d+) ticks behind')
 ARRANGEMENTS = ('nodes', 'control')
@@ -74,24 +74,8 @@ FLOOR_WATCH_MS = 10.0  # the floor probes print every wake-up later than this
 
 def proc_sample(pid):
     """(RSS kB, CPU s) of a process, None when it is gone."""
-    try:
-        with open(f'/proc/{pid}/status') as f:
-            rss = next(int(line.split()[1]) for line in f if line.startswith('VmRSS:'))
-        with open(f'/proc/{pid}/stat') as f:
-            fields = f.read().rsplit(')', 1)[1].split()
-        return rss, (int(fields[11]) + int(fields[12])) / CLK_TCK
-    except (OSError, StopIteration, ValueError, IndexError):
-        return None
-
-
-def steal_seconds():
-    """The machine's cumulative steal time, s summed over CPUs (0 when not reported)."""
-    try:
-        with open('/proc/stat') as f:
-            fields = f.readline().split()
-        return int(fields[8]) / CLK_TCK if len(fields) > 8 else 0.0
-    except (OSError, ValueError):
-        return 0.0
+    rss, cpu = procstat.rss_kb(pid), procstat.cpu_seconds(pid)
+    return None if rss is None or cpu is None else (rss, cpu)
 
 
 class StallWatch(threading.Thread):
@@ -189,15 +173,9 @@ def _interrupt(signum, frame):
 def loop_pid(pid):
     """belt_control's loop process (``belt_core.loop_process``, its child), or ``pid`` itself
     when the loop runs in a thread (``loop_process:=false``)."""
-    try:
-        for tid in os.listdir(f'/proc/{pid}/task'):
-            with open(f'/proc/{pid}/task/{tid}/children') as f:
-                for child in f.read().split():
-                    with open(f'/proc/{child}/cmdline', 'rb') as c:
-                        if b'belt_core.loop_process' in c.read():
-                            return int(child)
-    except OSError:
-        pass
+    for child in procstat.child_pids(pid):
+        if b'belt_core.loop_process' in procstat.cmdline(child):
+            return child
     return pid
 
 
@@ -268,7 +246,7 @@ def soak(args, files):
                     s = proc_sample(pid)
                     if s is not None:
                         samples.setdefault(name, []).append((now, s[0], s[1]))
-                steal.append((now, steal_seconds()))
+                steal.append((now, procstat.steal_seconds()))
             if el >= next_swap:
                 next_swap += args.swap_period
                 ring = topics.CONTROLLERS  # the next controller, round the registry's list
