@@ -290,6 +290,10 @@ def test_a_trip_names_the_loops_own_stall_and_the_report_counts_them_by_verdict(
     line, = [x for x in rep.lines if x.startswith("The loop's own stalls")]
     assert ': 3, by what it was doing: 1 neither, 1 on CPU, 1 stolen; 1 of the 1 injected ' \
            'faults among them; longest outside the faults: 52 ms' in line, line
+    i = rep.lines.index(line)  # then the ones outside the faults, longest first
+    assert rep.lines[i + 1] == ('- at 100.1 s: 52 ms, stolen (on its CPU 0.3 ms, waiting for a '
+                                'CPU 0.2 ms, steal 41.0 ms of all CPUs)')
+    assert rep.lines[i + 2].startswith('- at 150.0 s: 12 ms, on CPU')
     # A stall shorter than what can trip (40 ms here) is not the trip's cause.
     run.loop_stalls = [(trip, 30.0, 0.3, 0.2, 25.0, 'stolen')]
     (_, _, cause), = analyse(run, LIMITS).trips_outside

@@ -199,7 +199,7 @@ def arrival_gaps(states, longer_than_ns):
     return [(a, b) for a, b in zip(logs, logs[1:]) if b - a > longer_than_ns]
 
 
-def skipped_in(gaps, t0, t1, dt_ns):
+def skipped_in(gaps, t0, t1):
     """(missing ticks, longest stamp gap ns) of the producer's gaps overlapping t0..t1."""
     inside = [(b - a, m) for _, _, a, b, m in gaps if m > 0 and a < t1 and b > t0]
     return sum(m for _, m in inside), max((g for g, _ in inside), default=0)
@@ -270,7 +270,7 @@ def analyse(run, limits=Limits()):
         if run.t0_ns <= lb <= run.t1_ns and not overlaps_fault(la, lb, run.faults, 0):
             # The states stamped during the stall arrive after it: their stamps lie in
             # la - (one stall of latency) .. lb.
-            missing, _ = skipped_in(gaps, la - stall_ns, lb, run.plant_dt_ns)
+            missing, _ = skipped_in(gaps, la - stall_ns, lb)
             stalls.append({'start_ns': la, 'length_ms': (lb - la) / 1e6, 'missing': missing,
                            'source': attribute_stall(run, la, lb, missing)})
     for la, lb, a, b, missing in gaps:
@@ -297,8 +297,7 @@ def analyse(run, limits=Limits()):
             trips_floor += 1
         # The producer's own gap before the trip: in the control arrangement the plant's
         # stamps are the loop's ticks, so a gap there is the loop not running.
-        skipped, longest = skipped_in(gaps, stamp - NS, stamp + run.plant_dt_ns,
-                                      run.plant_dt_ns)
+        skipped, longest = skipped_in(gaps, stamp - NS, stamp + run.plant_dt_ns)
         plant = 'belt_control' if run.arrangement == 'control' else 'belt_plant'
         # The loop's own account of a stall that could trip it: what it was doing.
         own = [x for x in run.loop_stalls if stamp - NS <= x[0] and x[0] - x[1] * 1e6
@@ -443,6 +442,12 @@ def analyse(run, limits=Limits()):
                   f'longest outside the faults: ' + (_fmt(max(
                       (x[1] for x in run.loop_stalls if not in_fault(x[0], run.faults)),
                       default=None), 0) + ' ms')]
+        outside = sorted((x for x in run.loop_stalls if not in_fault(x[0], run.faults)),
+                         key=lambda x: -x[1])
+        for x in outside[:10]:  # the longest ten
+            lines.append(f'- at {(x[0] - run.t0_ns) / NS:.1f} s: {x[1]:.0f} ms, {x[5]} (on its '
+                         f'CPU {x[2]:.1f} ms, waiting for a CPU {x[3]:.1f} ms, steal '
+                         f'{x[4]:.1f} ms of all CPUs)')
     if run.soak_stalls:
         lines.append(f'- the soak process itself stalled over 50 ms {len(run.soak_stalls)} '
                      f'times (longest {max(d for _, d in run.soak_stalls) * 1e3:.0f} ms)')
