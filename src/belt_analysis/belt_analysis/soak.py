@@ -303,6 +303,7 @@ def analyse(run, limits=Limits()):
         own = [x for x in run.loop_stalls if stamp - NS <= x[0] and x[0] - x[1] * 1e6
                <= stamp + NS and x[1] >= run.tripping_stall_s() * 1e3]
         own = max(own, key=lambda x: x[1]) if own else None
+        steal = steal_between(run.steal, stamp - NS, stamp + NS)
         cause = '; '.join(
             ([f'the loop stalled {own[1]:.0f} ms before it ({own[5]}: on its CPU '
               f'{own[2]:.1f} ms, waiting for a CPU {own[3]:.1f} ms, steal {own[4]:.1f} ms of '
@@ -316,9 +317,8 @@ def analyse(run, limits=Limits()):
             + ([f'the state stamps skip {skipped} ticks within 1 s before it (longest gap '
                 f'{longest / 1e6:.0f} ms: {plant} did not run)'] if longest
                >= run.tripping_stall_s() * NS and not near else [])
-            + ([f'machine steal {steal_between(run.steal, stamp - NS, stamp + NS) * 1e3:.0f}'
-                ' ms of CPU within 1 s'] if steal_between(run.steal, stamp - NS, stamp + NS)
-               > 0.01 and not near else [])
+            + ([f'machine steal {steal * 1e3:.0f} ms of CPU within 1 s']
+               if steal > 0.01 and not near else [])
             + ([f'the soak process stalled {max(soak) * 1e3:.0f} ms within 1 s'] if soak else [])
             + ev) or 'no stall or event next to it: a late command'
         trips_outside.append((stamp, why, cause))

@@ -53,8 +53,7 @@ def _bag_states(path):
     """States a reader finds in a bag being written (0 while it has none or no file yet)."""
     from belt_mcap import bagio
     try:
-        with bagio.BagReader(path) as r:
-            return sum(1 for _ in r.messages(topics=['/belt/joint_state']))
+        return len(_bag_stamps(path)[0])
     except (bagio.BagError, OSError):
         return 0
 
