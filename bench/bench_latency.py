@@ -6,7 +6,8 @@ clock; a "controller" process answers the first state of each control period wit
 WrenchStamped carrying that stamp (phase-locked, as belt_mpc and belt_smc do, with no law);
 the plant takes the arrival time minus the stamp. The same QoS (reliable, depth 1), the same
 EventsExecutor and the same scheduling (SCHED_FIFO on the executor thread after the node is
-built, memory locked), the same spin (``belt_ros.runtime.spin_executor``) and the same wire
+built, and on the process's other threads, the DDS ones, as ``realtime_middleware`` does;
+memory locked), the same spin (``belt_ros.runtime.spin_executor``) and the same wire
 handling (pre-serialized messages from ``belt_ros.cdr``, stamps read from the bytes with
 ``belt_core.cdr``) as the project's nodes; nothing else of beltdrive. What the nodes add to
 this is theirs to answer for. Each
@@ -50,7 +51,7 @@ def _node_setup(name, priority):
     ex.add_node(node)
     if priority > 0:
         from belt_core import realtime
-        rt = realtime.apply(priority, memory=True)
+        rt = realtime.apply(priority, memory=True, others=priority)
         for why in rt.warnings:
             print(f'{name}: {why}', file=sys.stderr)
     return rclpy, node, ex

@@ -19,24 +19,38 @@ CHILD = textwrap.dedent("""
         if os.getuid() == 0:
             os.setgid(65534)
             os.setuid(65534)
+    others = int(sys.argv[2])
     out = {}
+    # A thread that exists before the loop thread asks (as the DDS threads do), waiting.
+    go = threading.Event()
+    def bystander():
+        go.wait(30)
+        out['bystander_policy'] = realtime.current_policy()
+    b = threading.Thread(target=bystander)
+    b.start()
     def loop_thread():
-        r = realtime.apply(40, memory=True, cpus=(0,))
+        r = realtime.apply(40, memory=True, cpus=(0,), others=others)
         out.update(policy=r.policy, priority=r.priority, locked=r.memory_locked,
-                   cpus=list(r.cpus), warnings=r.warnings,
+                   cpus=list(r.cpus), warnings=r.warnings, others=r.others,
                    affinity=sorted(os.sched_getaffinity(0)))
     t = threading.Thread(target=loop_thread)
     t.start()
     t.join()
-    out['main_policy'] = realtime.current_policy()  # another thread: untouched
+    go.set()
+    b.join()
+    out['main_policy'] = realtime.current_policy()  # another thread: untouched unless others
+    # A thread started afterwards inherits its creator's policy (POSIX threads' default).
+    late = threading.Thread(target=lambda: out.update(late_policy=realtime.current_policy()))
+    late.start()
+    late.join()
     print(json.dumps(out))
 """)
 
 
-def _run(mode):
+def _run(mode, others=0):
     import json
-    p = subprocess.run([sys.executable, '-c', CHILD, mode], capture_output=True, text=True,
-                       timeout=60)
+    p = subprocess.run([sys.executable, '-c', CHILD, mode, str(others)], capture_output=True,
+                       text=True, timeout=60)
     assert p.returncode == 0 and not p.stderr, p.stderr
     return json.loads(p.stdout)
 
@@ -44,7 +58,7 @@ def _run(mode):
 def test_without_permission_it_warns_and_goes_on():
     r = _run('unprivileged')
     assert r['policy'] == 'SCHED_OTHER' and r['priority'] == 0 and not r['locked']
-    assert r['main_policy'] == 'SCHED_OTHER'
+    assert r['main_policy'] == r['bystander_policy'] == 'SCHED_OTHER'
     fifo = [w for w in r['warnings'] if w.startswith('SCHED_FIFO 40 not permitted')]
     assert len(fifo) == 1 and 'RLIMIT_RTPRIO is 0' in fifo[0] and 'rtprio' in fifo[0]
     assert any(w.startswith('mlockall refused') and 'memlock' in w for w in r['warnings'])
@@ -65,6 +79,27 @@ def _may_fifo():
 def test_with_permission_only_the_calling_thread_becomes_fifo():
     r = _run('privileged')
     assert r['policy'] == 'SCHED_FIFO 40' and r['priority'] == 40
-    assert r['main_policy'] == 'SCHED_OTHER'
+    assert r['main_policy'] == r['bystander_policy'] == r['late_policy'] == 'SCHED_OTHER'
+    assert r['others'] == 0
     assert r['cpus'] == [0] and r['affinity'] == [0]
     assert r['locked'] == (not any(w.startswith('mlockall') for w in r['warnings']))
+
+
+def test_without_permission_the_other_threads_are_not_tried():
+    r = _run('unprivileged', others=30)
+    assert r['policy'] == 'SCHED_OTHER' and r['others'] == 0
+    assert r['main_policy'] == r['bystander_policy'] == r['late_policy'] == 'SCHED_OTHER'
+    # One refusal, the calling thread's: the others are not asked once it was refused.
+    assert len([w for w in r['warnings'] if w.startswith('SCHED_FIFO')]) == 1
+
+
+@pytest.mark.skipif(not _may_fifo(), reason='this user may not set SCHED_FIFO 40 (no '
+                    'CAP_SYS_NICE, RLIMIT_RTPRIO < 40): the permitted path is not testable here')
+def test_with_permission_others_gives_every_thread_of_the_process_fifo():
+    r = _run('privileged', others=30)
+    assert r['policy'] == 'SCHED_FIFO 40'
+    # The two other threads that existed (main, bystander), and the one started later by the
+    # main thread inherits it.
+    assert r['others'] == 2
+    assert r['main_policy'] == r['bystander_policy'] == r['late_policy'] == 'SCHED_FIFO 30'
+    assert not [w for w in r['warnings'] if w.startswith('SCHED_FIFO')]

@@ -4,10 +4,11 @@ What ``ros2_control_node`` does for its update thread, for beltdrive's loops (be
 loop thread, the executor thread of belt_plant, belt_mpc and belt_smc):
 
 - ``SCHED_FIFO`` at a moderate priority for the calling thread (Linux schedules threads, so
-  the process's other threads, the DDS ones included, keep their policy). A FIFO thread runs
-  as soon as it is runnable, ahead of every normal process: the recorder, a viewer, the build
-  in the next terminal. The kernel's real-time throttling (``sched_rt_runtime_us``, by default
-  950 ms of every second) still leaves the rest of the machine 5 %.
+  the process's other threads keep their policy unless ``others`` asks for them too: the
+  middleware's threads, which receive a message before the executor sees it). A FIFO thread
+  runs as soon as it is runnable, ahead of every normal process: the recorder, a viewer, the
+  build in the next terminal. The kernel's real-time throttling (``sched_rt_runtime_us``, by
+  default 950 ms of every second) still leaves the rest of the machine 5 %.
 - ``mlockall(MCL_CURRENT | MCL_FUTURE)`` for the process: no page of the loop is paged out or
   faulted in lazily later.
 - an optional CPU affinity for the calling thread.
@@ -24,6 +25,7 @@ from dataclasses import dataclass
 from dataclasses import field
 import os
 import resource
+import threading
 
 DEFAULT_PRIORITY = 50  # as ros2_control_node's update thread
 MCL_CURRENT, MCL_FUTURE = 1, 2  # <sys/mman.h> on Linux
@@ -41,6 +43,7 @@ class Applied:
     priority: int = 0
     memory_locked: bool = False
     cpus: tuple = ()
+    others: int = 0  # other threads of the process set to the same policy
     warnings: list = field(default_factory=list)
 
 
@@ -76,6 +79,36 @@ def set_fifo(priority):
         limit = rtprio_limit()
         return (f'SCHED_FIFO {priority} not permitted ({exc.strerror}; RLIMIT_RTPRIO is '
                 f'{limit}): {_GRANT}')
+
+
+def other_threads():
+    """The ids of this process's threads other than the calling one (Linux; empty where
+    /proc has no task list)."""
+    own = threading.get_native_id()
+    try:
+        tids = [int(t) for t in os.listdir('/proc/self/task')]
+    except (OSError, ValueError):
+        return []
+    return sorted(t for t in tids if t != own)
+
+
+def set_fifo_others(priority):
+    """SCHED_FIFO ``priority`` for every other thread the process has now (threads they start
+    later inherit it); (how many were set, '' or why it was refused). A thread that ended
+    meanwhile is skipped."""
+    count = 0
+    for tid in other_threads():
+        try:
+            os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(int(priority)))
+            count += 1
+        except ProcessLookupError:
+            continue
+        except AttributeError:
+            return count, 'SCHED_FIFO is not available on this platform'
+        except OSError as exc:
+            return count, (f'SCHED_FIFO {priority} for the other threads not permitted '
+                           f'({exc.strerror}): {_GRANT}')
+    return count, ''
 
 
 def lock_memory():
@@ -114,11 +147,13 @@ def set_affinity(cpus):
         return f'CPU affinity {list(cpus)} refused ({exc}; allowed CPUs: {allowed})'
 
 
-def apply(priority=DEFAULT_PRIORITY, memory=True, cpus=()):
+def apply(priority=DEFAULT_PRIORITY, memory=True, cpus=(), others=0):
     """Real-time settings for the calling thread (and the memory lock for its process).
 
     ``priority`` 0 leaves the scheduling alone; ``memory`` False skips mlockall; ``cpus``
-    empty keeps the affinity. Never raises: a refused step is a warning in the result."""
+    empty keeps the affinity; ``others`` > 0: SCHED_FIFO at that priority for the process's
+    other threads too (``set_fifo_others``), once the calling thread has its own. Never
+    raises: a refused step is a warning in the result."""
     out = Applied()
     if priority and int(priority) > 0:
         why = set_fifo(priority)
@@ -126,6 +161,10 @@ def apply(priority=DEFAULT_PRIORITY, memory=True, cpus=()):
             out.warnings.append(why)
         else:
             out.priority = int(priority)
+            if others and int(others) > 0:
+                out.others, why = set_fifo_others(others)
+                if why:
+                    out.warnings.append(why)
     if memory:
         why = lock_memory()
         if why:

@@ -83,6 +83,7 @@ from belt_ros.params import ParamSpec
 from belt_ros.params import spec_from_field
 from belt_ros.runtime import DEFAULT_EXECUTOR
 from belt_ros.runtime import EXECUTORS
+from belt_ros.runtime import middleware_spec
 from belt_ros.runtime import realtime_spec
 from belt_ros.runtime import run_nodes
 from belt_ros.usage import node_usage
@@ -180,6 +181,7 @@ def plant_specs():
                   '(rclpy.experimental.EventsExecutor) or single_threaded.', read_only=True,
                   choices=EXECUTORS),
         realtime_spec('the plant tick'),
+        middleware_spec(),
     ]
 
 
@@ -260,6 +262,11 @@ class PlantNode(GuardedNode, Node):
         if self.get_parameter('lockstep').value:
             return 0
         return self.get_parameter('realtime_priority').value
+
+    def middleware_priority(self):
+        """SCHED_FIFO priority wanted for the process's other threads (belt_ros.runtime)."""
+        return self.executor_priority() if self.get_parameter('realtime_middleware').value \
+            else 0
 
     def __init__(self, **kwargs):
         super().__init__(topics.PLANT_NODE, **kwargs)
@@ -576,6 +583,7 @@ class PlantNode(GuardedNode, Node):
         values.update({f'command_publishers_{c}': n for c, n in cmd_publishers.items()})
         values.update(self.guard.values())
         values['executor_scheduling'] = getattr(self, 'executor_policy', 'SCHED_OTHER')
+        values['middleware_threads_fifo'] = getattr(self, 'middleware_threads', 0)
         # Mean time per plant tick: the step (watchdog + RK4) and the state's publish, us.
         values.update(self.sections.report())
         values.update(gcpause.PAUSES.report())  # the collector's pauses in this process

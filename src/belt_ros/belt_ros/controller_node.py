@@ -91,6 +91,7 @@ from belt_ros.params import spec_from_field
 from belt_ros.runtime import autostart
 from belt_ros.runtime import DEFAULT_EXECUTOR
 from belt_ros.runtime import EXECUTORS
+from belt_ros.runtime import middleware_spec
 from belt_ros.runtime import realtime_spec
 from belt_ros.runtime import run_nodes
 from geometry_msgs.msg import WrenchStamped
@@ -365,6 +366,7 @@ class ControllerNode(GuardedNode, LifecycleNode):
                       'carrying every step of its window (belt_core.status); at or above '
                       'rate_hz: one per step.', 0.1, 10000.0, read_only=True),
             realtime_spec('the control step'),
+            middleware_spec(),
             ParamSpec('preset', cls.default_preset, 'Tuning preset; setting it rewrites every '
                       'tuning parameter to the preset values.',
                       choices=tuple(controllers.presets(cls.kind))),
@@ -658,6 +660,14 @@ class ControllerNode(GuardedNode, LifecycleNode):
             return 0  # hosted: the host's loop thread has its own realtime_priority
         return self.get_parameter('realtime_priority').value
 
+    def middleware_priority(self):
+        """SCHED_FIFO priority wanted for the process's other threads (belt_ros.runtime);
+        none when hosted (belt_control's DDS threads keep the normal policy: its loop runs in
+        a process of its own) or in lockstep."""
+        if self.hosted_by or not self.get_parameter('realtime_middleware').value:
+            return 0
+        return self.executor_priority()
+
     @property
     def active(self):
         """Whether the node is in the lifecycle state 'active' (it publishes commands)."""
@@ -842,6 +852,7 @@ class ControllerNode(GuardedNode, LifecycleNode):
         if publishers is not None:
             values['state_publishers'] = publishers
             values['executor_scheduling'] = getattr(self, 'executor_policy', 'SCHED_OTHER')
+            values['middleware_threads_fifo'] = getattr(self, 'middleware_threads', 0)
         else:
             values['rate_nominal_hz'] = self.cfg.rate_hz if getattr(self, 'cfg', None) \
                 else self.get_parameter('rate_hz').value

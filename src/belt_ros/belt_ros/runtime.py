@@ -106,22 +106,42 @@ def realtime_spec(what):
                      'its own).', 0, 99, read_only=True)
 
 
+def middleware_spec():
+    """The ``realtime_middleware`` parameter of belt_plant, belt_mpc and belt_smc."""
+    return ParamSpec('realtime_middleware', True,
+                     "Whether the process's other threads get the executor thread's "
+                     'realtime_priority too: the middleware threads (Fast DDS receives every '
+                     'state and command in a thread of its own before the executor sees it; its '
+                     "event and watchdog threads) and the executor's timer thread. Under normal "
+                     'scheduling the recorder and a viewer delay them (docs/benchmarks_nodes.md: '
+                     'it halved the latency p99 at the plant). false: the executor thread only. '
+                     'Ignored inside belt_control.',
+                     read_only=True)
+
+
 def make_realtime(nodes):
     """Real-time scheduling for the calling (executor) thread at the highest
-    ``executor_priority()`` of ``nodes`` (0 or none: nothing changes). Logs the outcome once;
-    a refusal is a warning and the node runs on (belt_core.realtime)."""
+    ``executor_priority()`` of ``nodes`` (0 or none: nothing changes), and for the process's
+    other threads (the DDS ones, which exist by now) at the highest ``middleware_priority()``
+    (0 or none: they keep the normal policy). Logs the outcome once; a refusal is a warning
+    and the node runs on (belt_core.realtime)."""
     prio = max([n.executor_priority() for n in nodes if hasattr(n, 'executor_priority')],
                default=0)
     if prio <= 0 or not nodes:
         return None
-    rt = realtime.apply(prio, memory=True)
+    others = max([n.middleware_priority() for n in nodes if hasattr(n, 'middleware_priority')],
+                 default=0)
+    rt = realtime.apply(prio, memory=True, others=others)
     log = nodes[0].get_logger()
     for why in rt.warnings:
         log.warn(f'executor thread: {why}; running without it')
+    threads = f'; {rt.others} other threads (DDS, timers) at SCHED_FIFO {others}' \
+        if rt.others else ''
     log.info(f'executor thread: {rt.policy}, memory '
-             f'{"locked" if rt.memory_locked else "not locked"}')
+             f'{"locked" if rt.memory_locked else "not locked"}{threads}')
     for n in nodes:
         n.executor_policy = rt.policy  # /diagnostics: executor_scheduling
+        n.middleware_threads = rt.others  # /diagnostics: middleware_threads_fifo
     return rt
 
 
@@ -154,7 +174,7 @@ def run_nodes(prog, build, args=None, usage=None):
         executor = make_executor(kind)
         for node in nodes:
             executor.add_node(node)
-        make_realtime(nodes)  # after the DDS threads exist: they keep the normal policy
+        make_realtime(nodes)  # after the DDS threads exist (middleware_priority: theirs too)
         spin_executor(executor)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
