@@ -35,9 +35,14 @@ def exact_prediction(x, u, delay):
 
 
 def command_for(probe, x, effort):
-    """Publish one fresh state (a new 10 ms control period) until its command comes back."""
+    """Publish one fresh state (a new 10 ms control period) until its command comes back.
+
+    The period is after every one a command came back for: the next period boundary alone
+    was the previous call's period again when its round trip took less than the rest of that
+    period, and its old command was taken for the answer (a py312 CI run, 2026-12-25)."""
     for _ in range(20):
-        stamp = (probe.now_ns() // 10_000_000 + 1) * 10_000_000
+        answered = max((c[0] for c in probe.commands['smc']), default=0)
+        stamp = max(probe.now_ns() // 10_000_000 + 1, answered // 10_000_000 + 1) * 10_000_000
         probe.publish_state(stamp, x[0], x[1], effort)
         try:
             probe.spin_until(lambda: any(c[0] == stamp for c in probe.commands['smc']), 1.0,

@@ -61,6 +61,10 @@ def test_executor_and_middleware_threads_get_fifo(procs, exe, middleware):
         assert fifo == threads, threads  # every thread, the DDS ones included
         assert 'other threads (DDS, timers) at SCHED_FIFO 50' in log()
     else:
-        assert list(fifo) == [child.popen.pid], threads  # the executor thread only
+        # The DDS threads keep the normal policy. A thread the executor thread starts after
+        # it got FIFO (the EventsExecutor's timer thread, at its first spin) inherits FIFO:
+        # it is the executor's own (a CI run read it 1 s after the log line; a local run
+        # read the threads before it existed).
+        assert not [t for t in dds if t[1] == os.SCHED_FIFO], threads
         assert 'other threads' not in log()
     assert child.stop() == 0

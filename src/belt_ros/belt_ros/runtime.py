@@ -114,7 +114,8 @@ def middleware_spec():
                      'state and command in a thread of its own before the executor sees it; its '
                      "event and watchdog threads) and the executor's timer thread. Under normal "
                      'scheduling the recorder and a viewer delay them (docs/benchmarks_nodes.md: '
-                     'it halved the latency p99 at the plant). false: the executor thread only. '
+                     'it halved the latency p99 at the plant). false: the DDS threads keep the '
+                     'normal policy (the executor thread and the threads it starts get it). '
                      'Ignored inside belt_control.',
                      read_only=True)
 
