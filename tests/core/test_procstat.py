@@ -7,6 +7,7 @@ The readers are checked against the process itself (os.times, a child it starts)
 import os
 import subprocess
 import sys
+import threading
 import time
 
 from belt_core import procstat
@@ -46,6 +47,24 @@ def test_children_are_found_and_counted_and_a_gone_process_is_none():
     assert procstat.cpu_seconds(child.pid) is None
     assert procstat.rss_kb(child.pid) is None
     assert procstat.cmdline(child.pid) == b''
+
+
+def test_thread_ids_are_this_process_threads_and_none_of_a_gone_process():
+    seen, go = [], threading.Event()
+    t = threading.Thread(target=lambda: (seen.append(threading.get_native_id()), go.wait(10)))
+    t.start()
+    try:
+        while not seen:
+            time.sleep(0.01)
+        ids = procstat.thread_ids()
+        assert threading.get_native_id() in ids and seen[0] in ids
+        assert ids == procstat.thread_ids(os.getpid())
+    finally:
+        go.set()
+        t.join()
+    gone = subprocess.Popen([sys.executable, '-c', 'pass'])
+    gone.wait()
+    assert procstat.thread_ids(gone.pid) == []
 
 
 def test_steal_is_the_eighth_number_of_the_cpu_line(tmp_path):

@@ -1,9 +1,11 @@
-"""What /proc says about a process and the machine, for the benches and the soak (ROS-free).
+"""What /proc says about a process and the machine, for the benches, the soak and the
+real-time settings (ROS-free).
 
-One reader each: a process's CPU time (utime + stime, all its threads, optionally with its
-children: belt_control's loop process), its children, its resident memory, and the machine's
-steal time (the CPU the hypervisor gave to other guests). Each returns None (or 0 for the
-steal) where /proc cannot tell, so a process that has just exited never raises.
+One reader each: a process's threads, its CPU time (utime + stime, all its threads,
+optionally with its children: belt_control's loop process), its children, its resident
+memory, and the machine's steal time (the CPU the hypervisor gave to other guests). Each
+returns None (or 0 for the steal, an empty list for the threads) where /proc cannot tell, so
+a process that has just exited never raises.
 """
 
 import os
@@ -17,11 +19,20 @@ def _stat_fields(pid):
         return f.read().rsplit(')', 1)[1].split()
 
 
+def thread_ids(pid='self'):
+    """The thread ids of a process (``'self'``: this one); empty once it is gone or where
+    /proc has no task list."""
+    try:
+        return sorted(int(t) for t in os.listdir(f'/proc/{pid}/task'))
+    except (OSError, ValueError):
+        return []
+
+
 def child_pids(pid):
     """The direct children of a process, from every thread's /proc children list."""
     out = []
     try:
-        for tid in os.listdir(f'/proc/{pid}/task'):
+        for tid in thread_ids(pid):
             with open(f'/proc/{pid}/task/{tid}/children') as f:
                 out += [int(c) for c in f.read().split()]
     except OSError:

@@ -27,6 +27,8 @@ import os
 import resource
 import threading
 
+from belt_core import procstat
+
 DEFAULT_PRIORITY = 50  # as ros2_control_node's update thread
 MCL_CURRENT, MCL_FUTURE = 1, 2  # <sys/mman.h> on Linux
 
@@ -81,23 +83,13 @@ def set_fifo(priority):
                 f'{limit}): {_GRANT}')
 
 
-def other_threads():
-    """The ids of this process's threads other than the calling one (Linux; empty where
-    /proc has no task list)."""
-    own = threading.get_native_id()
-    try:
-        tids = [int(t) for t in os.listdir('/proc/self/task')]
-    except (OSError, ValueError):
-        return []
-    return sorted(t for t in tids if t != own)
-
-
 def set_fifo_others(priority):
     """SCHED_FIFO ``priority`` for every other thread the process has now (threads they start
     later inherit it); (how many were set, '' or why it was refused). A thread that ended
     meanwhile is skipped."""
     count = 0
-    for tid in other_threads():
+    own = threading.get_native_id()
+    for tid in (t for t in procstat.thread_ids() if t != own):
         try:
             os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(int(priority)))
             count += 1
