@@ -42,6 +42,10 @@ def test_throttled_log_says_how_many_it_held_back():
     now[0] = 2.5
     log('trip', 'warning', 'watchdog')
     assert len(out.lines) == 2 and '49 more like this' in out.lines[1]
+    assert log.held_back('trip') == 0 and log.held_back('never') is None
+    now[0] = 2.6
+    log('trip', 'warning', 'watchdog')
+    assert log.held_back('trip') == 1
     log('other', 'error', 'a different key is not held back')
     assert len(out.lines) == 3
 

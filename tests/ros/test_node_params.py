@@ -161,6 +161,11 @@ def test_controller_lifecycle_and_safe_outputs(rclpy_context, executor):
         # No state yet: safe torque and an error status.
         harness.spin_until(executor, lambda: statuses, 10.0, 'a status')
         assert statuses[-1]['status'] == 'no_state' and cmds[-1] == 0.0
+        # ... warned through the node's own throttle (belt_ros.guard.ThrottledLog): one line,
+        # the next steps held back without a look at rclpy's logger (which inspects the
+        # caller's frame on every call, throttled or not).
+        harness.spin_until(executor, lambda: (node.guard.log.held_back('step:no_state') or 0)
+                           >= 3, 10.0, 'no_state steps held back by the throttle')
         # Non-finite state: still a finite (safe) command.
         harness.spin_until(executor, lambda: state_pub.get_subscription_count() > 0, 10.0,
                            'state subscription')

@@ -478,8 +478,8 @@ class PlantNode(GuardedNode, Node):
             self.stats.tick_end(start)
             return
         if n > MAX_CATCH_UP:
-            self.get_logger().warn(f'plant fell {n} ticks behind wall time; resyncing',
-                                   throttle_duration_sec=1.0)
+            self.guard.log('resync', 'warning',
+                           f'plant fell {n} ticks behind wall time; resyncing')
             self._resync(now_ns)
             n = 1
         # Every tick's sample is published, the caught-up ones too: a late timer must not

@@ -741,8 +741,10 @@ class ControllerNode(GuardedNode, LifecycleNode):
             if res is None or u == SAFE_TORQUE:
                 self.safe_commands += 1
             if why:
-                self.get_logger().warn(f'{self.kind}: {status}: {why}',
-                                       throttle_duration_sec=1.0)
+                # Our own throttle (belt_ros.guard.ThrottledLog), not rclpy's: rclpy looks up
+                # the caller's frame on every call, throttled or not (1.7 ms here), which at
+                # 250 Hz took 40 % of a core from a controller waiting for its plant.
+                self.guard.log(f'step:{status}', 'warning', f'{self.kind}: {status}: {why}')
         p0 = time.thread_time_ns()
         self._publish_command(stamp_ns, u)
         p1 = time.thread_time_ns()

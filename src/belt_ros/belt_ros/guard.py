@@ -85,6 +85,11 @@ class ThrottledLog:
             return False
         return True
 
+    def held_back(self, key):
+        """Lines of ``key`` held back since its last line written; None if it never logged."""
+        last = self._last.get(key)
+        return None if last is None else last[1]
+
 
 class Guard:
     """Counts of rejected input and caught callback failures of one node, for /diagnostics."""
