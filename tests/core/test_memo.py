@@ -73,11 +73,11 @@ CHILD = textwrap.dedent("""
     import pickle, sys
     import numpy as np
     from belt_core import memo, mpc_model
-    real, calls = mpc_model.solve_discrete_are, []
+    real, calls = mpc_model.solve_dare, []
     def counted(*a, **k):
         calls.append(1)
         return real(*a, **k)
-    mpc_model.solve_discrete_are = counted
+    mpc_model.solve_dare = counted
     recipe = pickle.loads(sys.stdin.buffer.read())
     ctrl = recipe.build()
     r = ctrl.compute(0.0, np.array([0.002, -0.05]), 0.0)

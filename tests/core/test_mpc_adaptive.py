@@ -7,7 +7,6 @@ import pytest
 
 from belt_core.controller import Reference
 from belt_core.controllers import make_controller
-from belt_core.mpc import _stage_map
 from belt_core.mpc import admissible_radius
 from belt_core.mpc import augmented_model
 from belt_core.mpc import lqr_delta_u
@@ -16,6 +15,7 @@ from belt_core.mpc import MpcController
 from belt_core.mpc import MpcParams
 from belt_core.mpc import operating_radius
 from belt_core.mpc import radius_scale
+from belt_core.mpc_qp_osqp import _stage_map
 from belt_core.params import PAPER_PLANT
 from belt_core.params import ParameterError
 from belt_core.plant import PlantSim

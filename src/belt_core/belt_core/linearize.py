@@ -12,17 +12,18 @@ The ZOH uses the closed form of the 2x2 exponential: with sigma = -c/2 and disc 
 are cos/sin, cosh/sinh or 1/T depending on the sign of disc. Because B_c and e only have a
 second component, only the second column of Gamma = int_0^T Phi is needed; it is
 Gamma[:, 1] = [(1 - Phi11 - c Phi01) / s, Phi01]. Where s T^2 is tiny this would cancel, so the
-4x4 matrix exponential (scipy) is used instead. Tests check the closed form against scipy.
+4x4 matrix exponential (``belt_core.smalllinalg.expm``) is used instead. Tests check the closed
+form against scipy's exponential.
 """
 
 import math
 
 import numpy as np
-from scipy.linalg import expm
 
 from belt_core.model import affine_term
 from belt_core.model import ALPHA
 from belt_core.model import stiffness_slope
+from belt_core.smalllinalg import expm
 
 DISCRETIZATIONS = ('zoh', 'euler')
 _CANCEL_LIMIT = 1e-6  # |s| T^2 below which the closed-form Gamma loses digits

@@ -56,7 +56,6 @@ from belt_core.mpc_params import SOLVERS  # noqa: F401
 from belt_core.mpc_params import TERMINALS  # noqa: F401
 from belt_core.mpc_qp import make_qp
 from belt_core.mpc_qp import stage_models
-from belt_core.mpc_qp_osqp import _stage_map  # noqa: F401 (tests of the schedule's warm start)
 
 _DEFAULT_REF = ctl.Reference()
 _STATE_LIMIT = 1e6  # rad, rad/s: plausibility limit of the measured state (state_problem's)

@@ -8,7 +8,6 @@ schedule's operating condition rho and admissible radius rho_adm.
 import math
 
 import numpy as np
-from scipy.linalg import solve_discrete_are
 
 from belt_core import controller as ctl
 from belt_core import memo
@@ -18,6 +17,7 @@ from belt_core.model import ALPHA
 from belt_core.model import ALPHA_DOT
 from belt_core.model import disturbance_accel
 from belt_core.model import stiffness
+from belt_core.smalllinalg import solve_dare
 
 
 def augmented_model(plant, ts, x_bar, w=0.0, method='zoh'):
@@ -38,11 +38,12 @@ def lqr_delta_u(plant, params, alpha_ref=0.0):
     Stage cost |y - y_ref|_Q^2 + r_du du^2 (Q = diag(q_alpha, q_alpha_dot) on y = C xi). Returns
     (P_inf 3x3, K 1x3) of the discrete algebraic Riccati equation; du = -K (xi - xi_ref).
 
-    Memoised on everything it depends on (``belt_core.memo``, fresh copies returned): scipy's
-    DARE solve took 2-10 ms of every controller rebuild, and a node retuned live rebuilds often
-    (a storm of parameter requests rebuilt the MPC 20 times a second, all in the executor
-    thread). The solve holds the interpreter's lock throughout (LAPACK), which is why
-    belt_control's loop process learns it from the ROS side's build (``memo``'s docstring).
+    Memoised on everything it depends on (``belt_core.memo``, fresh copies returned): the DARE
+    solve (scipy's then, ``belt_core.smalllinalg.solve_dare`` now) took 2-10 ms of every
+    controller rebuild, and a node retuned live rebuilds often (a storm of parameter requests
+    rebuilt the MPC 20 times a second, all in the executor thread). The solve holds the
+    interpreter's lock throughout, which is why belt_control's loop process learns it from the
+    ROS side's build (``memo``'s docstring).
     """
     p_inf, k = _RICCATI.get((plant, float(params.ts), params.discretization,
                              float(params.q_alpha), float(params.q_alpha_dot),
@@ -56,7 +57,7 @@ def _solve_lqr(plant, ts, discretization, q_alpha, q_alpha_dot, r_du, alpha_ref)
     qbar = np.diag([q_alpha, q_alpha_dot, 0.0])
     r = np.array([[r_du]])
     b = bbar.reshape(3, 1)
-    p_inf = solve_discrete_are(abar, b, qbar, r)
+    p_inf = solve_dare(abar, b, qbar, r)
     p_inf = 0.5 * (p_inf + p_inf.T)
     k = np.linalg.solve(r + b.T @ p_inf @ b, b.T @ p_inf @ abar)
     return p_inf, k
