@@ -11,6 +11,7 @@ import json
 import subprocess
 import sys
 
+import harness
 import pytest
 
 SCRIPT = r"""
@@ -74,3 +75,22 @@ def test_teardown_stops_threads_then_executor_then_nodes_and_finalizes_the_conte
     # interpreter exits, so the exit handlers find no participant to delete under them.
     assert out['dds_threads_left'] == [], out
     assert 'Traceback' not in p.stderr
+
+
+def test_a_child_asked_for_its_stacks_writes_them_and_runs_on(procs):
+    """What the supervisor does before it kills a child that did not stop (launcher.Child.stop):
+    SIGUSR1 makes the executable write every thread's Python stack to stderr; it goes on."""
+    plant = procs.start(['belt_plant'])
+    harness.wait_for(lambda: 'belt_plant:' in ''.join(plant.output()), 60.0,
+                     what='belt_plant up')
+    assert plant.stacks_on_request
+
+    def stacks_show_the_executor():  # asked again until the main thread is in its spin
+        plant.dump_stacks(wait=0.3)
+        return 'in spin_executor' in plant.output()[1]
+    harness.wait_for(stacks_show_the_executor, 30.0, what="the executor's frame in the stacks")
+    err = plant.output()[1]
+    assert 'most recent call first' in err and 'belt_plant_node/plant_node.py' in err
+    assert plant.alive()
+    assert plant.stop() == 0
+    assert 'Traceback' not in plant.output()[1]

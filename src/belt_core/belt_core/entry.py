@@ -12,11 +12,19 @@ executables' own business (``belt_ros.runtime``).
 What no Python code can cover is the interpreter's own start before the script's first line
 (about 20-30 ms here): an interrupt there is Python's. The table names modules of the packages
 above this one as strings only; nothing here imports them until the executable runs.
+
+SIGUSR1 makes every executable write each of its threads' Python stack to stderr and go on
+(``faulthandler``, which needs neither the interpreter's lock nor a running thread): the
+project's supervisor (``belt_verify.launcher``) asks for it before it kills a child that did not
+stop, so a hang leaves where it hung in that child's log.
 """
 
+import faulthandler
 import importlib
 import signal
 import sys
+
+STACKS_SIGNAL = signal.SIGUSR1
 
 TARGETS = {
     'belt_sim': 'belt_analysis.cli:main',
@@ -49,6 +57,7 @@ def run(name):
     program with status 0 before anything starts; a later one, before ``main`` installs its
     own handler, is a KeyboardInterrupt that ends it the same way."""
     module, _, func = TARGETS[name].partition(':')
+    faulthandler.register(STACKS_SIGNAL, all_threads=True)
     pending = []
     previous = signal.signal(signal.SIGINT, lambda signum, frame: pending.append(signum))
     try:

@@ -3,8 +3,10 @@
 The pip-only machines have no ``ros2 launch``; this is the part of it that belt_demo,
 belt_faults, belt_soak, the benchmarks and the tests need. Each child runs in its own session
 (a terminal's Ctrl-C reaches only its parent), writes stdout and stderr to files, and is
-stopped with SIGCONT + SIGINT, then, after a grace period, SIGKILL of its process group.
-Arguments are argv lists, never shell strings.
+stopped with SIGCONT + SIGINT, then, after a grace period, SIGKILL of its process group; one
+of the project's executables is first asked for its threads' Python stacks (SIGUSR1,
+``belt_core.entry``), so a child that hung says where in its stderr. Arguments are argv lists,
+never shell strings.
 """
 
 import os
@@ -12,6 +14,8 @@ import shutil
 import signal
 import subprocess
 import sys
+
+from belt_core import entry
 
 
 def ros_environ(domain_id, log_dir, extra=None):
@@ -64,6 +68,8 @@ class Child:
         self.returncode = None
         self.resent = False  # stop() needed a second SIGINT
         self._interrupted = False
+        # one of this project's executables: SIGUSR1 gets its stacks (dump_stacks)
+        self.stacks_on_request = os.path.basename(self.argv[0]) in entry.TARGETS
 
     def alive(self):
         """True while the process runs."""
@@ -102,6 +108,7 @@ class Child:
             except (ProcessLookupError, subprocess.TimeoutExpired):
                 pass
         if self.alive():
+            self.dump_stacks()
             try:
                 os.killpg(self.pid, signal.SIGKILL)
             except ProcessLookupError:
@@ -111,6 +118,18 @@ class Child:
         self._out.close()
         self._err.close()
         return self.returncode
+
+    def dump_stacks(self, wait=1.0):
+        """Ask a child that is still running for its threads' Python stacks (an executable of
+        this project writes them to its stderr on SIGUSR1: ``belt_core.entry``); give it
+        ``wait`` s. Not for other programs, for which SIGUSR1 is the end."""
+        if not self.stacks_on_request or not self.alive():
+            return
+        try:
+            os.kill(self.pid, entry.STACKS_SIGNAL)
+            self.popen.wait(timeout=wait)
+        except (ProcessLookupError, subprocess.TimeoutExpired):
+            pass
 
     def output(self):
         """(stdout, stderr) so far, as text."""
