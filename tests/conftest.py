@@ -66,6 +66,7 @@ _reruns = []         # [nodeid], one entry per rerun
 _final = {}          # nodeid -> 'passed' | 'failed' | 'skipped' (the last attempt)
 _durations = {}      # nodeid -> seconds, setup + call + teardown of every attempt
 _rerun_reports = []  # [(nodeid, phase, the failed attempt's report text)], one per rerun
+_cpu = {}            # nodeid -> CPU seconds the whole machine was busy during the item
 
 
 def pytest_collection_modifyitems(config, items):
@@ -96,6 +97,30 @@ def pytest_runtest_logreport(report):
         _final.setdefault(nodeid, 'skipped')
     elif report.when == 'call':
         _final.setdefault(nodeid, 'passed')
+
+
+def machine_busy_seconds():
+    """CPU seconds this machine's CPUs have been busy since boot (/proc/stat: everything but
+    idle, iowait and the host's steal), or None where there is no /proc/stat."""
+    try:
+        with open('/proc/stat') as f:
+            ticks = [int(x) for x in f.readline().split()[1:]]
+    except OSError:
+        return None
+    # user nice system idle iowait irq softirq steal (guest time is inside user already)
+    busy = ticks[0] + ticks[1] + ticks[2] + ticks[5] + ticks[6]
+    return busy / os.sysconf('SC_CLK_TCK')
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_protocol(item, nextitem):
+    # What an item costs the machine, not only its wall time: the suite's CPU is the graphs its
+    # whole-system tests start (README.md, Tests). Machine-wide, so on a quiet machine only.
+    before = machine_busy_seconds()
+    yield
+    after = machine_busy_seconds()
+    if before is not None and after is not None:
+        _cpu[item.nodeid] = _cpu.get(item.nodeid, 0.0) + after - before
 
 
 def _unquarantined_reruns():
@@ -145,4 +170,5 @@ def pytest_sessionfinish(session, exitstatus):
                 'quarantined': {n: {'reason': r, 'outcome': _final.get(n, 'not run')}
                                 for n, r in _quarantined.items()},
                 'unquarantined_reruns': _unquarantined_reruns(),
-                'durations': _durations}, f, indent=1)
+                'durations': _durations,
+                'cpu': _cpu}, f, indent=1)

@@ -122,6 +122,27 @@ def spin_until(executor, predicate, timeout, what='condition'):
     return True
 
 
+CAP_SYS_NICE = 23  # linux/capability.h
+
+
+def may_fifo(priority):
+    """Whether this process may set SCHED_FIFO ``priority``: CAP_SYS_NICE in its effective
+    set (root has it, unless dropped: tools/test runs its side-by-side phase without it), or an
+    RLIMIT_RTPRIO of at least ``priority``."""
+    import resource
+    try:
+        with open('/proc/self/status') as f:
+            eff = next(int(line.split()[1], 16) for line in f if line.startswith('CapEff:'))
+        if eff >> CAP_SYS_NICE & 1:
+            return True
+    except (OSError, StopIteration, ValueError):
+        pass
+    try:
+        return resource.getrlimit(resource.RLIMIT_RTPRIO)[0] >= priority
+    except (AttributeError, OSError):
+        return False
+
+
 # Test platforms (tools/platforms.sh) and their requirement files, for the static checks.
 def platform_names():
     """The platforms tools/test runs, in order (the first is the default)."""

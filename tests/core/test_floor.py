@@ -7,6 +7,7 @@ import shutil
 import threading
 
 from belt_core import floor
+import harness
 import pytest
 
 
@@ -37,8 +38,20 @@ def test_watch_lines_round_trip_and_it_stops_on_request():
     assert [t for t, _ in stalls] == sorted(t for t, _ in stalls)
 
 
-@pytest.mark.skipif(shutil.which('cyclictest') is None,
-                    reason='cyclictest (Debian rt-tests) is not installed here')
+# cyclictest checks for real-time permission before anything else, even for --policy=other
+# ('Unable to change scheduling policy!' without it): ``realtime`` tests (tools/test runs them
+# after its side-by-side phase, which has none).
+def needs_cyclictest(test):
+    """Marks a test of cyclictest: ``realtime``, skipped where it is missing or not permitted."""
+    test = pytest.mark.skipif(shutil.which('cyclictest') is None,
+                              reason='cyclictest (Debian rt-tests) is not installed here')(test)
+    test = pytest.mark.skipif(not harness.may_fifo(1), reason='cyclictest needs real-time '
+                              'permission (CAP_SYS_NICE or RLIMIT_RTPRIO), which this user has '
+                              'not')(test)
+    return pytest.mark.realtime(test)
+
+
+@needs_cyclictest
 def test_cyclictest_histogram_is_read():
     f = floor.cyclictest(1000.0, 0.3, priority=0)
     assert f.note == '' and f.policy == 'SCHED_OTHER'
@@ -46,8 +59,7 @@ def test_cyclictest_histogram_is_read():
     assert 0.0 <= f.late_p50_ms <= f.late_p99_ms <= f.late_max_ms
 
 
-@pytest.mark.skipif(shutil.which('cyclictest') is None,
-                    reason='cyclictest (Debian rt-tests) is not installed here')
+@needs_cyclictest
 def test_cyclictest_beside_a_window_reads_the_same_histogram():
     started = floor.start_beside(1000.0, 0.3, priority=0)
     f = floor.finish_beside(started)

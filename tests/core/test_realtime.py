@@ -1,11 +1,11 @@
 """belt_core.realtime: SCHED_FIFO, mlockall and affinity where permitted, a clean warning
 where not. Run in child processes (scheduling and memory locks are process state)."""
 
-import os
 import subprocess
 import sys
 import textwrap
 
+import harness
 import pytest
 
 CHILD = textwrap.dedent("""
@@ -66,16 +66,16 @@ def test_without_permission_it_warns_and_goes_on():
     assert r['cpus'] == [0] and r['affinity'] == [0]
 
 
-def _may_fifo():
-    try:
-        return os.geteuid() == 0 or os.sched_get_priority_max(os.SCHED_FIFO) > 0 and \
-            __import__('resource').getrlimit(__import__('resource').RLIMIT_RTPRIO)[0] >= 40
-    except (AttributeError, OSError):
-        return False
+def needs_fifo(test):
+    """Marks a test that needs the permission: ``realtime`` (tools/test runs these after its
+    side-by-side phase, which has none) and skipped where it is missing (a user without rtprio).
+    """
+    return pytest.mark.realtime(pytest.mark.skipif(
+        not harness.may_fifo(40), reason='this user may not set SCHED_FIFO 40 (no CAP_SYS_NICE, '
+        'RLIMIT_RTPRIO < 40): the permitted path is not testable here')(test))
 
 
-@pytest.mark.skipif(not _may_fifo(), reason='this user may not set SCHED_FIFO 40 (no '
-                    'CAP_SYS_NICE, RLIMIT_RTPRIO < 40): the permitted path is not testable here')
+@needs_fifo
 def test_with_permission_only_the_calling_thread_becomes_fifo():
     r = _run('privileged')
     assert r['policy'] == 'SCHED_FIFO 40' and r['priority'] == 40
@@ -93,8 +93,7 @@ def test_without_permission_the_other_threads_are_not_tried():
     assert len([w for w in r['warnings'] if w.startswith('SCHED_FIFO')]) == 1
 
 
-@pytest.mark.skipif(not _may_fifo(), reason='this user may not set SCHED_FIFO 40 (no '
-                    'CAP_SYS_NICE, RLIMIT_RTPRIO < 40): the permitted path is not testable here')
+@needs_fifo
 def test_with_permission_others_gives_every_thread_of_the_process_fifo():
     r = _run('privileged', others=30)
     assert r['policy'] == 'SCHED_FIFO 40'

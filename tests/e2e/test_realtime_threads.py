@@ -13,17 +13,11 @@ import harness
 import pytest
 
 
-def _may_fifo():
-    try:
-        return os.geteuid() == 0 or \
-            __import__('resource').getrlimit(__import__('resource').RLIMIT_RTPRIO)[0] >= 50
-    except (AttributeError, OSError):
-        return False
-
-
-pytestmark = pytest.mark.skipif(
-    not _may_fifo(), reason='this user may not set SCHED_FIFO 50 (no CAP_SYS_NICE, '
-    'RLIMIT_RTPRIO < 50): the fallback is tested in tests/core/test_realtime.py')
+# tools/test runs the tests marked ``realtime`` after its side-by-side phase, which has no
+# permission for SCHED_FIFO.
+pytestmark = [pytest.mark.realtime, pytest.mark.skipif(
+    not harness.may_fifo(50), reason='this user may not set SCHED_FIFO 50 (no CAP_SYS_NICE, '
+    'RLIMIT_RTPRIO < 50): the fallback is tested in tests/core/test_realtime.py')]
 
 
 def _policies(pid):
