@@ -8,11 +8,10 @@
 #              differs from the first lock (numpy's line and what follows from it)
 #
 # The first platform is the default of tools/bootstrap and tools/env.sh; tools/test runs all.
-# tools/test runs the whole suite on every platform, side by side. One platform after the other
-# (BELT_TEST_SIDE_BY_SIDE=0, or a 1-CPU machine) the others leave out the tests marked `long`
-# (whole-system runs of 30 s or more: the README's main job, the short soaks, the excitation
-# pipeline), which would take CI past its 30 minutes; `tools/test --platform NAME` runs
-# everything on that one.
+# tools/test runs the whole suite on the first platform and, on the others, all but the tests
+# marked `long` (whole-system runs of 30 s or more: the README's main job, the short soaks, the
+# excitation pipeline), which one platform after the other would take CI past its 30 minutes;
+# `tools/test --platform NAME` and BELT_TEST_SIDE_BY_SIDE=1 run everything on each.
 
 BELT_PLATFORMS=(py311-np2 py312-np1)
 
