@@ -143,6 +143,25 @@ def may_fifo(priority):
         return False
 
 
+def fifo_marks(priority, what):
+    """The marks of a test that needs SCHED_FIFO ``priority``: ``realtime`` (tools/test's
+    side-by-side mode runs these after its unprivileged phase) and skipped, saying ``what`` is
+    not tested, where the permission is missing (a user without rtprio)."""
+    import pytest
+    return [pytest.mark.realtime, pytest.mark.skipif(
+        not may_fifo(priority), reason=f'this user may not set SCHED_FIFO {priority} (no '
+        f'CAP_SYS_NICE, RLIMIT_RTPRIO < {priority}): {what}')]
+
+
+def needs_fifo(priority, what):
+    """``fifo_marks`` as a decorator of one test."""
+    def mark(test):
+        for m in fifo_marks(priority, what):
+            test = m(test)
+        return test
+    return mark
+
+
 # Test platforms (tools/platforms.sh) and their requirement files, for the static checks.
 def platform_names():
     """The platforms tools/test runs, in order (the first is the default)."""

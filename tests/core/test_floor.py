@@ -45,10 +45,7 @@ def needs_cyclictest(test):
     """Marks a test of cyclictest: ``realtime``, skipped where it is missing or not permitted."""
     test = pytest.mark.skipif(shutil.which('cyclictest') is None,
                               reason='cyclictest (Debian rt-tests) is not installed here')(test)
-    test = pytest.mark.skipif(not harness.may_fifo(1), reason='cyclictest needs real-time '
-                              'permission (CAP_SYS_NICE or RLIMIT_RTPRIO), which this user has '
-                              'not')(test)
-    return pytest.mark.realtime(test)
+    return harness.needs_fifo(1, 'cyclictest checks for the permission first')(test)
 
 
 @needs_cyclictest

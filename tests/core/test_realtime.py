@@ -6,7 +6,6 @@ import sys
 import textwrap
 
 import harness
-import pytest
 
 CHILD = textwrap.dedent("""
     import json, os, resource, sys, threading
@@ -66,13 +65,7 @@ def test_without_permission_it_warns_and_goes_on():
     assert r['cpus'] == [0] and r['affinity'] == [0]
 
 
-def needs_fifo(test):
-    """Marks a test that needs the permission: ``realtime`` (tools/test runs these after its
-    side-by-side phase, which has none) and skipped where it is missing (a user without rtprio).
-    """
-    return pytest.mark.realtime(pytest.mark.skipif(
-        not harness.may_fifo(40), reason='this user may not set SCHED_FIFO 40 (no CAP_SYS_NICE, '
-        'RLIMIT_RTPRIO < 40): the permitted path is not testable here')(test))
+needs_fifo = harness.needs_fifo(40, 'the permitted path is not testable here')
 
 
 @needs_fifo

@@ -15,9 +15,7 @@ import pytest
 
 # tools/test runs the tests marked ``realtime`` after its side-by-side phase, which has no
 # permission for SCHED_FIFO.
-pytestmark = [pytest.mark.realtime, pytest.mark.skipif(
-    not harness.may_fifo(50), reason='this user may not set SCHED_FIFO 50 (no CAP_SYS_NICE, '
-    'RLIMIT_RTPRIO < 50): the fallback is tested in tests/core/test_realtime.py')]
+pytestmark = harness.fifo_marks(50, 'the fallback is tested in tests/core/test_realtime.py')
 
 
 def _policies(pid):
